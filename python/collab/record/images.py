@@ -1,0 +1,122 @@
+"""PNG / JPEG encoding for camera frames (OpenCV when present, else Pillow).
+
+OpenCV's PNG encoder at compression level 1 takes ~60 us for a 64x64 RGB frame here
+(see bench/runtime_bench.py); Pillow's default takes several times longer.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+try:  # opencv-python-headless comes with lerobot
+    import cv2 as _cv2
+except Exception:  # pragma: no cover - fallback path
+    _cv2 = None
+
+FORMATS = ("png", "jpeg")
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+JPEG_MAGIC = b"\xff\xd8\xff"
+
+
+def encode(image: np.ndarray, fmt: str = "png", *, png_compression: int = 1, jpeg_quality: int = 90) -> bytes:
+    """Encode an HxWx3 uint8 RGB array as a whole PNG or JPEG file."""
+    if fmt == "png":
+        return encode_png(image, compression=png_compression)
+    if fmt == "jpeg":
+        return encode_jpeg(image, quality=jpeg_quality)
+    raise ValueError(f"unknown image format {fmt!r} (expected one of {FORMATS})")
+
+
+def encode_png(image: np.ndarray, *, compression: int = 1) -> bytes:
+    if _cv2 is not None:
+        ok, buf = _cv2.imencode(
+            ".png", np.ascontiguousarray(image[..., ::-1]), [_cv2.IMWRITE_PNG_COMPRESSION, int(compression)]
+        )
+        if not ok:  # pragma: no cover
+            raise ValueError("cv2.imencode failed to encode PNG")
+        return buf.tobytes()
+    return _pil_encode(image, "PNG", compress_level=int(compression))
+
+
+def encode_jpeg(image: np.ndarray, *, quality: int = 90) -> bytes:
+    if _cv2 is not None:
+        ok, buf = _cv2.imencode(
+            ".jpg", np.ascontiguousarray(image[..., ::-1]), [_cv2.IMWRITE_JPEG_QUALITY, int(quality)]
+        )
+        if not ok:  # pragma: no cover
+            raise ValueError("cv2.imencode failed to encode JPEG")
+        return buf.tobytes()
+    return _pil_encode(image, "JPEG", quality=int(quality))
+
+
+def _pil_encode(image: np.ndarray, fmt: str, **kw) -> bytes:
+    import io
+
+    from PIL import Image
+
+    out = io.BytesIO()
+    Image.fromarray(np.asarray(image, dtype=np.uint8)).save(out, format=fmt, **kw)
+    return out.getvalue()
+
+
+def decode(data: bytes) -> np.ndarray:
+    """Decode a PNG / JPEG file to an HxWx3 uint8 RGB array (raises ValueError if it does not decode)."""
+    if _cv2 is not None:
+        arr = _cv2.imdecode(np.frombuffer(data, dtype=np.uint8), _cv2.IMREAD_COLOR)
+        if arr is None:
+            raise ValueError("image does not decode")
+        return np.ascontiguousarray(arr[..., ::-1])
+    import io
+
+    from PIL import Image
+
+    try:
+        return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+    except Exception as e:  # noqa: BLE001
+        raise ValueError(f"image does not decode: {e}") from e
+
+
+def sniff_format(data: bytes) -> str | None:
+    if data[:8] == PNG_MAGIC:
+        return "png"
+    if data[:3] == JPEG_MAGIC:
+        return "jpeg"
+    return None
+
+
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) read from a PNG IHDR or a JPEG SOF header, without decoding; None if
+    the bytes are neither."""
+    fmt = sniff_format(data)
+    if fmt == "png":
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            return None
+        w, h = struct.unpack(">II", data[16:24])
+        return int(w), int(h)
+    if fmt == "jpeg":
+        i = 2
+        n = len(data)
+        while i + 4 <= n:
+            if data[i] != 0xFF:
+                return None
+            marker = data[i + 1]
+            if marker == 0xFF:  # fill byte
+                i += 1
+                continue
+            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+                i += 2
+                continue
+            (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+                if i + 9 > n:
+                    return None
+                h, w = struct.unpack(">HH", data[i + 5 : i + 9])
+                return int(w), int(h)
+            i += 2 + length
+        return None
+    return None
+
+
+__all__ = ["FORMATS", "decode", "encode", "encode_jpeg", "encode_png", "image_size", "sniff_format"]

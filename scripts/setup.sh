@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Creates (or reuses) the project's Python environment in .venv and builds everything.
+# Idempotent: a second run only rebuilds what changed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+VENV=$ROOT/.venv
+
+find_python312() {
+  local c
+  if command -v pyenv >/dev/null 2>&1; then
+    for v in $(pyenv versions --bare 2>/dev/null | grep -E '^3\.1[2-9](\.|$)' | sort -V); do
+      c="$(pyenv root)/versions/$v/bin/python3"
+      [ -x "$c" ] && { echo "$c"; return 0; }
+    done
+  fi
+  for c in python3.12 python3.13; do
+    if command -v "$c" >/dev/null 2>&1 && "$c" -c 'import sys; assert sys.version_info >= (3, 12)' 2>/dev/null; then
+      command -v "$c"; return 0
+    fi
+  done
+  if python3 -c 'import sys; assert sys.version_info >= (3, 12)' 2>/dev/null; then command -v python3; return 0; fi
+  return 1
+}
+
+if [ ! -x "$VENV/bin/python" ]; then
+  PY=$(find_python312) || {
+    echo "setup: no Python >= 3.12 found (lerobot >= 0.5 needs it)." >&2
+    echo "setup: install one (e.g. 'pyenv install 3.12') and run scripts/setup.sh again." >&2
+    exit 1
+  }
+  echo "setup: creating .venv with $PY"
+  "$PY" -m venv "$VENV"
+fi
+
+STAMP=$VENV/.requirements.sha
+WANT=$(sha256sum python/requirements-dev.txt | cut -d' ' -f1)
+if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then
+  echo "setup: installing Python packages (first time: torch with its CUDA wheels, ~3 GB)"
+  "$VENV/bin/python" -m pip install --upgrade pip >/dev/null
+  "$VENV/bin/python" -m pip install -r python/requirements-dev.txt
+  echo "$WANT" > "$STAMP"
+fi
+
+if [ -f python/pyproject.toml ]; then
+  echo "setup: building the collab Python package (maturin develop --release)"
+  (cd python && VIRTUAL_ENV=$VENV PATH=$VENV/bin:$PATH CARGO_TARGET_DIR=$ROOT/target/maturin \
+     maturin develop --release --quiet)
+fi
+
+if [ -f Cargo.toml ]; then
+  echo "setup: building the Rust workspace (release)"
+  cargo build --release --quiet  # default members; collab-py is built by maturin above
+fi
+echo "setup: done. Activate with: source .venv/bin/activate"

@@ -1,0 +1,73 @@
+//! The `collab-data` command line: one module per command, each `run(args) -> ExitCode`.
+
+mod episodes;
+mod frame;
+mod info;
+mod ingest;
+mod output;
+mod show;
+mod stats;
+mod validate;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Debug, Parser)]
+#[command(name = "collab-data", version, about = "Ingest collab.v1 recordings into LeRobot v3.0 datasets and inspect them")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Ingest MCAP recordings (files or folders of *.mcap) into a dataset, creating it if needed.
+    Ingest(ingest::Args),
+    /// Summary of a dataset: format, fps, totals, features, who acted.
+    Info(info::Args),
+    /// One row per episode, optionally filtered.
+    Episodes(episodes::Args),
+    /// The frames of one episode.
+    Show(show::Args),
+    /// Per-feature statistics (meta/stats.json).
+    Stats(stats::Args),
+    /// Check every LeRobot v3.0 invariant and ours; exit 1 on any violation.
+    Validate(validate::Args),
+    /// Write one camera frame to a PNG file.
+    Frame(frame::Args),
+}
+
+/// The dataset argument every inspection command takes.
+#[derive(Debug, clap::Args)]
+pub struct DatasetArg {
+    /// Dataset root (the folder holding meta/ and data/).
+    pub dataset: PathBuf,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_env("COLLAB_LOG"))
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Ingest(a) => ingest::run(a),
+        Command::Info(a) => info::run(a),
+        Command::Episodes(a) => episodes::run(a),
+        Command::Show(a) => show::run(a),
+        Command::Stats(a) => stats::run(a),
+        Command::Validate(a) => validate::run(a),
+        Command::Frame(a) => frame::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -53,8 +53,9 @@ def test_info_episodes_show_validate_on_lerobot_written(lerobot_dataset, tmp_pat
     shown = collab_data_json("show", root, "1")
     assert [f["frame_index"] for f in shown["frames"]] == list(range(LENGTHS[1]))
     states, actions = recorded[1]
-    np.testing.assert_allclose([f["observation.state"] for f in shown["frames"]], states, rtol=0, atol=0)
-    np.testing.assert_allclose([f["action"] for f in shown["frames"]], actions, rtol=0, atol=0)
+    # JSON carries float32 values in their shortest form: exact once read back as float32.
+    np.testing.assert_array_equal(np.asarray([f["observation.state"] for f in shown["frames"]], np.float32), states)
+    np.testing.assert_array_equal(np.asarray([f["action"] for f in shown["frames"]], np.float32), actions)
 
     assert collab_data("validate", root).returncode == 0
     png = tmp_path / "frame.png"

@@ -1,1 +1,31 @@
-pub fn placeholder() {}
+//! `collab-curate`: the LeRobot v3.0 dataset store.
+//!
+//! - [`Dataset`] creates a dataset and appends [`collab_ingest::Episode`]s to it, in two
+//!   phases ([`Dataset::write_files`], [`Dataset::refresh_meta`]).
+//! - [`DatasetReader`] reads any LeRobot v3.0 dataset (ours or LeRobot's own).
+//! - [`validate()`] checks one against LeRobot's invariants and ours.
+//! - [`stats`] computes and aggregates stats as LeRobot does.
+//!
+//! The format is documented in docs/dataset-format.md.
+
+pub mod episodes;
+pub mod error;
+pub mod features;
+pub mod frames;
+mod fsio;
+pub mod info;
+mod parquet_io;
+pub mod reader;
+pub mod stats;
+pub mod tasks;
+pub mod validate;
+pub mod writer;
+
+pub use episodes::{CollabEpisode, EpisodeRecord, VideoSpan};
+pub use error::{CurateError, Result};
+pub use features::{Feature, Features};
+pub use info::DatasetInfo;
+pub use reader::{CameraFrame, CameraInfo, CameraStorage, DatasetReader, EpisodeFrames, VectorColumn};
+pub use stats::{FeatureStats, Stats};
+pub use validate::{validate, Violation};
+pub use writer::{AppendReport, AppendedEpisode, Dataset, DatasetSpec, StagedAppend};

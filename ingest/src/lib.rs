@@ -1,1 +1,17 @@
-pub fn placeholder() {}
+//! `collab-ingest`: the episode model and the `collab.v1` MCAP recording format (read, write,
+//! validate). See docs/recording-format.md.
+//!
+//! - [`read_recording`] reads and validates a recording into [`Episode`]s.
+//! - [`RecordingWriter`] writes one (the Rust mirror of the Python recorder).
+//! - [`IngestError`] is the one error type; [`IngestError::kind`] is its stable name.
+
+pub mod episode;
+pub mod error;
+pub mod reader;
+pub mod schema;
+pub mod writer;
+
+pub use episode::{Actor, CameraFrames, CameraSpec, Episode, EpisodeMeta, ImageFormat};
+pub use error::{IngestError, Location};
+pub use reader::{read_recording, read_recording_bytes, Recording, Truncation};
+pub use writer::{EpisodeWritten, RecordingWriter, StepInput, WriterOptions};

@@ -1,0 +1,689 @@
+//! Per-feature statistics exactly as LeRobot 0.6.1 computes them
+//! (`lerobot/datasets/compute_stats.py`): min, max, mean, std, count and the histogram
+//! quantiles q01, q10, q50, q90, q99, per episode, and their aggregation across episodes
+//! (`aggregate_stats`: count-weighted means, parallel-algorithm variances, count-weighted
+//! quantiles).
+//!
+//! What matches LeRobot bit for bit: min, max, count, the image sampling
+//! (`sample_indices`, `auto_downsample_height_width`) and the quantile histogram
+//! (5000 bins over `[min - 1e-10, max + 1e-10]`, built in float32 for float32/bool/image
+//! data as NumPy does). Means and variances are accumulated in f64; LeRobot accumulates
+//! float32 data in float32, so those agree to float32 rounding (about 1e-6 relative), not
+//! bit for bit. JPEG frames are decoded by the `image` crate, whose IDCT may differ from
+//! libjpeg's by a level here and there.
+
+use serde_json::{json, Value};
+
+use crate::error::{CurateError, Result};
+
+/// LeRobot's `DEFAULT_QUANTILES`, with their key names.
+pub const QUANTILES: [(&str, f64); 5] = [
+    ("q01", 0.01),
+    ("q10", 0.10),
+    ("q50", 0.50),
+    ("q90", 0.90),
+    ("q99", 0.99),
+];
+pub const NUM_QUANTILE_BINS: usize = 5000;
+/// The stat names of one feature, in LeRobot's order.
+pub const STAT_NAMES: [&str; 10] = [
+    "min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99",
+];
+
+/// The statistics of one feature. Every vector has `shape.iter().product()` values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeatureStats {
+    /// `[n]` for an n-vector, `[1]` for a scalar, `[3, 1, 1]` for an RGB image.
+    pub shape: Vec<usize>,
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+    /// Frames (images: sampled frames) the stats were computed over.
+    pub count: u64,
+    /// Quantiles by key (`q01`...), in order. Old datasets may have none.
+    pub quantiles: Vec<(String, Vec<f64>)>,
+}
+
+impl FeatureStats {
+    pub fn quantile(&self, key: &str) -> Option<&[f64]> {
+        self.quantiles.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_slice())
+    }
+
+    /// A stat by LeRobot name (`min`, `q50`, ...); `count` is returned as one float.
+    pub fn stat(&self, name: &str) -> Option<Vec<f64>> {
+        match name {
+            "min" => Some(self.min.clone()),
+            "max" => Some(self.max.clone()),
+            "mean" => Some(self.mean.clone()),
+            "std" => Some(self.std.clone()),
+            "count" => Some(vec![self.count as f64]),
+            q => self.quantile(q).map(|v| v.to_vec()),
+        }
+    }
+
+    /// `{"min": [...], ..., "count": [n], "q01": [...]}` nested to `shape`.
+    pub fn to_json(&self) -> Value {
+        let mut m = serde_json::Map::new();
+        m.insert("min".into(), nest(&self.min, &self.shape));
+        m.insert("max".into(), nest(&self.max, &self.shape));
+        m.insert("mean".into(), nest(&self.mean, &self.shape));
+        m.insert("std".into(), nest(&self.std, &self.shape));
+        m.insert("count".into(), json!([self.count]));
+        for (k, v) in &self.quantiles {
+            m.insert(k.clone(), nest(v, &self.shape));
+        }
+        Value::Object(m)
+    }
+
+    /// Parses one feature's stats object (as in stats.json).
+    pub fn from_json(v: &Value, path: &str, feature: &str) -> Result<Self> {
+        let field = |s: &str| format!("{feature}.{s}");
+        let obj = v
+            .as_object()
+            .ok_or_else(|| CurateError::format(path, feature, "stats must be an object"))?;
+        let get = |name: &str| -> Result<(Vec<f64>, Vec<usize>)> {
+            let x = obj
+                .get(name)
+                .ok_or_else(|| CurateError::format(path, field(name), "missing"))?;
+            flatten(x).ok_or_else(|| CurateError::format(path, field(name), "not a (nested) list of numbers"))
+        };
+        let (min, shape) = get("min")?;
+        let (max, _) = get("max")?;
+        let (mean, _) = get("mean")?;
+        let (std, _) = get("std")?;
+        let count = match obj.get("count") {
+            Some(Value::Number(n)) => n.as_f64(),
+            Some(x) => flatten(x).and_then(|(v, _)| v.first().copied()),
+            None => None,
+        }
+        .ok_or_else(|| CurateError::format(path, field("count"), "missing or not a number"))?;
+        let mut quantiles = Vec::new();
+        for (k, _) in QUANTILES {
+            if obj.contains_key(k) {
+                quantiles.push((k.to_string(), get(k)?.0));
+            }
+        }
+        let n = min.len();
+        for (name, len) in [("max", max.len()), ("mean", mean.len()), ("std", std.len())] {
+            if len != n {
+                return Err(CurateError::format(path, field(name), format!("has {len} values, min has {n}")));
+            }
+        }
+        Ok(FeatureStats {
+            shape,
+            min,
+            max,
+            mean,
+            std,
+            count: count as u64,
+            quantiles,
+        })
+    }
+}
+
+/// Stats of every feature, in feature order (stats.json, or one episode's).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Stats(pub Vec<(String, FeatureStats)>);
+
+impl Stats {
+    pub fn get(&self, feature: &str) -> Option<&FeatureStats> {
+        self.0.iter().find(|(k, _)| k == feature).map(|(_, s)| s)
+    }
+
+    pub fn keys(&self) -> impl Iterator<Item = &str> {
+        self.0.iter().map(|(k, _)| k.as_str())
+    }
+
+    pub fn to_json(&self) -> Value {
+        let mut m = serde_json::Map::new();
+        for (k, s) in &self.0 {
+            m.insert(k.clone(), s.to_json());
+        }
+        Value::Object(m)
+    }
+
+    /// stats.json text: the features in order (serde_json's map would sort them).
+    pub fn to_json_bytes(&self) -> Vec<u8> {
+        let ordered = OrderedStats(self);
+        crate::fsio::to_json_pretty(&ordered)
+    }
+
+    pub fn from_json(v: &Value, path: &str) -> Result<Self> {
+        let obj = v
+            .as_object()
+            .ok_or_else(|| CurateError::format(path, "<root>", "stats must be an object"))?;
+        let mut out = Vec::new();
+        for (k, s) in obj {
+            out.push((k.clone(), FeatureStats::from_json(s, path, k)?));
+        }
+        Ok(Stats(out))
+    }
+}
+
+struct OrderedStats<'a>(&'a Stats);
+
+impl serde::Serialize for OrderedStats<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut m = s.serialize_map(Some(self.0 .0.len()))?;
+        for (k, fs) in &self.0 .0 {
+            m.serialize_entry(k, &OrderedFeatureStats(fs))?;
+        }
+        m.end()
+    }
+}
+
+struct OrderedFeatureStats<'a>(&'a FeatureStats);
+
+impl serde::Serialize for OrderedFeatureStats<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let f = self.0;
+        let mut m = s.serialize_map(None)?;
+        m.serialize_entry("min", &nest(&f.min, &f.shape))?;
+        m.serialize_entry("max", &nest(&f.max, &f.shape))?;
+        m.serialize_entry("mean", &nest(&f.mean, &f.shape))?;
+        m.serialize_entry("std", &nest(&f.std, &f.shape))?;
+        m.serialize_entry("count", &[f.count])?;
+        for (k, v) in &f.quantiles {
+            m.serialize_entry(k, &nest(v, &f.shape))?;
+        }
+        m.end()
+    }
+}
+
+/// Nests a flat vector to `shape` (`[3,1,1]` -> `[[[r]],[[g]],[[b]]]`).
+pub fn nest(values: &[f64], shape: &[usize]) -> Value {
+    fn go(values: &[f64], shape: &[usize]) -> Value {
+        match shape {
+            [] | [_] => Value::Array(values.iter().map(|v| json_f64(*v)).collect()),
+            [n, rest @ ..] => {
+                let inner: usize = rest.iter().product();
+                Value::Array((0..*n).map(|i| go(&values[i * inner..(i + 1) * inner], rest)).collect())
+            }
+        }
+    }
+    go(values, shape)
+}
+
+fn json_f64(v: f64) -> Value {
+    // NaN/inf are not JSON; Python's json writes NaN, which serde_json cannot, so null.
+    serde_json::Number::from_f64(v).map(Value::Number).unwrap_or(Value::Null)
+}
+
+/// Flattens a nested list of numbers, returning the values and the nesting shape.
+pub fn flatten(v: &Value) -> Option<(Vec<f64>, Vec<usize>)> {
+    fn shape_of(v: &Value, shape: &mut Vec<usize>) {
+        if let Value::Array(a) = v {
+            shape.push(a.len());
+            if let Some(first) = a.first() {
+                shape_of(first, shape);
+            }
+        }
+    }
+    fn go(v: &Value, out: &mut Vec<f64>) -> bool {
+        match v {
+            Value::Number(n) => {
+                out.push(n.as_f64().unwrap_or(f64::NAN));
+                true
+            }
+            Value::Null => {
+                out.push(f64::NAN);
+                true
+            }
+            Value::Array(a) => a.iter().all(|x| go(x, out)),
+            _ => false,
+        }
+    }
+    let mut out = Vec::new();
+    if !go(v, &mut out) {
+        return None;
+    }
+    let mut shape = Vec::new();
+    shape_of(v, &mut shape);
+    if shape.is_empty() {
+        shape.push(1);
+    }
+    Some((out, shape))
+}
+
+// ---------------------------------------------------------------------------------------
+// Computing one episode's stats
+// ---------------------------------------------------------------------------------------
+
+/// The arithmetic NumPy uses for a feature: float32 for float32, bool and uint8 images
+/// (`np.result_type(dtype, np.float32)`), float64 for int64 and float64.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Precision {
+    F32,
+    F64,
+}
+
+/// One episode's values of one feature.
+pub enum ColumnData<'a> {
+    /// Row-major `[frames, dim]`.
+    F32 { values: &'a [f32], dim: usize },
+    F64 { values: &'a [f64], dim: usize },
+    I64(&'a [i64]),
+    Bool(&'a [bool]),
+    /// Encoded PNG/JPEG frames (decoded, sampled and downsampled as LeRobot does).
+    Images(&'a [Vec<u8>]),
+}
+
+/// The statistics of one dimension.
+struct DimStats {
+    min: f64,
+    max: f64,
+    mean: f64,
+    std: f64,
+    quantiles: [f64; 5],
+}
+
+/// `estimate_num_samples` then `sample_indices`: which frames LeRobot decodes for image stats.
+pub fn sample_indices(len: usize) -> Vec<usize> {
+    if len == 0 {
+        return Vec::new();
+    }
+    let min_samples = len.min(100);
+    let pow = (len as f64).powf(0.75) as usize;
+    let num = min_samples.max(pow.min(10_000));
+    if num == 1 {
+        return vec![0];
+    }
+    // np.round(np.linspace(0, len - 1, num)) with round-half-to-even.
+    let step = (len - 1) as f64 / (num - 1) as f64;
+    let mut out: Vec<usize> = (0..num).map(|i| (i as f64 * step).round_ties_even() as usize).collect();
+    out[num - 1] = len - 1;
+    out
+}
+
+/// Histogram bin edges as `np.linspace(min - 1e-10, max + 1e-10, 5001)` in the given
+/// precision.
+fn bin_edges(min: f64, max: f64, p: Precision) -> Vec<f64> {
+    let n = NUM_QUANTILE_BINS;
+    match p {
+        Precision::F64 => {
+            let lo = min - 1e-10;
+            let hi = max + 1e-10;
+            let delta = hi - lo;
+            let step = delta / n as f64;
+            let mut e: Vec<f64> = if step == 0.0 {
+                (0..=n).map(|i| (i as f64 / n as f64) * delta + lo).collect()
+            } else {
+                (0..=n).map(|i| i as f64 * step + lo).collect()
+            };
+            e[n] = hi;
+            e
+        }
+        Precision::F32 => {
+            let pad = 1e-10_f32;
+            let lo = min as f32 - pad;
+            let hi = max as f32 + pad;
+            let delta = hi - lo;
+            let step = delta / n as f32;
+            let mut e: Vec<f64> = if step == 0.0 {
+                (0..=n).map(|i| ((i as f32 / n as f32) * delta + lo) as f64).collect()
+            } else {
+                (0..=n).map(|i| (i as f32 * step + lo) as f64).collect()
+            };
+            e[n] = hi as f64;
+            e
+        }
+    }
+}
+
+/// The bin of `x` as `np.histogram` assigns it (right edge open, last bin closed).
+fn bin_of(edges: &[f64], x: f64) -> Option<usize> {
+    let last = edges.len() - 1;
+    if x < edges[0] || x > edges[last] {
+        return None;
+    }
+    if x == edges[last] {
+        return Some(last - 1);
+    }
+    // number of edges <= x, minus one
+    let k = edges.partition_point(|e| *e <= x);
+    Some(k - 1)
+}
+
+/// `RunningQuantileStats._compute_single_quantile`.
+fn quantile_from_hist(cumsum: &[f64], edges: &[f64], target: f64, p: Precision) -> f64 {
+    let idx = cumsum.partition_point(|c| *c < target);
+    if idx == 0 {
+        return edges[0];
+    }
+    if idx >= cumsum.len() {
+        return edges[edges.len() - 1];
+    }
+    let before = cumsum[idx - 1];
+    let in_bin = cumsum[idx] - before;
+    if in_bin == 0.0 {
+        return edges[idx];
+    }
+    let fraction = (target - before) / in_bin;
+    let width = match p {
+        Precision::F32 => (edges[idx + 1] as f32 - edges[idx] as f32) as f64,
+        Precision::F64 => edges[idx + 1] - edges[idx],
+    };
+    edges[idx] + fraction * width
+}
+
+/// Stats of a weighted sample (`(value, how many times)`); `n` is the total weight.
+fn dim_stats_weighted(pairs: &[(f64, u64)], n: u64, p: Precision) -> DimStats {
+    let mut min = f64::INFINITY;
+    let mut max = f64::NEG_INFINITY;
+    let mut sum = 0.0;
+    let mut sum_sq = 0.0;
+    for &(v, c) in pairs {
+        if c == 0 {
+            continue;
+        }
+        min = min.min(v);
+        max = max.max(v);
+        sum += v * c as f64;
+        sum_sq += v * v * c as f64;
+    }
+    let mean = sum / n as f64;
+    if n < 2 {
+        // `_compute_basic_stats`: quantiles are the mean.
+        return DimStats {
+            min,
+            max,
+            mean,
+            std: 0.0,
+            quantiles: [mean; 5],
+        };
+    }
+    let var = sum_sq / n as f64 - mean * mean;
+    let std = var.max(0.0).sqrt();
+    let edges = bin_edges(min, max, p);
+    let mut hist = vec![0.0f64; NUM_QUANTILE_BINS];
+    for &(v, c) in pairs {
+        if let Some(b) = bin_of(&edges, v) {
+            hist[b] += c as f64;
+        }
+    }
+    let mut acc = 0.0;
+    for h in hist.iter_mut() {
+        acc += *h;
+        *h = acc;
+    }
+    let mut quantiles = [0.0; 5];
+    for (i, (_, q)) in QUANTILES.iter().enumerate() {
+        quantiles[i] = quantile_from_hist(&hist, &edges, q * n as f64, p);
+    }
+    DimStats {
+        min,
+        max,
+        mean,
+        std,
+        quantiles,
+    }
+}
+
+fn dim_stats(values: &mut [f64], p: Precision) -> DimStats {
+    // Sorting first turns the histogram into one pass with a moving bin; values repeat
+    // often (ints, bools), so run-length pairs keep it short.
+    values.sort_by(|a, b| a.total_cmp(b));
+    let mut pairs: Vec<(f64, u64)> = Vec::new();
+    for &v in values.iter() {
+        match pairs.last_mut() {
+            Some((last, c)) if *last == v => *c += 1,
+            _ => pairs.push((v, 1)),
+        }
+    }
+    dim_stats_weighted(&pairs, values.len() as u64, p)
+}
+
+fn round_f32(v: f64) -> f64 {
+    v as f32 as f64
+}
+
+fn assemble(dims: Vec<DimStats>, shape: Vec<usize>, count: u64, p: Precision, scale: Option<f64>) -> FeatureStats {
+    let pick = |f: &dyn Fn(&DimStats) -> f64, float32: bool| -> Vec<f64> {
+        dims.iter()
+            .map(|d| {
+                let v = f(d);
+                match (scale, float32) {
+                    // float32 array / 255.0 stays float32 in NumPy
+                    (Some(s), true) => (v as f32 / s as f32) as f64,
+                    (Some(s), false) => v / s,
+                    (None, true) => round_f32(v),
+                    (None, false) => v,
+                }
+            })
+            .collect()
+    };
+    let f32_out = p == Precision::F32;
+    let mut quantiles = Vec::new();
+    for (i, (k, _)) in QUANTILES.iter().enumerate() {
+        quantiles.push((k.to_string(), pick(&|d: &DimStats| d.quantiles[i], false)));
+    }
+    FeatureStats {
+        min: pick(&|d| d.min, f32_out),
+        max: pick(&|d| d.max, f32_out),
+        mean: pick(&|d| d.mean, f32_out),
+        std: pick(&|d| d.std, f32_out),
+        shape,
+        count,
+        quantiles,
+    }
+}
+
+/// Decodes an encoded frame to interleaved RGB8, with its width and height.
+pub fn decode_rgb8(bytes: &[u8], what: &str) -> Result<(Vec<u8>, usize, usize)> {
+    let img = image::load_from_memory(bytes).map_err(|source| CurateError::Image {
+        what: what.to_string(),
+        source,
+    })?;
+    let rgb = img.to_rgb8();
+    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+    Ok((rgb.into_raw(), w, h))
+}
+
+/// One episode's stats of one feature, as `compute_episode_stats` makes them.
+pub fn feature_stats(data: ColumnData<'_>, what: &str) -> Result<FeatureStats> {
+    match data {
+        ColumnData::F32 { values, dim } => {
+            let n = values.len().checked_div(dim).unwrap_or(0);
+            let dims = (0..dim)
+                .map(|d| {
+                    let mut col: Vec<f64> = (0..n).map(|i| values[i * dim + d] as f64).collect();
+                    dim_stats(&mut col, Precision::F32)
+                })
+                .collect();
+            Ok(assemble(dims, vec![dim], n as u64, Precision::F32, None))
+        }
+        ColumnData::F64 { values, dim } => {
+            let n = values.len().checked_div(dim).unwrap_or(0);
+            let dims = (0..dim)
+                .map(|d| {
+                    let mut col: Vec<f64> = (0..n).map(|i| values[i * dim + d]).collect();
+                    dim_stats(&mut col, Precision::F64)
+                })
+                .collect();
+            Ok(assemble(dims, vec![dim], n as u64, Precision::F64, None))
+        }
+        ColumnData::I64(values) => {
+            let mut col: Vec<f64> = values.iter().map(|v| *v as f64).collect();
+            let d = dim_stats(&mut col, Precision::F64);
+            Ok(assemble(vec![d], vec![1], values.len() as u64, Precision::F64, None))
+        }
+        ColumnData::Bool(values) => {
+            let ones = values.iter().filter(|b| **b).count() as u64;
+            let pairs = [(0.0, values.len() as u64 - ones), (1.0, ones)];
+            let d = dim_stats_weighted(&pairs, values.len() as u64, Precision::F32);
+            Ok(assemble(vec![d], vec![1], values.len() as u64, Precision::F32, None))
+        }
+        ColumnData::Images(frames) => image_stats(frames, what),
+    }
+}
+
+/// Per-channel stats over the sampled, downsampled frames, scaled to [0, 1]; shape (3,1,1).
+fn image_stats(frames: &[Vec<u8>], what: &str) -> Result<FeatureStats> {
+    let idx = sample_indices(frames.len());
+    let mut counts = [[0u64; 256]; 3];
+    for &i in &idx {
+        let (rgb, w, h) = decode_rgb8(&frames[i], &format!("{what} frame {i}"))?;
+        // auto_downsample_height_width(target_size=150, max_size_threshold=300)
+        let f = if w.max(h) < 300 {
+            1
+        } else if w > h {
+            (w / 150).max(1)
+        } else {
+            (h / 150).max(1)
+        };
+        for y in (0..h).step_by(f) {
+            let row = &rgb[y * w * 3..(y + 1) * w * 3];
+            for x in (0..w).step_by(f) {
+                let px = &row[x * 3..x * 3 + 3];
+                counts[0][px[0] as usize] += 1;
+                counts[1][px[1] as usize] += 1;
+                counts[2][px[2] as usize] += 1;
+            }
+        }
+    }
+    let dims = counts
+        .iter()
+        .map(|c| {
+            let pairs: Vec<(f64, u64)> = c.iter().enumerate().map(|(v, n)| (v as f64, *n)).collect();
+            let total: u64 = c.iter().sum();
+            dim_stats_weighted(&pairs, total, Precision::F32)
+        })
+        .collect();
+    Ok(assemble(dims, vec![3, 1, 1], idx.len() as u64, Precision::F32, Some(255.0)))
+}
+
+// ---------------------------------------------------------------------------------------
+// Aggregation
+// ---------------------------------------------------------------------------------------
+
+/// `aggregate_feature_stats`: one feature's stats over several episodes (or datasets).
+pub fn aggregate_feature(list: &[&FeatureStats]) -> FeatureStats {
+    if list.len() == 1 {
+        return list[0].clone();
+    }
+    let n = list[0].min.len();
+    let total: u64 = list.iter().map(|s| s.count).sum();
+    let tc = total as f64;
+    let mut min = vec![f64::INFINITY; n];
+    let mut max = vec![f64::NEG_INFINITY; n];
+    let mut mean = vec![0.0; n];
+    for s in list {
+        for i in 0..n {
+            min[i] = min[i].min(s.min[i]);
+            max[i] = max[i].max(s.max[i]);
+            mean[i] += s.mean[i] * s.count as f64;
+        }
+    }
+    for m in mean.iter_mut() {
+        *m /= tc;
+    }
+    let mut var = vec![0.0; n];
+    for s in list {
+        for i in 0..n {
+            let d = s.mean[i] - mean[i];
+            var[i] += (s.std[i] * s.std[i] + d * d) * s.count as f64;
+        }
+    }
+    let std = var.iter().map(|v| (v / tc).sqrt()).collect();
+    let mut quantiles = Vec::new();
+    for (k, _) in &list[0].quantiles {
+        if list.iter().all(|s| s.quantile(k).is_some()) {
+            let mut q = vec![0.0; n];
+            for s in list {
+                let v = s.quantile(k).unwrap_or_default();
+                for i in 0..n {
+                    q[i] += v[i] * s.count as f64;
+                }
+            }
+            quantiles.push((k.clone(), q.into_iter().map(|x| x / tc).collect()));
+        }
+    }
+    FeatureStats {
+        shape: list[0].shape.clone(),
+        min,
+        max,
+        mean,
+        std,
+        count: total,
+        quantiles,
+    }
+}
+
+/// `aggregate_stats`: the union of the features, each aggregated over the stats that have it.
+/// Feature order: first appearance.
+pub fn aggregate(list: &[&Stats]) -> Stats {
+    let mut keys: Vec<&str> = Vec::new();
+    for s in list {
+        for k in s.keys() {
+            if !keys.contains(&k) {
+                keys.push(k);
+            }
+        }
+    }
+    let out = keys
+        .into_iter()
+        .map(|k| {
+            let with: Vec<&FeatureStats> = list.iter().filter_map(|s| s.get(k)).collect();
+            (k.to_string(), aggregate_feature(&with))
+        })
+        .collect();
+    Stats(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_indices_like_lerobot() {
+        // np.round(np.linspace(0, n-1, estimate_num_samples(n))).astype(int)
+        assert_eq!(sample_indices(1), vec![0]);
+        assert_eq!(sample_indices(3), vec![0, 1, 2]);
+        let s = sample_indices(500);
+        assert_eq!(s.len(), 105); // int(500 ** 0.75) == 105
+        assert_eq!(s[0], 0);
+        assert_eq!(*s.last().unwrap(), 499);
+        assert_eq!(sample_indices(50).len(), 50);
+        assert_eq!(sample_indices(150).len(), 100);
+    }
+
+    #[test]
+    fn nest_and_flatten_roundtrip() {
+        let v = nest(&[0.1, 0.2, 0.3], &[3, 1, 1]);
+        assert_eq!(v, json!([[[0.1]], [[0.2]], [[0.3]]]));
+        let (flat, shape) = flatten(&v).unwrap();
+        assert_eq!(flat, vec![0.1, 0.2, 0.3]);
+        assert_eq!(shape, vec![3, 1, 1]);
+    }
+
+    #[test]
+    fn single_frame_uses_basic_stats() {
+        let s = feature_stats(ColumnData::F32 { values: &[1.5, -2.0], dim: 2 }, "x").unwrap();
+        assert_eq!(s.count, 1);
+        assert_eq!(s.min, vec![1.5, -2.0]);
+        assert_eq!(s.std, vec![0.0, 0.0]);
+        assert_eq!(s.quantile("q50").unwrap(), &[1.5, -2.0]);
+    }
+
+    #[test]
+    fn aggregate_matches_pooled_moments() {
+        let a: Vec<f32> = (0..10).map(|i| i as f32).collect();
+        let b: Vec<f32> = (10..30).map(|i| (i * i) as f32 / 7.0).collect();
+        let all: Vec<f32> = a.iter().chain(b.iter()).copied().collect();
+        let sa = feature_stats(ColumnData::F32 { values: &a, dim: 1 }, "a").unwrap();
+        let sb = feature_stats(ColumnData::F32 { values: &b, dim: 1 }, "b").unwrap();
+        let sall = feature_stats(ColumnData::F32 { values: &all, dim: 1 }, "all").unwrap();
+        let agg = aggregate_feature(&[&sa, &sb]);
+        assert_eq!(agg.count, 30);
+        assert_eq!(agg.min, sall.min);
+        assert_eq!(agg.max, sall.max);
+        assert!((agg.mean[0] - sall.mean[0]).abs() < 1e-4);
+        assert!((agg.std[0] - sall.std[0]).abs() < 1e-4);
+        // quantiles aggregate as count-weighted means (LeRobot's rule)
+        let q = (sa.quantile("q50").unwrap()[0] * 10.0 + sb.quantile("q50").unwrap()[0] * 20.0) / 30.0;
+        assert!((agg.quantile("q50").unwrap()[0] - q).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,193 @@
+"""One MetaWorld v3 task as a collab environment: state + the paper's camera + instruction."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import warnings  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from typing import Any, Mapping  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from ..types import Observation  # noqa: E402
+from .instructions import instruction_for  # noqa: E402
+from .render import PAPER_CAMERA, CameraPose, SceneRenderer  # noqa: E402
+
+MAX_PATH_LENGTH = 500
+FPS = 80.0  # MetaWorld: frame_skip 5 x timestep 0.0025 s = 12.5 ms per control step
+ACTION_DIM = 4
+STATE_MODES = {"full": 39, "proprio": 4}
+
+_OBJ = ["pos_x", "pos_y", "pos_z", "quat_w", "quat_x", "quat_y", "quat_z"]
+_FRAME = ["hand_x", "hand_y", "hand_z", "gripper"] + [f"obj{i}_{c}" for i in (1, 2) for c in _OBJ]
+FULL_STATE_NAMES = _FRAME + ["prev_" + n for n in _FRAME] + ["goal_x", "goal_y", "goal_z"]
+PROPRIO_STATE_NAMES = _FRAME[:4]
+ACTION_NAMES = ["dx", "dy", "dz", "gripper"]
+
+
+def state_names(mode: str) -> list[str]:
+    return list(FULL_STATE_NAMES if mode == "full" else PROPRIO_STATE_NAMES)
+
+
+@dataclass
+class StepResult:
+    observation: Observation
+    reward: float
+    success: bool
+    truncated: bool  # the 500-step limit was reached
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def _size(image_size: int | tuple[int, int]) -> tuple[int, int]:
+    if isinstance(image_size, int):
+        return image_size, image_size
+    w, h = image_size
+    return int(w), int(h)
+
+
+class MetaWorldEnv:
+    """A MetaWorld v3 task (any of its variants) with headless rendering.
+
+    ``image_size``  int or (width, height); ``cameras`` name -> `CameraPose` (default: the
+    paper's camera as "main"); ``render=False`` gives observations without images;
+    ``state`` is "full" (39-d) or "proprio" (4-d: hand xyz + gripper).
+
+    >>> env = MetaWorldEnv("pick-place-v3")                 # doctest: +SKIP
+    >>> obs = env.reset(suite.variant("pick-place-v3", 0))
+    >>> res = env.step(np.zeros(4)); env.close()
+    """
+
+    def __init__(
+        self,
+        task: str,
+        *,
+        image_size: int | tuple[int, int] = 64,
+        cameras: Mapping[str, CameraPose] | None = None,
+        state: str = "full",
+        render: bool = True,
+        fast_render: bool = True,
+        instruction: str | None = None,
+    ) -> None:
+        import metaworld.env_dict as d
+
+        if task not in d.ALL_V3_ENVIRONMENTS:
+            raise ValueError(f"unknown MetaWorld v3 task {task!r}")
+        if state not in STATE_MODES:
+            raise ValueError(f"state must be one of {sorted(STATE_MODES)}, got {state!r}")
+        self.task = task
+        self.instruction = instruction if instruction is not None else instruction_for(task)
+        self.state_mode = state
+        self.state_dim = STATE_MODES[state]
+        self.action_dim = ACTION_DIM
+        self.fps = FPS
+        self.max_steps = MAX_PATH_LENGTH
+        self.width, self.height = _size(image_size)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self._env = d.ALL_V3_ENVIRONMENTS[task]()
+        self._renderer: SceneRenderer | None = None
+        self.camera_poses = dict(cameras or {"main": PAPER_CAMERA}) if render else {}
+        if render:
+            self._renderer = SceneRenderer(
+                self._env.model, self.width, self.height, self.camera_poses, fast=fast_render
+            )
+        self._steps = 0
+        self._variant = None
+        self._last_obs: np.ndarray | None = None
+
+    # ---------------------------------------------------------------- properties
+    @property
+    def raw(self):
+        """The underlying `SawyerXYZEnv`."""
+        return self._env
+
+    @property
+    def camera_names(self) -> list[str]:
+        return list(self.camera_poses)
+
+    @property
+    def state_names(self) -> list[str]:
+        return state_names(self.state_mode)
+
+    @property
+    def steps(self) -> int:
+        return self._steps
+
+    # ---------------------------------------------------------------- api
+    def render(self) -> dict[str, np.ndarray]:
+        if self._renderer is None:
+            return {}
+        return self._renderer.render_all(self._env.data)
+
+    def _observation(self, sim_state: np.ndarray) -> Observation:
+        state = sim_state if self.state_mode == "full" else sim_state[:4]
+        return Observation(
+            state=np.array(state, dtype=np.float64),
+            images=self.render(),
+            instruction=self.instruction,
+            task=self.task,
+            step=self._steps,
+            sim_state=np.array(sim_state, dtype=np.float64),
+        )
+
+    def reset(self, variant) -> Observation:
+        """Start an episode on ``variant`` (a `metaworld.Task` of this task)."""
+        if variant.env_name != self.task:
+            raise ValueError(f"variant is for {variant.env_name}, this env is {self.task}")
+        self._env.set_task(variant)
+        obs, _ = self._env.reset()
+        self._variant = variant
+        self._steps = 0
+        self._last_obs = obs
+        return self._observation(obs)
+
+    def step(self, action) -> StepResult:
+        if self._variant is None:
+            raise RuntimeError("reset() first")
+        if self._steps >= self.max_steps:
+            raise RuntimeError(f"episode already has {self.max_steps} steps (MetaWorld max_path_length); reset()")
+        a = np.clip(np.asarray(action, dtype=np.float32).reshape(-1), -1.0, 1.0)
+        if a.shape != (ACTION_DIM,):
+            raise ValueError(f"action must have {ACTION_DIM} values, got {a.shape}")
+        obs, reward, _terminated, truncated, info = self._env.step(a)
+        self._steps += 1
+        self._last_obs = obs
+        return StepResult(
+            observation=self._observation(obs),
+            reward=float(reward),
+            success=bool(info.get("success", 0.0) >= 1.0),
+            truncated=bool(truncated) or self._steps >= self.max_steps,
+            info=info,
+        )
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        try:
+            self._env.close()
+        except Exception:  # pragma: no cover
+            pass
+
+    def __enter__(self) -> "MetaWorldEnv":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+__all__ = [
+    "ACTION_DIM",
+    "ACTION_NAMES",
+    "FPS",
+    "FULL_STATE_NAMES",
+    "MAX_PATH_LENGTH",
+    "MetaWorldEnv",
+    "PROPRIO_STATE_NAMES",
+    "STATE_MODES",
+    "StepResult",
+    "state_names",
+]

@@ -1,0 +1,636 @@
+"""The collab.v1 MCAP recorder (see docs/recording-format.md).
+
+One `Recorder` is one recording session = one MCAP file holding episodes one after the
+other. It writes with the official `mcap` package (zstd chunks) and Foxglove's
+`foxglove.CompressedImage` for camera frames, so a file opens in Foxglove as it is.
+
+Crash safety: the chunk in progress is closed and written out (``Writer.flush()``, then the
+file object is flushed to the OS) at every episode end, so a process killed mid-session
+leaves a file whose finished episodes all read back; only the open episode is lost (or,
+when it outgrew ``chunk_size``, left cut, which the readers report).
+
+Inputs are validated (vector lengths, finite values, actors, image sizes, strictly
+increasing timestamps, episode bracketing) and a violation raises `RecordingError` before
+anything is written. For tests that must produce malformed recordings on purpose, pass
+``validate=False`` and/or use the low-level `write_raw` / `register_channel`.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from . import images as _images
+from . import schema as S
+
+PROFILE = "collab.v1"
+_F32_MAX = float(np.finfo(np.float32).max)
+METADATA_NAME = "collab"
+
+
+def _library() -> str:
+    from collab import __version__
+
+    return f"collab-record {__version__}"
+
+
+class RecordingError(ValueError):
+    """An input the recorder refuses to write (the message says which and why)."""
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """One camera of an episode: channel ``/camera/<name>``, pixel size, ``png`` or ``jpeg``."""
+
+    name: str
+    width: int
+    height: int
+    format: str = "png"
+
+    @property
+    def topic(self) -> str:
+        return S.CAMERA_TOPIC_PREFIX + self.name
+
+
+@dataclass
+class EpisodeSummary:
+    """What `Recorder.end_episode` wrote."""
+
+    episode_uid: str
+    steps: int
+    expert_steps: int
+    success: bool
+    reason: str
+
+
+@dataclass
+class _Episode:
+    uid: str
+    fps: float
+    state_dim: int
+    action_dim: int
+    cameras: dict[str, CameraSpec]
+    expert_kind: str
+    steps: int = 0
+    expert_steps: int = 0
+    last_timestamp_s: float = -math.inf
+    image_bytes: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+class Recorder:
+    """Writes one collab.v1 recording session (one MCAP file).
+
+    >>> with Recorder("s.mcap") as rec:                                   # doctest: +SKIP
+    ...     uid = rec.start_episode(task="reach-v3", instruction="reach the goal", fps=80.0,
+    ...                             state_dim=39, action_dim=4, cameras=[CameraSpec("main", 64, 64)])
+    ...     rec.step(state, action, actor="policy", images={"main": rgb})
+    ...     rec.end_episode(success=True, reason="success")
+
+    Keyword options:
+      recording_uid  UUID4 hex by default.
+      chunk_size     a chunk is also closed when it grows past this many bytes (4 MiB).
+      validate       False writes whatever it is given (for bad-input tests).
+      png_compression / jpeg_quality  encoder settings for ndarray frames.
+      fsync          also ``os.fsync`` at each episode end (survives power loss, not only kills).
+      end_open_episode_on_close  close() / an exception in the ``with`` block ends an open
+                     episode with ``reason="aborted"``; False leaves it without an end event.
+      metadata       extra key/values for the ``collab`` metadata record.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        recording_uid: str | None = None,
+        chunk_size: int = 4 << 20,
+        validate: bool = True,
+        png_compression: int = 1,
+        jpeg_quality: int = 90,
+        fsync: bool = False,
+        end_open_episode_on_close: bool = True,
+        metadata: Mapping[str, str] | None = None,
+        compression: str = "zstd",
+    ) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.recording_uid = recording_uid or uuid.uuid4().hex
+        self.validate = validate
+        self.png_compression = png_compression
+        self.jpeg_quality = jpeg_quality
+        self.fsync = fsync
+        self.end_open_episode_on_close = end_open_episode_on_close
+        self._episode: _Episode | None = None
+        self._episode_uids: set[str] = set()
+        self._last_log_time = 0
+        self._closed = False
+        self.episodes_written = 0
+        self.messages_written = 0
+
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+        self._file = open(self.path, "wb")
+        try:
+            self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
+            self._writer.start(profile=PROFILE, library=_library())
+            meta = {
+                "schema_version": S.SCHEMA_VERSION,
+                "recording_uid": self.recording_uid,
+                "recorder": _library(),
+                "created_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z"),
+            }
+            if metadata:
+                meta.update({str(k): str(v) for k, v in metadata.items()})
+            self._writer.add_metadata(METADATA_NAME, meta)
+            self._schemas: dict[tuple[str, str, bytes], int] = {}
+            self._channels: dict[tuple[str, str, str, str, bytes], int] = {}
+            self._image_cls = S.compressed_image_class()
+            self._fds_cache: dict[str, bytes] = {}
+            self._camera_channels: dict[str, int] = {}
+            self._episode_channel = self._proto_channel(S.EPISODE_TOPIC, S.EpisodeEvent)
+            self._step_channel = self._proto_channel(S.STEP_TOPIC, S.Step)
+            self._flush_to_os()
+        except BaseException:
+            self._file.close()
+            raise
+
+    # ------------------------------------------------------------------ context manager
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ channels
+    def _schema_id(self, name: str, encoding: str, data: bytes) -> int:
+        key = (name, encoding, data)
+        sid = self._schemas.get(key)
+        if sid is None:
+            sid = self._writer.register_schema(name=name, encoding=encoding, data=data)
+            self._schemas[key] = sid
+        return sid
+
+    def register_channel(
+        self,
+        topic: str,
+        schema_name: str,
+        *,
+        schema_encoding: str = "protobuf",
+        message_encoding: str = "protobuf",
+        schema_data: bytes | None = None,
+        metadata: Mapping[str, str] | None = None,
+    ) -> int:
+        """Register (or find) a channel; returns its id. With ``schema_data=None`` the schema
+        data is looked up for our known schema names and is empty for any other name, so
+        ``register_channel("/collab/step", "collab.v1.Bogus")`` makes an unknown-schema
+        channel. ``schema_encoding=""`` registers a channel without a schema."""
+        if schema_data is None:
+            schema_data = self._known_schema_data(schema_name, schema_encoding)
+        key = (topic, schema_name, schema_encoding, message_encoding, schema_data)
+        cid = self._channels.get(key)
+        if cid is not None:
+            return cid
+        sid = 0 if schema_encoding == "" and not schema_name else self._schema_id(schema_name, schema_encoding, schema_data)
+        cid = self._writer.register_channel(
+            topic=topic, message_encoding=message_encoding, schema_id=sid, metadata=dict(metadata or {})
+        )
+        self._channels[key] = cid
+        return cid
+
+    def _known_schema_data(self, schema_name: str, schema_encoding: str) -> bytes:
+        if schema_encoding != "protobuf":
+            return b""
+        cls = {S.STEP_SCHEMA: S.Step, S.EPISODE_SCHEMA: S.EpisodeEvent, S.IMAGE_SCHEMA: self._image_cls}.get(schema_name)
+        if cls is None:
+            return b""
+        data = self._fds_cache.get(schema_name)
+        if data is None:
+            data = self._fds_cache[schema_name] = S.file_descriptor_set(cls)
+        return data
+
+    def _proto_channel(self, topic: str, cls) -> int:
+        name = cls.DESCRIPTOR.full_name
+        data = self._fds_cache.get(name)
+        if data is None:
+            data = self._fds_cache[name] = S.file_descriptor_set(cls)
+        return self.register_channel(topic, name, schema_data=data)
+
+    def _camera_channel(self, name: str) -> int:
+        cid = self._camera_channels.get(name)
+        if cid is None:
+            cid = self._camera_channels[name] = self._proto_channel(S.CAMERA_TOPIC_PREFIX + name, self._image_cls)
+        return cid
+
+    # ------------------------------------------------------------------ time
+    def next_log_time(self) -> int:
+        """Wall-clock ns since the Unix epoch, strictly greater than any log_time written so far."""
+        t = max(time.time_ns(), self._last_log_time + 1)
+        self._last_log_time = t
+        return t
+
+    def _take_log_time(self, log_time: int | None) -> int:
+        if log_time is None:
+            return self.next_log_time()
+        log_time = int(log_time)
+        if self.validate and log_time <= self._last_log_time:
+            raise RecordingError(
+                f"{self.path}: log_time {log_time} is not greater than the previous one ({self._last_log_time})"
+            )
+        self._last_log_time = max(self._last_log_time, log_time)
+        return log_time
+
+    # ------------------------------------------------------------------ low level
+    def write_raw(
+        self,
+        topic: str,
+        schema_name: str,
+        data: bytes,
+        log_time: int | None = None,
+        *,
+        schema_encoding: str = "protobuf",
+        message_encoding: str = "protobuf",
+        schema_data: bytes | None = None,
+        publish_time: int | None = None,
+    ) -> int:
+        """Write one message as given, no validation (its channel is registered on first
+        use; see `register_channel`). ``log_time=None`` takes the next log time. Returns the
+        log_time written."""
+        self._check_open()
+        cid = self.register_channel(
+            topic,
+            schema_name,
+            schema_encoding=schema_encoding,
+            message_encoding=message_encoding,
+            schema_data=schema_data,
+        )
+        if log_time is None:
+            log_time = self.next_log_time()
+        else:
+            log_time = int(log_time)
+            self._last_log_time = max(self._last_log_time, log_time)
+        self._add(cid, log_time, bytes(data), publish_time)
+        return log_time
+
+    def _add(self, channel_id: int, log_time: int, data: bytes, publish_time: int | None = None) -> None:
+        self._writer.add_message(
+            channel_id=channel_id,
+            log_time=log_time,
+            data=data,
+            publish_time=log_time if publish_time is None else publish_time,
+            sequence=self.messages_written & 0xFFFFFFFF,
+        )
+        self.messages_written += 1
+
+    def flush(self) -> None:
+        """Close the chunk in progress, write it out and flush the file to the OS."""
+        self._check_open()
+        self._close_chunk()
+        self._flush_to_os()
+
+    def _close_chunk(self) -> None:
+        w = self._writer
+        if hasattr(w, "flush"):  # mcap >= 1.6: public, finishes the chunk in progress
+            w.flush()
+        else:  # older mcap: the same private method flush() calls
+            w._Writer__finalize_chunk()  # type: ignore[attr-defined]
+
+    def _flush_to_os(self) -> None:
+        self._file.flush()
+        if self.fsync:
+            os.fsync(self._file.fileno())
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RecordingError(f"{self.path}: recorder is closed")
+
+    # ------------------------------------------------------------------ episodes
+    @property
+    def in_episode(self) -> bool:
+        return self._episode is not None
+
+    @property
+    def episode_uid(self) -> str | None:
+        return self._episode.uid if self._episode else None
+
+    @property
+    def steps(self) -> int:
+        return self._episode.steps if self._episode else 0
+
+    @property
+    def expert_steps(self) -> int:
+        return self._episode.expert_steps if self._episode else 0
+
+    def start_episode(
+        self,
+        *,
+        task: str,
+        instruction: str,
+        fps: float,
+        robot_type: str = "sawyer",
+        source: str = "sim/metaworld",
+        policy: str = "",
+        expert_kind: str = "scripted",
+        operator_id: str = "",
+        schedule: str = "fixed-interval:4",
+        state_dim: int = 39,
+        action_dim: int = 4,
+        cameras: Sequence[CameraSpec] = (),
+        state_names: Sequence[str] | None = None,
+        extra: Mapping[str, Any] | str | None = None,
+        episode_uid: str | None = None,
+        log_time: int | None = None,
+    ) -> str:
+        """Write the episode's start event; returns its uid (UUID4 hex unless given)."""
+        self._check_open()
+        uid = episode_uid or uuid.uuid4().hex
+        cameras = list(cameras or ())
+        if isinstance(extra, str):
+            extra_json = extra
+        elif extra is None:
+            extra_json = ""
+        else:
+            extra_json = json.dumps(dict(extra), sort_keys=True, separators=(",", ":"))
+        if self.validate:
+            where = f"{self.path}: start_episode"
+            if self._episode is not None:
+                raise RecordingError(f"{where}: episode {self._episode.uid} is still open (end it first)")
+            if uid in self._episode_uids:
+                raise RecordingError(f"{where}: duplicate episode uid {uid}")
+            if not task:
+                raise RecordingError(f"{where}: task is empty")
+            if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+                raise RecordingError(f"{where}: fps must be a finite number > 0, got {fps!r}")
+            if int(state_dim) < 0 or int(action_dim) <= 0:
+                raise RecordingError(f"{where}: state_dim must be >= 0 and action_dim > 0")
+            names = [c.name for c in cameras]
+            if len(set(names)) != len(names):
+                raise RecordingError(f"{where}: duplicate camera names {names}")
+            for c in cameras:
+                if not c.name or "/" in c.name:
+                    raise RecordingError(f"{where}: bad camera name {c.name!r}")
+                if c.format not in _images.FORMATS:
+                    raise RecordingError(f"{where}: camera {c.name}: format must be png or jpeg, got {c.format!r}")
+                if int(c.width) <= 0 or int(c.height) <= 0:
+                    raise RecordingError(f"{where}: camera {c.name}: size must be positive")
+            if state_names is not None and len(state_names) not in (0, int(state_dim)):
+                raise RecordingError(f"{where}: {len(state_names)} state_names for state_dim {state_dim}")
+            if extra_json:
+                try:
+                    obj = json.loads(extra_json)
+                except ValueError as e:
+                    raise RecordingError(f"{where}: extra is not JSON: {e}") from e
+                if not isinstance(obj, dict):
+                    raise RecordingError(f"{where}: extra must be a JSON object")
+        for c in cameras:
+            self._camera_channel(c.name)
+        msg = S.EpisodeEvent(episode_uid=uid)
+        st = msg.start
+        st.task = task
+        st.instruction = instruction
+        st.fps = float(fps)
+        st.robot_type = robot_type
+        st.source = source
+        st.policy = policy
+        st.expert_kind = expert_kind
+        st.operator_id = operator_id
+        st.schedule = schedule
+        st.state_dim = int(state_dim)
+        st.action_dim = int(action_dim)
+        for c in cameras:
+            st.cameras.add(name=c.name, width=int(c.width), height=int(c.height), format=c.format)
+        if state_names:
+            st.state_names.extend(list(state_names))
+        st.extra_json = extra_json
+        self._add(self._episode_channel, self._take_log_time(log_time), msg.SerializeToString())
+        self._episode = _Episode(
+            uid=uid,
+            fps=float(fps),
+            state_dim=int(state_dim),
+            action_dim=int(action_dim),
+            cameras={c.name: c for c in cameras},
+            expert_kind=expert_kind,
+        )
+        self._episode_uids.add(uid)
+        return uid
+
+    def _vector(self, name: str, value, dim: int, where: str) -> np.ndarray:
+        with np.errstate(over="ignore", invalid="ignore"):
+            arr = np.asarray(value, dtype=np.float32)
+        if not self.validate:
+            return arr.reshape(-1)
+        if arr.ndim != 1:
+            raise RecordingError(f"{where}: {name} must be a 1-d vector, got shape {arr.shape}")
+        if arr.shape[0] != dim:
+            raise RecordingError(f"{where}: {name} has length {arr.shape[0]}, expected {dim}")
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if bad.size:
+            i = int(bad[0])
+            src = np.asarray(value, dtype=np.float64).reshape(-1)[i]
+            what = "NaN" if np.isnan(src) else ("inf" if np.isinf(src) else f"{src!r} (overflows float32)")
+            raise RecordingError(f"{where}: {name}[{i}] is {what}")
+        return arr
+
+    def step(
+        self,
+        state,
+        action,
+        actor: str | int = "policy",
+        images: Mapping[str, np.ndarray | bytes] | None = None,
+        reward: float = 0.0,
+        success: bool = False,
+        expert_kind: str = "",
+        expert_latency_s: float = 0.0,
+        timestamp_s: float | None = None,
+        *,
+        log_time: int | None = None,
+        step_index: int | None = None,
+        episode_uid: str | None = None,
+    ) -> int:
+        """Write one control step: its camera frames, then the `Step`, all with one log_time.
+
+        ``images`` maps camera name -> HxWx3 uint8 RGB array (encoded here) or the bytes of
+        an already-encoded PNG/JPEG file. ``timestamp_s`` defaults to step_index / fps.
+        ``expert_kind`` defaults to the episode's where the expert acted. Returns the log_time.
+        ``log_time``, ``step_index`` and ``episode_uid`` override the recorder's own values
+        (for writing malformed files with ``validate=False``)."""
+        self._check_open()
+        ep = self._episode
+        if ep is None and self.validate:
+            raise RecordingError(f"{self.path}: step outside an episode (call start_episode first)")
+        k = (ep.steps if ep else 0) if step_index is None else int(step_index)
+        where = f"{self.path}: episode {ep.uid if ep else '-'}, step {k}"
+
+        if isinstance(actor, str):
+            a = S.ACTOR_BY_NAME.get(actor)
+            if a is None:
+                if self.validate:
+                    raise RecordingError(f"{where}: actor must be 'policy' or 'expert', got {actor!r}")
+                a = S.ACTOR_UNSPECIFIED
+        else:
+            a = int(actor)
+            if self.validate and a not in (S.ACTOR_POLICY, S.ACTOR_EXPERT):
+                raise RecordingError(f"{where}: actor must be ACTOR_POLICY or ACTOR_EXPERT, got {a}")
+        if a == S.ACTOR_EXPERT and not expert_kind and ep is not None:
+            expert_kind = ep.expert_kind
+        state_arr = self._vector("observation_state", state, ep.state_dim if ep else 0, where)
+        action_arr = self._vector("action", action, ep.action_dim if ep else 0, where)
+        if timestamp_s is None:
+            timestamp_s = k / ep.fps if ep else 0.0
+        timestamp_s = float(timestamp_s)
+        if self.validate:
+            if a == S.ACTOR_EXPERT and not expert_kind:
+                raise RecordingError(f"{where}: expert_kind is empty for an expert step")
+            for nm, v in (("reward", reward), ("expert_latency_s", expert_latency_s)):
+                fv = float(v)
+                if not (math.isfinite(fv) and abs(fv) <= _F32_MAX):
+                    raise RecordingError(f"{where}: {nm} is not finite as a float32 ({v!r})")
+            if not math.isfinite(timestamp_s):
+                raise RecordingError(f"{where}: timestamp_s is not finite ({timestamp_s!r})")
+            if float(expert_latency_s) < 0:
+                raise RecordingError(f"{where}: expert_latency_s is negative ({expert_latency_s!r})")
+            if timestamp_s <= ep.last_timestamp_s:
+                raise RecordingError(
+                    f"{where}: timestamp_s {timestamp_s} is not greater than the previous step's ({ep.last_timestamp_s})"
+                )
+
+        # frames
+        frames: list[tuple[int, str, str, bytes]] = []
+        images = dict(images or {})
+        if self.validate and ep is not None:
+            missing = [n for n in ep.cameras if n not in images]
+            extra = [n for n in images if n not in ep.cameras]
+            if missing:
+                raise RecordingError(f"{where}: camera frame missing for {missing}")
+            if extra:
+                raise RecordingError(f"{where}: image for unknown camera(s) {extra} (not in the start event)")
+        for name, img in images.items():
+            spec = ep.cameras.get(name) if ep else None
+            fmt = spec.format if spec else "png"
+            if isinstance(img, (bytes, bytearray, memoryview)):
+                data = bytes(img)
+                if self.validate and spec is not None:
+                    got = _images.sniff_format(data)
+                    if got != fmt:
+                        raise RecordingError(f"{where}: camera {name}: bytes are not a {fmt} file")
+                    size = _images.image_size(data)
+                    if size != (spec.width, spec.height):
+                        raise RecordingError(
+                            f"{where}: camera {name}: image is {size}, expected {(spec.width, spec.height)}"
+                        )
+            else:
+                arr = np.asarray(img)
+                if self.validate and spec is not None:
+                    if arr.dtype != np.uint8 or arr.shape != (spec.height, spec.width, 3):
+                        raise RecordingError(
+                            f"{where}: camera {name}: expected a {spec.height}x{spec.width}x3 uint8 array, "
+                            f"got {arr.shape} {arr.dtype}"
+                        )
+                data = _images.encode(arr, fmt, png_compression=self.png_compression, jpeg_quality=self.jpeg_quality)
+            frames.append((self._camera_channel(name), name, fmt, data))
+
+        lt = self._take_log_time(log_time)
+        for cid, name, fmt, data in frames:
+            im = self._image_cls(frame_id=name, data=data, format=fmt)
+            im.timestamp.FromNanoseconds(lt)
+            self._add(cid, lt, im.SerializeToString())
+            if ep is not None:
+                ep.image_bytes += len(data)
+
+        msg = S.Step(
+            episode_uid=(ep.uid if ep else "") if episode_uid is None else episode_uid,
+            step_index=k,
+            timestamp_s=timestamp_s,
+            actor=a,
+            expert_kind=expert_kind if a == S.ACTOR_EXPERT or not self.validate else "",
+            expert_latency_s=float(expert_latency_s),
+            reward=float(reward),
+            success=bool(success),
+        )
+        msg.observation_state.extend(state_arr.tolist())
+        msg.action.extend(action_arr.tolist())
+        self._add(self._step_channel, lt, msg.SerializeToString())
+        if ep is not None:
+            ep.steps += 1
+            if a == S.ACTOR_EXPERT:
+                ep.expert_steps += 1
+            ep.last_timestamp_s = max(ep.last_timestamp_s, timestamp_s)
+        return lt
+
+    def end_episode(
+        self,
+        success: bool = False,
+        reason: str = "",
+        *,
+        steps: int | None = None,
+        expert_steps: int | None = None,
+        log_time: int | None = None,
+    ) -> EpisodeSummary:
+        """Write the end event (counts from the recorder unless overridden, which needs
+        ``validate=False`` when they disagree) and flush the chunk to disk."""
+        self._check_open()
+        ep = self._episode
+        if ep is None and self.validate:
+            raise RecordingError(f"{self.path}: end_episode without an open episode")
+        n = (ep.steps if ep else 0) if steps is None else int(steps)
+        ne = (ep.expert_steps if ep else 0) if expert_steps is None else int(expert_steps)
+        if self.validate and (n != ep.steps or ne != ep.expert_steps):
+            raise RecordingError(
+                f"{self.path}: episode {ep.uid}: end counts ({n}, {ne}) disagree with the steps recorded "
+                f"({ep.steps}, {ep.expert_steps})"
+            )
+        if not reason:
+            reason = "success" if success else "ended"
+        uid = ep.uid if ep else ""
+        msg = S.EpisodeEvent(episode_uid=uid)
+        msg.end.success = bool(success)
+        msg.end.steps = n
+        msg.end.expert_steps = ne
+        msg.end.reason = reason
+        self._add(self._episode_channel, self._take_log_time(log_time), msg.SerializeToString())
+        self._episode = None
+        self.episodes_written += 1
+        self.flush()
+        return EpisodeSummary(uid, n, ne, bool(success), reason)
+
+    def abort_episode(self, reason: str = "aborted") -> EpisodeSummary | None:
+        """End the open episode (if any) as failed with ``reason``."""
+        if self._episode is None:
+            return None
+        return self.end_episode(success=False, reason=reason)
+
+    def close(self) -> None:
+        """End an open episode (``reason="aborted"``, unless ``end_open_episode_on_close`` is
+        False), write the summary section and close the file. Idempotent."""
+        if self._closed:
+            return
+        try:
+            if self._episode is not None and self.end_open_episode_on_close:
+                self.abort_episode("aborted")
+            self._writer.finish()
+            self._flush_to_os()
+        finally:
+            self._closed = True
+            self._file.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __del__(self) -> None:  # pragma: no cover - best effort only
+        try:
+            if not self._closed:
+                self._file.close()
+        except Exception:
+            pass
+
+
+__all__ = ["CameraSpec", "EpisodeSummary", "PROFILE", "Recorder", "RecordingError"]

@@ -1,0 +1,579 @@
+"""Runs collaboration episodes, in this process or in parallel worker processes, and records them.
+
+Determinism: an episode is fixed by its `EpisodeSpec` alone: the task variant comes from
+the seed set, the policy / expert noise from ``spec.seed`` (derived from the episode's
+identity), and the environment is reset from the variant. Results are therefore identical
+whatever the number of workers or the order episodes are handed out in.
+
+Workers (``workers > 1``): spawned processes (``multiprocessing`` "spawn" by default) pull
+episodes from one queue (dynamic load balancing) and return results on another. Worker
+processes never build a MetaWorld suite (70-100 s for MT50): the parent sends each
+episode's `metaworld.Task`. Each worker keeps a few environments open (one per task, LRU).
+
+Recording: each worker process writes its own session file,
+``<out>/<session>-w<k>.mcap`` (``<out>/<session>.mcap`` when running in-process), holding
+the episodes that worker ran, in the order it ran them; each is a complete collab.v1
+recording with its own recording uid. Nothing crosses a process boundary but small results,
+and each episode is flushed to disk as it ends. A worker that got no episode writes no file.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import multiprocessing as mp
+import os
+import queue as _queue
+import time
+import traceback
+import uuid
+from collections import OrderedDict
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from ..envs.metaworld_env import MetaWorldEnv
+from ..envs.suites import EpisodeSpec, episodes, suite_for
+from ..schedules import EXPERT, Schedule, parse_schedule
+from .config import RunConfig
+
+
+@dataclass
+class EpisodeResult:
+    index: int
+    task: str
+    variant: int
+    seed: int
+    success: bool
+    steps: int
+    expert_steps: int
+    policy_steps: int
+    reason: str
+    wall_time_s: float
+    expert_wait_s: float
+    episode_uid: str = ""
+    recording: str = ""
+    worker: int = 0
+    initial_state_sha256: str = ""
+    initial_image_sha256: str = ""
+    trajectory_sha256: str = ""  # over every step's state, action, actor and reward
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def outcome(self) -> tuple:
+        """What must not depend on workers / timing (for determinism checks)."""
+        return (
+            self.index,
+            self.task,
+            self.variant,
+            self.seed,
+            self.success,
+            self.steps,
+            self.expert_steps,
+            self.policy_steps,
+            self.reason,
+            self.initial_state_sha256,
+            self.initial_image_sha256,
+            self.trajectory_sha256,
+        )
+
+
+@dataclass
+class TaskSummary:
+    task: str
+    episodes: int
+    successes: int
+    steps: int
+    expert_steps: int
+    policy_steps: int
+    wall_time_s: float
+    expert_wait_s: float
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.episodes if self.episodes else 0.0
+
+    @property
+    def expert_share(self) -> float:
+        return self.expert_steps / self.steps if self.steps else 0.0
+
+    @property
+    def mean_steps(self) -> float:
+        return self.steps / self.episodes if self.episodes else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.update(success_rate=self.success_rate, expert_share=self.expert_share, mean_steps=self.mean_steps)
+        return d
+
+
+@dataclass
+class RunReport:
+    config: RunConfig
+    results: list[EpisodeResult]
+    recordings: list[str]
+    wall_time_s: float
+    per_task: dict[str, TaskSummary] = field(default_factory=dict)
+    total: TaskSummary | None = None
+
+    def __post_init__(self) -> None:
+        if not self.per_task:
+            self.per_task, self.total = summarize(self.results)
+
+    @property
+    def success_rate(self) -> float:
+        return self.total.success_rate if self.total else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "config": self.config.to_dict(),
+            "wall_time_s": self.wall_time_s,
+            "recordings": self.recordings,
+            "total": self.total.to_dict() if self.total else None,
+            "per_task": {k: v.to_dict() for k, v in self.per_task.items()},
+            "episodes": [r.to_dict() for r in self.results],
+        }
+
+    def table(self) -> str:
+        return format_table(self.per_task, self.total)
+
+
+def summarize(results: Sequence[EpisodeResult]) -> tuple[dict[str, TaskSummary], TaskSummary]:
+    per: dict[str, TaskSummary] = OrderedDict()
+    total = TaskSummary("all", 0, 0, 0, 0, 0, 0.0, 0.0)
+    for r in sorted(results, key=lambda r: r.index):
+        s = per.get(r.task)
+        if s is None:
+            s = per[r.task] = TaskSummary(r.task, 0, 0, 0, 0, 0, 0.0, 0.0)
+        for t in (s, total):
+            t.episodes += 1
+            t.successes += int(r.success)
+            t.steps += r.steps
+            t.expert_steps += r.expert_steps
+            t.policy_steps += r.policy_steps
+            t.wall_time_s += r.wall_time_s
+            t.expert_wait_s += r.expert_wait_s
+    return per, total
+
+
+def format_table(per_task: dict[str, TaskSummary], total: TaskSummary | None = None) -> str:
+    rows = list(per_task.values()) + ([total] if total is not None else [])
+    w = max([len("task")] + [len(r.task) for r in rows])
+    head = f"{'task':<{w}}  {'episodes':>8}  {'success':>7}  {'mean steps':>10}  {'expert steps':>12}  {'expert share':>12}"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        if r is total:
+            lines.append("-" * len(head))
+        lines.append(
+            f"{r.task:<{w}}  {r.episodes:>8d}  {r.success_rate:>7.1%}  {r.mean_steps:>10.1f}  "
+            f"{r.expert_steps:>12d}  {r.expert_share:>12.1%}"
+        )
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- building blocks
+def _build_agent(spec, kwargs, registry_fn):
+    if spec is None:
+        return None
+    if callable(spec):
+        return spec()
+    return registry_fn(spec, **(kwargs or {}))
+
+
+def _sha(*arrays) -> str:
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def default_session_name(config: RunConfig) -> str:
+    ts = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    sched = config.schedule.replace(":", "")
+    return f"{config.env.suite}-{config.seed_set}-{sched}-{ts}-{uuid.uuid4().hex[:8]}"
+
+
+class EpisodeWorker:
+    """Everything one process needs to run episodes: policy, expert, schedule, a small
+    env cache and (lazily) its recorder. Used in-process and inside worker processes."""
+
+    def __init__(self, config: RunConfig, *, worker_id: int = 0, recording_path: str | None = None) -> None:
+        from ..experts import make_expert
+        from ..policies import make_policy
+
+        self.config = config
+        self.worker_id = worker_id
+        self.schedule: Schedule = parse_schedule(config.schedule)
+        self.policy = _build_agent(config.policy, config.policy_kwargs, make_policy) if self.schedule.uses_policy else None
+        self.expert = _build_agent(config.expert, config.expert_kwargs, make_expert) if self.schedule.uses_expert else None
+        if self.schedule.uses_policy and self.policy is None:
+            raise ValueError(f"schedule {self.schedule.name} needs a policy")
+        if self.schedule.uses_expert and self.expert is None:
+            raise ValueError(f"schedule {self.schedule.name} needs an expert")
+        self._envs: OrderedDict[str, MetaWorldEnv] = OrderedDict()
+        self.recording_path = recording_path
+        self._recorder = None
+
+    # envs ---------------------------------------------------------------
+    def env(self, task: str) -> MetaWorldEnv:
+        env = self._envs.get(task)
+        if env is not None:
+            self._envs.move_to_end(task)
+            return env
+        while len(self._envs) >= max(1, self.config.max_envs_per_worker):
+            _, old = self._envs.popitem(last=False)
+            old.close()
+        c = self.config.env
+        env = MetaWorldEnv(task, image_size=c.image_size, state=c.state, render=c.render, fast_render=c.fast_render)
+        self._envs[task] = env
+        return env
+
+    # recording ----------------------------------------------------------
+    @property
+    def recorder(self):
+        if self._recorder is None and self.recording_path is not None:
+            from ..record import Recorder
+
+            r = self.config.record
+            self._recorder = Recorder(
+                self.recording_path,
+                chunk_size=r.chunk_size,
+                png_compression=r.png_compression,
+                fsync=r.fsync,
+                metadata={
+                    "suite": self.config.env.suite,
+                    "seed_set": self.config.seed_set,
+                    "schedule": self.schedule.name,
+                    "worker": str(self.worker_id),
+                },
+            )
+        return self._recorder
+
+    # one episode --------------------------------------------------------
+    def run_episode(self, spec: EpisodeSpec, variant) -> EpisodeResult:
+        from ..record import CameraSpec
+
+        cfg = self.config
+        env = self.env(spec.task)
+        sched, policy, expert = self.schedule, self.policy, self.expert
+        sched.reset()
+        if policy is not None:
+            policy.reset(seed=spec.seed, task=spec.task, instruction=env.instruction)
+        if expert is not None:
+            expert.reset(seed=spec.seed ^ 0x5DEECE66D, task=spec.task, instruction=env.instruction)
+        t_start = time.perf_counter()
+        obs = env.reset(variant)
+        init_state_sha = _sha(obs.state)
+        init_image_sha = _sha(*[obs.images[k] for k in sorted(obs.images)]) if obs.images else ""
+        traj = hashlib.sha256()
+
+        rec = self.recorder
+        uid = ""
+        if rec is not None:
+            uid = rec.start_episode(
+                task=spec.task,
+                instruction=env.instruction,
+                fps=env.fps,
+                robot_type=cfg.record.robot_type,
+                source=cfg.record.source,
+                policy=getattr(policy, "name", "") if policy is not None else "",
+                expert_kind=getattr(expert, "kind", "") if expert is not None else "",
+                operator_id=getattr(expert, "operator_id", "") if expert is not None else "",
+                schedule=sched.name,
+                state_dim=env.state_dim,
+                action_dim=env.action_dim,
+                cameras=[CameraSpec(n, env.width, env.height, cfg.record.image_format) for n in env.camera_names],
+                state_names=env.state_names,
+                extra={
+                    "suite": spec.suite,
+                    "seed_set": spec.seed_set,
+                    "benchmark_seed": suite_benchmark_seed(spec),
+                    "variant": spec.variant,
+                    "episode_index": spec.index,
+                    "episode_seed": spec.seed,
+                },
+            )
+
+        pending: list[np.ndarray] = []
+        steps = expert_steps = 0
+        expert_wait = 0.0
+        success = False
+        reason = "max_steps"
+        try:
+            for k in range(cfg.max_steps):
+                actor = sched.actor(k)
+                latency = 0.0
+                if actor == EXPERT:
+                    t0 = time.perf_counter()
+                    ans = expert.act(obs)
+                    expert_wait += time.perf_counter() - t0
+                    action, latency = ans.action, float(ans.latency_s)
+                    pending.clear()
+                else:
+                    if not pending:
+                        out = np.asarray(policy.act(obs), dtype=np.float32)
+                        if out.ndim == 2:
+                            pending.extend(out)
+                        elif out.ndim == 1:
+                            pending.append(out)
+                        else:
+                            raise ValueError(f"policy returned an array of shape {out.shape}")
+                    action = pending.pop(0)
+                action = np.asarray(action, dtype=np.float32).reshape(-1)
+                if action.shape != (env.action_dim,) or not np.all(np.isfinite(action)):
+                    raise ValueError(f"{actor} returned a bad action {action!r} at step {k} of {spec.key}")
+                action = np.clip(action, -1.0, 1.0)
+                res = env.step(action)
+                traj.update(np.asarray(obs.state, dtype=np.float64).tobytes())
+                traj.update(action.tobytes())
+                traj.update(actor.encode())
+                traj.update(np.float64(res.reward).tobytes())
+                if rec is not None:
+                    rec.step(
+                        obs.state,
+                        action,
+                        actor=actor,
+                        images=obs.images,
+                        reward=res.reward,
+                        success=res.success,
+                        expert_kind=expert.kind if actor == EXPERT else "",
+                        expert_latency_s=latency,
+                    )
+                steps += 1
+                expert_steps += actor == EXPERT
+                obs = res.observation
+                if res.success:
+                    success = True
+                    if cfg.stop_on_success:
+                        reason = "success"
+                        break
+            else:
+                reason = "success" if success and not cfg.stop_on_success else "max_steps"
+        except BaseException as e:
+            if rec is not None and rec.in_episode:
+                rec.end_episode(success=False, reason=f"aborted: {type(e).__name__}")
+            raise
+        if rec is not None:
+            rec.end_episode(success=success, reason=reason)
+        return EpisodeResult(
+            index=spec.index,
+            task=spec.task,
+            variant=spec.variant,
+            seed=spec.seed,
+            success=success,
+            steps=steps,
+            expert_steps=expert_steps,
+            policy_steps=steps - expert_steps,
+            reason=reason,
+            wall_time_s=time.perf_counter() - t_start,
+            expert_wait_s=expert_wait,
+            episode_uid=uid,
+            recording=str(self.recording_path) if rec is not None else "",
+            worker=self.worker_id,
+            initial_state_sha256=init_state_sha,
+            initial_image_sha256=init_image_sha,
+            trajectory_sha256=traj.hexdigest(),
+        )
+
+    def close(self) -> None:
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+        if self._recorder is not None:
+            self._recorder.close()
+        for a in (self.policy, self.expert):
+            if a is not None and hasattr(a, "close"):
+                a.close()
+
+
+def suite_benchmark_seed(spec: EpisodeSpec) -> int:
+    from ..envs.suites import get_seed_set
+
+    return get_seed_set(spec.seed_set).benchmark_seed
+
+
+# ---------------------------------------------------------------------------- worker processes
+def _worker_main(worker_id: int, config: RunConfig, recording_path: str | None, jobs, results) -> None:
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except Exception:
+        pass
+    w = None
+    try:
+        w = EpisodeWorker(config, worker_id=worker_id, recording_path=recording_path)
+        while True:
+            job = jobs.get()
+            if job is None:
+                break
+            spec, variant = job
+            results.put(("result", worker_id, w.run_episode(spec, variant)))
+    except BaseException:
+        results.put(("error", worker_id, traceback.format_exc()))
+    finally:
+        wrote = None
+        if w is not None:
+            try:
+                wrote = w.recording_path if w._recorder is not None else None
+                w.close()
+            except BaseException:
+                results.put(("error", worker_id, traceback.format_exc()))
+        results.put(("done", worker_id, wrote))
+
+
+class Runner:
+    """Runs the episodes of a `RunConfig` and returns a `RunReport`.
+
+    >>> report = Runner(RunConfig(tasks=["reach-v3"], episodes_per_task=2)).run()   # doctest: +SKIP
+    >>> print(report.table())
+    """
+
+    def __init__(self, config: RunConfig) -> None:
+        self.config = config
+        self.schedule = parse_schedule(config.schedule)
+
+    def episodes(self) -> list[EpisodeSpec]:
+        c = self.config
+        return episodes(c.seed_set, c.env.suite, tasks=c.tasks, episodes_per_task=c.episodes_per_task, salt=c.salt)
+
+    def _session_paths(self, n_workers: int) -> list[str | None]:
+        r = self.config.record
+        if r.out is None:
+            return [None] * n_workers
+        out = Path(r.out)
+        out.mkdir(parents=True, exist_ok=True)
+        stem = r.session or default_session_name(self.config)
+        if n_workers == 1 and self.config.workers == 1:
+            return [str(out / f"{stem}.mcap")]
+        return [str(out / f"{stem}-w{k}.mcap") for k in range(n_workers)]
+
+    def run(
+        self,
+        *,
+        progress: bool = False,
+        on_result: Callable[[EpisodeResult], None] | None = None,
+        specs: Sequence[EpisodeSpec] | None = None,
+    ) -> RunReport:
+        c = self.config
+        specs = list(specs) if specs is not None else self.episodes()
+        suite = suite_for(c.seed_set, c.env.suite)
+        jobs = [(s, suite.variant(s.task, s.variant)) for s in specs]
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(jobs), unit="ep", desc=f"{c.env.suite} {self.schedule.name}", dynamic_ncols=True)
+        t0 = time.perf_counter()
+        results: list[EpisodeResult] = []
+        ok = [0]
+
+        def got(r: EpisodeResult) -> None:
+            results.append(r)
+            ok[0] += int(r.success)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(success=f"{ok[0] / len(results):.0%}")
+            if on_result is not None:
+                on_result(r)
+
+        try:
+            n_workers = min(c.workers, max(1, len(jobs)))
+            if c.workers == 1:
+                recordings = self._run_inline(jobs, got)
+            else:
+                recordings = self._run_pool(jobs, got, n_workers)
+        finally:
+            if bar is not None:
+                bar.close()
+        results.sort(key=lambda r: r.index)
+        return RunReport(config=c, results=results, recordings=recordings, wall_time_s=time.perf_counter() - t0)
+
+    def _run_inline(self, jobs, got) -> list[str]:
+        (path,) = self._session_paths(1)
+        w = EpisodeWorker(self.config, worker_id=0, recording_path=path)
+        try:
+            for spec, variant in jobs:
+                got(w.run_episode(spec, variant))
+        finally:
+            wrote = w._recorder is not None
+            w.close()
+        return [path] if (path and wrote) else []
+
+    def _run_pool(self, jobs, got, n_workers: int) -> list[str]:
+        ctx = mp.get_context(self.config.start_method)
+        job_q, res_q = ctx.Queue(), ctx.Queue()
+        paths = self._session_paths(n_workers)
+        procs = [
+            ctx.Process(
+                target=_worker_main,
+                args=(k, self.config, paths[k], job_q, res_q),
+                name=f"collab-worker-{k}",
+                daemon=True,
+            )
+            for k in range(n_workers)
+        ]
+        for p in procs:
+            p.start()
+        for j in jobs:
+            job_q.put(j)
+        for _ in procs:
+            job_q.put(None)
+        done: dict[int, str | None] = {}
+        errors: list[str] = []
+        try:
+            while len(done) < n_workers:
+                try:
+                    kind, wid, payload = res_q.get(timeout=1.0)
+                except _queue.Empty:
+                    dead = [p for k, p in enumerate(procs) if k not in done and not p.is_alive()]
+                    if dead:
+                        # give a dying worker's last messages a moment to arrive
+                        try:
+                            kind, wid, payload = res_q.get(timeout=5.0)
+                        except _queue.Empty:
+                            raise RuntimeError(
+                                ", ".join(f"{p.name} exited with code {p.exitcode}" for p in dead)
+                                + " before finishing"
+                            ) from None
+                    else:
+                        continue
+                if kind == "result":
+                    got(payload)
+                elif kind == "error":
+                    errors.append(f"worker {wid}:\n{payload}")
+                elif kind == "done":
+                    done[wid] = payload
+                if errors:
+                    break
+        finally:
+            if errors or len(done) < n_workers:
+                for p in procs:
+                    if p.is_alive():
+                        p.terminate()
+            for p in procs:
+                p.join(timeout=30)
+        if errors:
+            raise RuntimeError("episode worker failed:\n" + "\n".join(errors))
+        return [p for k, p in sorted(done.items()) if p]
+
+
+def run(config: RunConfig, **kwargs) -> RunReport:
+    """`Runner(config).run(**kwargs)`."""
+    return Runner(config).run(**kwargs)
+
+
+__all__ = [
+    "EpisodeResult",
+    "EpisodeWorker",
+    "RunReport",
+    "Runner",
+    "TaskSummary",
+    "default_session_name",
+    "format_table",
+    "run",
+    "summarize",
+]

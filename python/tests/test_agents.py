@@ -1,0 +1,74 @@
+"""Policies and experts: the scripted expert's success rate, the noisy policy's seeding."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from collab.envs import MetaWorldEnv, suite_task_names
+from collab.experts import Expert, ExpertAnswer, ScriptedExpert, make_expert
+from collab.policies import NoisyScriptedPolicy, Policy, RandomPolicy, make_policy
+from collab.runner import EnvConfig, RunConfig, Runner
+
+
+def test_scripted_expert_succeeds_on_mt10(mt10_train):
+    """>= 95% on 10 tasks x 10 variants of train-v1 (state only: rendering is not needed)."""
+    cfg = RunConfig(
+        env=EnvConfig(render=False),
+        seed_set="train-v1",
+        episodes_per_task=10,
+        schedule="expert-only",
+        policy=None,
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the scripted policies' warnings are silenced
+        report = Runner(cfg).run()
+    assert report.total.episodes == 100
+    assert report.success_rate >= 0.95, report.table()
+    assert all(r.expert_steps == r.steps and r.policy_steps == 0 for r in report.results)
+    assert all(r.reason == ("success" if r.success else "max_steps") for r in report.results)
+    assert all(r.steps == 500 for r in report.results if not r.success)
+
+
+def test_scripted_expert_has_a_policy_for_every_mt50_task():
+    from metaworld.policies import ENV_POLICY_MAP
+
+    assert set(suite_task_names("MT50")) <= set(ENV_POLICY_MAP)
+
+
+def test_expert_answer_and_clipping(mt10_eval):
+    e = make_expert("scripted", latency_s=0.25)
+    assert isinstance(e, Expert) and e.kind == "scripted"
+    with MetaWorldEnv("pick-place-v3", render=False) as env:
+        obs = env.reset(mt10_eval.variant("pick-place-v3", 0))
+        ans = e.act(obs)
+    assert isinstance(ans, ExpertAnswer) and ans.latency_s == 0.25
+    assert ans.action.shape == (4,) and ans.action.dtype == np.float32
+    assert np.all(np.abs(ans.action) <= 1.0)
+
+
+def test_noisy_policy_is_seeded_per_episode(mt10_eval):
+    with MetaWorldEnv("push-v3", render=False) as env:
+        obs = env.reset(mt10_eval.variant("push-v3", 0))
+    p = make_policy("noisy-scripted", noise_std=0.5, dropout=0.3)
+    assert isinstance(p, Policy) and p.name == "noisy-scripted@std0.5-drop0.3"
+
+    def actions(seed):
+        p.reset(seed=seed)
+        return np.stack([p.act(obs) for _ in range(50)])
+
+    a, b, c = actions(1), actions(1), actions(2)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert np.all(np.abs(a) <= 1.0)
+    assert (np.abs(a).sum(axis=1) == 0).sum() > 5  # dropout: some all-zero actions
+    clean = NoisyScriptedPolicy(noise_std=0.0)
+    assert np.array_equal(clean.act(obs), ScriptedExpert().act(obs).action)
+    r = RandomPolicy()
+    r.reset(seed=3)
+    x = r.act(obs)
+    r.reset(seed=3)
+    assert np.array_equal(x, r.act(obs))
+    with pytest.raises(ValueError):
+        NoisyScriptedPolicy(dropout=2.0)

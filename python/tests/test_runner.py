@@ -1,0 +1,123 @@
+"""collab.runner: schedules in practice, determinism across worker counts, recordings."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from collab.record import images as I
+from collab.record import read_recording
+from collab.runner import EnvConfig, RecordConfig, RunConfig, Runner
+
+
+def _cfg(tmp_path, **kw):
+    base = dict(
+        env=EnvConfig(image_size=64),
+        record=RecordConfig(out=str(tmp_path)),
+        seed_set="eval-v1",
+        tasks=["reach-v3", "pick-place-v3"],
+        episodes_per_task=2,
+        schedule="fixed-interval:4",
+        policy="noisy-scripted",
+        policy_kwargs={"noise_std": 1.0},
+        max_steps=150,
+    )
+    base.update(kw)
+    return RunConfig(**base)
+
+
+def _episodes_by_uid(paths):
+    out = {}
+    for p in paths:
+        rec = read_recording(p)
+        assert not rec.truncated, rec.error
+        assert rec.profile == "collab.v1"
+        for e in rec.episodes:
+            out[e.uid] = e
+    return out
+
+
+def test_results_and_recordings_do_not_depend_on_the_worker_count(tmp_path):
+    one = Runner(_cfg(tmp_path / "w1", workers=1)).run()
+    two = Runner(_cfg(tmp_path / "w2", workers=2)).run()
+    assert [r.outcome() for r in one.results] == [r.outcome() for r in two.results]
+    assert len(one.recordings) == 1 and one.recordings[0].endswith(".mcap")
+    assert sorted(p.rsplit("-", 1)[-1] for p in two.recordings) == ["w0.mcap", "w1.mcap"]
+    assert {r.worker for r in two.results} == {0, 1}
+
+    for report in (one, two):
+        eps = _episodes_by_uid(report.recordings)
+        assert len(eps) == len(report.results) == 4
+        for r in report.results:
+            e = eps[r.episode_uid]
+            assert e.complete and e.start.task == r.task and e.start.schedule == "fixed-interval:4"
+            assert e.start.policy == "noisy-scripted@std1-drop0" and e.start.expert_kind == "scripted"
+            assert json.loads(e.start.extra_json)["variant"] == r.variant
+            assert len(e.steps) == e.end.steps == r.steps
+            assert e.end.expert_steps == r.expert_steps == r.steps // 5
+            assert "".join("E" if s.actor == "expert" else "P" for s in e.steps) == ("PPPPE" * 100)[: r.steps]
+            assert [s.msg.step_index for s in e.steps] == list(range(r.steps))
+            assert e.end.success == r.success and e.end.reason == r.reason
+            assert e.steps[-1].msg.success == r.success
+            # the first frame in the file decodes to exactly the rendered one
+            frame = I.decode(e.steps[0].images["main"])
+            assert hashlib.sha256(frame.tobytes()).hexdigest() == r.initial_image_sha256
+            # expert steps carry the expert kind, policy steps do not
+            assert {s.msg.expert_kind for s in e.steps if s.actor == "expert"} == {"scripted"}
+            assert {s.msg.expert_kind for s in e.steps if s.actor == "policy"} <= {""}
+    # same episode, same content, whichever worker wrote it
+    a, b = _episodes_by_uid(one.recordings), _episodes_by_uid(two.recordings)
+    for r1, r2 in zip(one.results, two.results):
+        s1, s2 = a[r1.episode_uid].steps, b[r2.episode_uid].steps
+        assert [s.msg.observation_state for s in s1] == [s.msg.observation_state for s in s2]
+        assert [s.msg.action for s in s1] == [s.msg.action for s in s2]
+        assert [s.images["main"] for s in s1[:5]] == [s.images["main"] for s in s2[:5]]
+
+
+def test_expert_only_and_policy_only(tmp_path):
+    ex = Runner(_cfg(tmp_path, schedule="expert-only", policy=None, tasks=["reach-v3"], episodes_per_task=1)).run()
+    (r,) = ex.results
+    assert r.success and r.expert_steps == r.steps and r.policy_steps == 0
+    (e,) = _episodes_by_uid(ex.recordings).values()
+    assert e.start.schedule == "expert-only" and e.start.policy == ""
+    po = Runner(_cfg(tmp_path, schedule="policy-only", expert=None, record=RecordConfig(out=None),
+                     tasks=["reach-v3"], episodes_per_task=1)).run()
+    (r,) = po.results
+    assert r.expert_steps == 0 and r.policy_steps == r.steps and po.recordings == []
+    n0 = Runner(_cfg(tmp_path, schedule="fixed-interval:0", policy=None, record=RecordConfig(out=None),
+                     tasks=["reach-v3"], episodes_per_task=1)).run()
+    assert n0.results[0].outcome()[4:9] == ex.results[0].outcome()[4:9]
+
+
+def test_bad_configs_fail_clearly(tmp_path):
+    with pytest.raises(ValueError, match="max_steps"):
+        RunConfig(max_steps=501)
+    with pytest.raises(ValueError, match="needs a policy"):
+        Runner(_cfg(tmp_path, policy=None, episodes_per_task=1, tasks=["reach-v3"])).run()
+    with pytest.raises(KeyError, match="unknown policy"):
+        Runner(_cfg(tmp_path, policy="gpt", episodes_per_task=1, tasks=["reach-v3"])).run()
+
+
+def test_cli_run_json_and_collect(tmp_path, subprocess_env):
+    cmd = [sys.executable, "-m", "collab", "run", "--suite", "MT10", "--policy", "noisy-scripted", "--expert", "scripted",
+           "--n", "4", "--seed-set", "eval-v1", "--out", str(tmp_path), "--tasks", "reach-v3", "--episodes-per-task", "2",
+           "--max-steps", "100", "--json", "--no-progress"]
+    out = subprocess.run(cmd, env=subprocess_env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    assert d["total"]["episodes"] == 2 and len(d["episodes"]) == 2 and len(d["recordings"]) == 1
+    assert d["per_task"]["reach-v3"]["expert_steps"] == sum(e["steps"] // 5 for e in d["episodes"])
+    cmd = [sys.executable, "-m", "collab", "collect", "--tasks", "reach-v3", "--episodes-per-task", "1",
+           "--out", str(tmp_path / "demos"), "--no-images"]
+    out = subprocess.run(cmd, env=subprocess_env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "expert share" in out.stdout and "100.0%" in out.stdout and "recorded:" in out.stdout
+    (p,) = (tmp_path / "demos").glob("*.mcap")
+    (e,) = read_recording(p).episodes
+    assert e.start.schedule == "expert-only" and len(e.start.cameras) == 0 and e.complete
+    assert np.isfinite(e.steps[0].state).all()

@@ -1,0 +1,97 @@
+//! `collab-data episodes`: one row per episode, filtered by task, actor share, success, source.
+
+use super::output::{fmt_share, print_json, table};
+use super::DatasetArg;
+use collab_curate::{DatasetReader, EpisodeRecord};
+use serde_json::{json, Value};
+use std::process::ExitCode;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    pub ds: DatasetArg,
+    /// Keep episodes whose task name or task string equals this.
+    #[arg(long)]
+    pub task: Option<String>,
+    /// Keep episodes from this source (e.g. sim/metaworld).
+    #[arg(long)]
+    pub source: Option<String>,
+    /// Keep successful (true) or failed (false) episodes.
+    #[arg(long)]
+    pub success: Option<bool>,
+    /// Keep episodes whose expert share of frames is at least this (0..1).
+    #[arg(long)]
+    pub min_expert_share: Option<f64>,
+    /// Keep episodes whose expert share of frames is at most this (0..1).
+    #[arg(long)]
+    pub max_expert_share: Option<f64>,
+}
+
+impl Args {
+    fn keeps(&self, ep: &EpisodeRecord) -> bool {
+        let c = ep.collab.as_ref();
+        let share = expert_share(ep);
+        self.task.as_ref().is_none_or(|t| ep.tasks.contains(t) || c.is_some_and(|c| &c.task_name == t))
+            && self.source.as_ref().is_none_or(|s| c.is_some_and(|c| &c.source == s))
+            && self.success.is_none_or(|s| c.is_some_and(|c| c.success == s))
+            && self.min_expert_share.is_none_or(|m| share.is_some_and(|x| x >= m))
+            && self.max_expert_share.is_none_or(|m| share.is_some_and(|x| x <= m))
+    }
+}
+
+fn expert_share(ep: &EpisodeRecord) -> Option<f64> {
+    let c = ep.collab.as_ref()?;
+    (ep.length > 0).then(|| c.expert_steps as f64 / ep.length as f64)
+}
+
+/// The JSON row of an episode; `collab/*` fields are null for datasets without them.
+pub fn episode_json(ep: &EpisodeRecord) -> Value {
+    let c = ep.collab.as_ref();
+    json!({
+        "episode_index": ep.episode_index,
+        "length": ep.length,
+        "tasks": ep.tasks,
+        "dataset_from_index": ep.dataset_from_index,
+        "dataset_to_index": ep.dataset_to_index,
+        "data_file": format!("data/chunk-{:03}/file-{:03}.parquet", ep.data_chunk_index, ep.data_file_index),
+        "task_name": c.map(|c| &c.task_name),
+        "source": c.map(|c| &c.source),
+        "success": c.map(|c| c.success),
+        "expert_steps": c.map(|c| c.expert_steps),
+        "expert_share": expert_share(ep),
+        "policy": c.map(|c| &c.policy),
+        "expert_kind": c.map(|c| &c.expert_kind),
+        "operator_id": c.map(|c| &c.operator_id),
+        "schedule": c.map(|c| &c.schedule),
+        "end_reason": c.map(|c| &c.end_reason),
+        "recording_uid": c.map(|c| &c.recording_uid),
+        "episode_uid": c.map(|c| &c.episode_uid),
+        "content_hash": c.map(|c| &c.content_hash),
+    })
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let reader = DatasetReader::open(&args.ds.dataset)?;
+    let kept: Vec<&EpisodeRecord> = reader.episodes().iter().filter(|e| args.keeps(e)).collect();
+    if args.ds.json {
+        print_json(&kept.iter().map(|e| episode_json(e)).collect::<Vec<_>>())?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let mut t = table(["#", "task", "frames", "expert", "share", "success", "source", "episode uid"]);
+    for ep in &kept {
+        let c = ep.collab.as_ref();
+        t.add_row(vec![
+            ep.episode_index.to_string(),
+            c.map(|c| c.task_name.clone()).unwrap_or_else(|| ep.tasks.join("; ")),
+            ep.length.to_string(),
+            c.map_or("-".into(), |c| c.expert_steps.to_string()),
+            c.map_or("-".into(), |c| fmt_share(c.expert_steps as usize, ep.length as usize)),
+            c.map_or("-".into(), |c| if c.success { "yes".into() } else { "no".into() }),
+            c.map_or("-".into(), |c| c.source.clone()),
+            c.map_or("-".into(), |c| c.episode_uid.clone()),
+        ]);
+    }
+    println!("{t}");
+    println!("{} of {} episodes", kept.len(), reader.episodes().len());
+    Ok(ExitCode::SUCCESS)
+}

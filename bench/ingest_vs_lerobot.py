@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -23,6 +24,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+# LeRobot warns at length when torchcodec finds no system FFmpeg (it falls back to PyAV), and
+# HF datasets draws a bar per saved episode: neither is what this script reports.
+logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
+os.environ.setdefault("HF_DATASETS_DISABLE_PROGRESS_BARS", "1")
 
 from conftest import synthetic_frames  # noqa: E402  (one frame generator for tests and bench)
 

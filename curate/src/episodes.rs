@@ -544,6 +544,7 @@ pub fn load_episode_stats(root: &Path, rel: &str) -> Result<Vec<(i64, Stats)>> {
                         std: need("std")?.0,
                         count: count as u64,
                         quantiles,
+                        float32: false,
                     },
                 ));
             }

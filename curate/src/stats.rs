@@ -4,13 +4,15 @@
 //! (`aggregate_stats`: count-weighted means, parallel-algorithm variances, count-weighted
 //! quantiles).
 //!
-//! What matches LeRobot bit for bit: min, max, count, the image sampling
-//! (`sample_indices`, `auto_downsample_height_width`) and the quantile histogram
-//! (5000 bins over `[min - 1e-10, max + 1e-10]`, built in float32 for float32/bool/image
-//! data as NumPy does). Means and variances are accumulated in f64; LeRobot accumulates
-//! float32 data in float32, so those agree to float32 rounding (about 1e-6 relative), not
-//! bit for bit. JPEG frames are decoded by the `image` crate, whose IDCT may differ from
-//! libjpeg's by a level here and there.
+//! Per-episode stats reproduce NumPy's arithmetic, so they match LeRobot's bit for bit:
+//! the image sampling (`sample_indices`, `auto_downsample_height_width`), the dtype
+//! promotion (float32 for float32/bool/uint8 data, float64 for int64; timestamps are
+//! float64 in LeRobot's episode buffer), NumPy's summation order for means (sequential
+//! over rows for multi-column batches, pairwise for one column), `E[x^2] - E[x]^2`
+//! variances, and the quantile histogram (5000 bins over `[min - 1e-10, max + 1e-10]`,
+//! edges from `np.linspace` in the data's precision). Aggregation across episodes is done
+//! in f64 as LeRobot's is. Caveat: JPEG frames are decoded by the `image` crate, whose IDCT
+//! may differ from libjpeg's (PIL) by a level here and there; PNG decoding is exact.
 
 use serde_json::{json, Value};
 
@@ -43,6 +45,10 @@ pub struct FeatureStats {
     pub count: u64,
     /// Quantiles by key (`q01`...), in order. Old datasets may have none.
     pub quantiles: Vec<(String, Vec<f64>)>,
+    /// Whether min/max/mean/std are float32 arrays in LeRobot's memory (a fresh episode's
+    /// stats of float32, bool or image data). Aggregation then squares `std` in float32,
+    /// as NumPy does (`s["std"] ** 2`). False for anything read back from disk.
+    pub float32: bool,
 }
 
 impl FeatureStats {
@@ -118,6 +124,7 @@ impl FeatureStats {
             std,
             count: count as u64,
             quantiles,
+            float32: false,
         })
     }
 }
@@ -278,6 +285,7 @@ struct DimStats {
     mean: f64,
     std: f64,
     quantiles: [f64; 5],
+    edge_quantiles: [bool; 5],
 }
 
 /// `estimate_num_samples` then `sample_indices`: which frames LeRobot decodes for image stats.
@@ -348,55 +356,164 @@ fn bin_of(edges: &[f64], x: f64) -> Option<usize> {
 }
 
 /// `RunningQuantileStats._compute_single_quantile`.
-fn quantile_from_hist(cumsum: &[f64], edges: &[f64], target: f64, p: Precision) -> f64 {
+fn quantile_from_hist(cumsum: &[f64], edges: &[f64], target: f64, p: Precision) -> (f64, bool) {
     let idx = cumsum.partition_point(|c| *c < target);
     if idx == 0 {
-        return edges[0];
+        return (edges[0], true);
     }
     if idx >= cumsum.len() {
-        return edges[edges.len() - 1];
+        return (edges[edges.len() - 1], true);
     }
     let before = cumsum[idx - 1];
     let in_bin = cumsum[idx] - before;
     if in_bin == 0.0 {
-        return edges[idx];
+        return (edges[idx], true);
     }
     let fraction = (target - before) / in_bin;
     let width = match p {
         Precision::F32 => (edges[idx + 1] as f32 - edges[idx] as f32) as f64,
         Precision::F64 => edges[idx + 1] - edges[idx],
     };
-    edges[idx] + fraction * width
+    (edges[idx] + fraction * width, false)
 }
 
-/// Stats of a weighted sample (`(value, how many times)`); `n` is the total weight.
-fn dim_stats_weighted(pairs: &[(f64, u64)], n: u64, p: Precision) -> DimStats {
+/// NumPy's `pairwise_sum` (loops_utils.h), as `np.sum` runs it over a contiguous axis,
+/// starting from the identity 0.
+fn pairwise_f32(a: &[f32]) -> f32 {
+    fn go(a: &[f32]) -> f32 {
+        let n = a.len();
+        if n < 8 {
+            let mut r = 0.0f32;
+            for v in a {
+                r += *v;
+            }
+            r
+        } else if n <= 128 {
+            let mut r = [0.0f32; 8];
+            r.copy_from_slice(&a[..8]);
+            let mut i = 8;
+            while i < n - (n % 8) {
+                for j in 0..8 {
+                    r[j] += a[i + j];
+                }
+                i += 8;
+            }
+            let mut res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+            while i < n {
+                res += a[i];
+                i += 1;
+            }
+            res
+        } else {
+            let mut n2 = n / 2;
+            n2 -= n2 % 8;
+            go(&a[..n2]) + go(&a[n2..])
+        }
+    }
+    0.0 + go(a)
+}
+
+fn pairwise_f64(a: &[f64]) -> f64 {
+    fn go(a: &[f64]) -> f64 {
+        let n = a.len();
+        if n < 8 {
+            let mut r = 0.0f64;
+            for v in a {
+                r += *v;
+            }
+            r
+        } else if n <= 128 {
+            let mut r = [0.0f64; 8];
+            r.copy_from_slice(&a[..8]);
+            let mut i = 8;
+            while i < n - (n % 8) {
+                for j in 0..8 {
+                    r[j] += a[i + j];
+                }
+                i += 8;
+            }
+            let mut res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+            while i < n {
+                res += a[i];
+                i += 1;
+            }
+            res
+        } else {
+            let mut n2 = n / 2;
+            n2 -= n2 % 8;
+            go(&a[..n2]) + go(&a[n2..])
+        }
+    }
+    0.0 + go(a)
+}
+
+/// `np.mean(batch, axis=0)` and `np.mean(batch**2, axis=0)` of one dimension, in NumPy's
+/// summation order: sequential when the batch has several columns (the reduction is the
+/// outer loop), pairwise when it has one; float32 sums are divided in float64
+/// (`true_divide(sum, np.intp(n))`) and rounded back.
+#[derive(Clone, Copy)]
+struct Moments {
+    mean: f64,
+    mean_sq: f64,
+}
+
+fn moments_f32(values: &[f32], sequential: bool) -> Moments {
+    let n = values.len() as f64;
+    let (s, sq) = if sequential {
+        let mut s = 0.0f32;
+        let mut sq = 0.0f32;
+        for v in values {
+            s += *v;
+            sq += *v * *v;
+        }
+        (s, sq)
+    } else {
+        let squares: Vec<f32> = values.iter().map(|v| v * v).collect();
+        (pairwise_f32(values), pairwise_f32(&squares))
+    };
+    Moments {
+        mean: (s as f64 / n) as f32 as f64,
+        mean_sq: (sq as f64 / n) as f32 as f64,
+    }
+}
+
+fn moments_f64(values: &[f64], sequential: bool) -> Moments {
+    let n = values.len() as f64;
+    let (s, sq) = if sequential {
+        values.iter().fold((0.0, 0.0), |(s, q), v| (s + v, q + v * v))
+    } else {
+        let squares: Vec<f64> = values.iter().map(|v| v * v).collect();
+        (pairwise_f64(values), pairwise_f64(&squares))
+    };
+    Moments {
+        mean: s / n,
+        mean_sq: sq / n,
+    }
+}
+
+/// `variance = mean_sq - mean**2; std = sqrt(max(0, variance))` in the data's precision.
+fn std_of(m: Moments, p: Precision) -> f64 {
+    match p {
+        Precision::F32 => {
+            let var = m.mean_sq as f32 - (m.mean as f32) * (m.mean as f32);
+            var.max(0.0).sqrt() as f64
+        }
+        Precision::F64 => (m.mean_sq - m.mean * m.mean).max(0.0).sqrt(),
+    }
+}
+
+/// Min, max and histogram quantiles of a weighted sample (`(value, how many times)`, any
+/// order); `n` is the total weight. The second array says which quantiles are bin edges
+/// returned as is (float32 in NumPy for float32 data) rather than interpolated (float64).
+fn extrema_quantiles(pairs: &[(f64, u64)], n: u64, p: Precision) -> (f64, f64, [f64; 5], [bool; 5]) {
     let mut min = f64::INFINITY;
     let mut max = f64::NEG_INFINITY;
-    let mut sum = 0.0;
-    let mut sum_sq = 0.0;
     for &(v, c) in pairs {
-        if c == 0 {
-            continue;
+        if c > 0 {
+            min = min.min(v);
+            max = max.max(v);
         }
-        min = min.min(v);
-        max = max.max(v);
-        sum += v * c as f64;
-        sum_sq += v * v * c as f64;
     }
-    let mean = sum / n as f64;
-    if n < 2 {
-        // `_compute_basic_stats`: quantiles are the mean.
-        return DimStats {
-            min,
-            max,
-            mean,
-            std: 0.0,
-            quantiles: [mean; 5],
-        };
-    }
-    let var = sum_sq / n as f64 - mean * mean;
-    let std = var.max(0.0).sqrt();
     let edges = bin_edges(min, max, p);
     let mut hist = vec![0.0f64; NUM_QUANTILE_BINS];
     for &(v, c) in pairs {
@@ -410,64 +527,87 @@ fn dim_stats_weighted(pairs: &[(f64, u64)], n: u64, p: Precision) -> DimStats {
         *h = acc;
     }
     let mut quantiles = [0.0; 5];
+    let mut is_edge = [false; 5];
     for (i, (_, q)) in QUANTILES.iter().enumerate() {
-        quantiles[i] = quantile_from_hist(&hist, &edges, q * n as f64, p);
+        let (v, e) = quantile_from_hist(&hist, &edges, q * n as f64, p);
+        quantiles[i] = v;
+        is_edge[i] = e;
     }
+    (min, max, quantiles, is_edge)
+}
+
+/// One dimension's stats: `RunningQuantileStats` for two or more rows, else
+/// `_compute_basic_stats` (std 0, quantiles = mean).
+fn dim_stats(pairs: &[(f64, u64)], n: u64, m: Moments, p: Precision) -> DimStats {
+    if n < 2 {
+        let (min, max, _, _) = extrema_quantiles(pairs, n, p);
+        return DimStats {
+            min,
+            max,
+            mean: m.mean,
+            std: 0.0,
+            quantiles: [m.mean; 5],
+            edge_quantiles: [false; 5],
+        };
+    }
+    let (min, max, quantiles, edge_quantiles) = extrema_quantiles(pairs, n, p);
     DimStats {
         min,
         max,
-        mean,
-        std,
+        mean: m.mean,
+        std: std_of(m, p),
         quantiles,
+        edge_quantiles,
     }
 }
 
-fn dim_stats(values: &mut [f64], p: Precision) -> DimStats {
-    // Sorting first turns the histogram into one pass with a moving bin; values repeat
-    // often (ints, bools), so run-length pairs keep it short.
-    values.sort_by(|a, b| a.total_cmp(b));
+/// Run-length pairs of a column (sorted first, so repeated values collapse).
+fn pairs_of(values: impl Iterator<Item = f64>) -> Vec<(f64, u64)> {
+    let mut v: Vec<f64> = values.collect();
+    v.sort_by(|a, b| a.total_cmp(b));
     let mut pairs: Vec<(f64, u64)> = Vec::new();
-    for &v in values.iter() {
+    for x in v {
         match pairs.last_mut() {
-            Some((last, c)) if *last == v => *c += 1,
-            _ => pairs.push((v, 1)),
+            Some((last, c)) if *last == x => *c += 1,
+            _ => pairs.push((x, 1)),
         }
     }
-    dim_stats_weighted(&pairs, values.len() as u64, p)
+    pairs
 }
 
-fn round_f32(v: f64) -> f64 {
-    v as f32 as f64
-}
-
-fn assemble(dims: Vec<DimStats>, shape: Vec<usize>, count: u64, p: Precision, scale: Option<f64>) -> FeatureStats {
-    let pick = |f: &dyn Fn(&DimStats) -> f64, float32: bool| -> Vec<f64> {
+fn assemble(dims: Vec<DimStats>, shape: Vec<usize>, count: u64, scale: Option<f64>, p: Precision) -> FeatureStats {
+    let per = |f: &dyn Fn(&DimStats) -> f64| -> Vec<f64> {
         dims.iter()
-            .map(|d| {
-                let v = f(d);
-                match (scale, float32) {
-                    // float32 array / 255.0 stays float32 in NumPy
-                    (Some(s), true) => (v as f32 / s as f32) as f64,
-                    (Some(s), false) => v / s,
-                    (None, true) => round_f32(v),
-                    (None, false) => v,
-                }
+            .map(|d| match scale {
+                // a float32 array / 255.0 stays float32 in NumPy
+                Some(s) => (f(d) as f32 / s as f32) as f64,
+                None => f(d),
             })
             .collect()
     };
-    let f32_out = p == Precision::F32;
     let mut quantiles = Vec::new();
     for (i, (k, _)) in QUANTILES.iter().enumerate() {
-        quantiles.push((k.to_string(), pick(&|d: &DimStats| d.quantiles[i], false)));
+        // np.array(q_values) is float32 only when every value is a float32 bin edge.
+        let all_f32 = dims.iter().all(|d| d.edge_quantiles[i]);
+        let v = dims
+            .iter()
+            .map(|d| match scale {
+                Some(s) if all_f32 => (d.quantiles[i] as f32 / s as f32) as f64,
+                Some(s) => d.quantiles[i] / s,
+                None => d.quantiles[i],
+            })
+            .collect();
+        quantiles.push((k.to_string(), v));
     }
     FeatureStats {
-        min: pick(&|d| d.min, f32_out),
-        max: pick(&|d| d.max, f32_out),
-        mean: pick(&|d| d.mean, f32_out),
-        std: pick(&|d| d.std, f32_out),
+        min: per(&|d| d.min),
+        max: per(&|d| d.max),
+        mean: per(&|d| d.mean),
+        std: per(&|d| d.std),
         shape,
         count,
         quantiles,
+        float32: p == Precision::F32,
     }
 }
 
@@ -482,48 +622,56 @@ pub fn decode_rgb8(bytes: &[u8], what: &str) -> Result<(Vec<u8>, usize, usize)> 
     Ok((rgb.into_raw(), w, h))
 }
 
+fn f32_vector_stats(values: &[f32], dim: usize) -> FeatureStats {
+    let n = values.len().checked_div(dim).unwrap_or(0);
+    let dims = (0..dim)
+        .map(|d| {
+            let col: Vec<f32> = (0..n).map(|i| values[i * dim + d]).collect();
+            let m = moments_f32(&col, dim > 1);
+            dim_stats(&pairs_of(col.iter().map(|v| *v as f64)), n as u64, m, Precision::F32)
+        })
+        .collect();
+    assemble(dims, vec![dim], n as u64, None, Precision::F32)
+}
+
+fn f64_vector_stats(values: &[f64], dim: usize) -> FeatureStats {
+    let n = values.len().checked_div(dim).unwrap_or(0);
+    let dims = (0..dim)
+        .map(|d| {
+            let col: Vec<f64> = (0..n).map(|i| values[i * dim + d]).collect();
+            let m = moments_f64(&col, dim > 1);
+            dim_stats(&pairs_of(col.iter().copied()), n as u64, m, Precision::F64)
+        })
+        .collect();
+    assemble(dims, vec![dim], n as u64, None, Precision::F64)
+}
+
 /// One episode's stats of one feature, as `compute_episode_stats` makes them.
 pub fn feature_stats(data: ColumnData<'_>, what: &str) -> Result<FeatureStats> {
-    match data {
-        ColumnData::F32 { values, dim } => {
-            let n = values.len().checked_div(dim).unwrap_or(0);
-            let dims = (0..dim)
-                .map(|d| {
-                    let mut col: Vec<f64> = (0..n).map(|i| values[i * dim + d] as f64).collect();
-                    dim_stats(&mut col, Precision::F32)
-                })
-                .collect();
-            Ok(assemble(dims, vec![dim], n as u64, Precision::F32, None))
-        }
-        ColumnData::F64 { values, dim } => {
-            let n = values.len().checked_div(dim).unwrap_or(0);
-            let dims = (0..dim)
-                .map(|d| {
-                    let mut col: Vec<f64> = (0..n).map(|i| values[i * dim + d]).collect();
-                    dim_stats(&mut col, Precision::F64)
-                })
-                .collect();
-            Ok(assemble(dims, vec![dim], n as u64, Precision::F64, None))
-        }
+    Ok(match data {
+        ColumnData::F32 { values, dim } => f32_vector_stats(values, dim),
+        ColumnData::F64 { values, dim } => f64_vector_stats(values, dim),
+        // int64 data is promoted to float64 (np.result_type(int64, float32))
         ColumnData::I64(values) => {
-            let mut col: Vec<f64> = values.iter().map(|v| *v as f64).collect();
-            let d = dim_stats(&mut col, Precision::F64);
-            Ok(assemble(vec![d], vec![1], values.len() as u64, Precision::F64, None))
+            let v: Vec<f64> = values.iter().map(|x| *x as f64).collect();
+            f64_vector_stats(&v, 1)
         }
+        // bool data is promoted to float32
         ColumnData::Bool(values) => {
-            let ones = values.iter().filter(|b| **b).count() as u64;
-            let pairs = [(0.0, values.len() as u64 - ones), (1.0, ones)];
-            let d = dim_stats_weighted(&pairs, values.len() as u64, Precision::F32);
-            Ok(assemble(vec![d], vec![1], values.len() as u64, Precision::F32, None))
+            let v: Vec<f32> = values.iter().map(|b| if *b { 1.0 } else { 0.0 }).collect();
+            f32_vector_stats(&v, 1)
         }
-        ColumnData::Images(frames) => image_stats(frames, what),
-    }
+        ColumnData::Images(frames) => image_stats(frames, what)?,
+    })
 }
 
 /// Per-channel stats over the sampled, downsampled frames, scaled to [0, 1]; shape (3,1,1).
 fn image_stats(frames: &[Vec<u8>], what: &str) -> Result<FeatureStats> {
     let idx = sample_indices(frames.len());
     let mut counts = [[0u64; 256]; 3];
+    // Sequential float32 sums in NumPy's order (image, row, column) per channel.
+    let mut sum = [0.0f32; 3];
+    let mut sum_sq = [0.0f32; 3];
     for &i in &idx {
         let (rgb, w, h) = decode_rgb8(&frames[i], &format!("{what} frame {i}"))?;
         // auto_downsample_height_width(target_size=150, max_size_threshold=300)
@@ -537,22 +685,28 @@ fn image_stats(frames: &[Vec<u8>], what: &str) -> Result<FeatureStats> {
         for y in (0..h).step_by(f) {
             let row = &rgb[y * w * 3..(y + 1) * w * 3];
             for x in (0..w).step_by(f) {
-                let px = &row[x * 3..x * 3 + 3];
-                counts[0][px[0] as usize] += 1;
-                counts[1][px[1] as usize] += 1;
-                counts[2][px[2] as usize] += 1;
+                for c in 0..3 {
+                    let v = row[x * 3 + c];
+                    counts[c][v as usize] += 1;
+                    let fv = v as f32;
+                    sum[c] += fv;
+                    sum_sq[c] += fv * fv;
+                }
             }
         }
     }
-    let dims = counts
-        .iter()
+    let dims = (0..3)
         .map(|c| {
-            let pairs: Vec<(f64, u64)> = c.iter().enumerate().map(|(v, n)| (v as f64, *n)).collect();
-            let total: u64 = c.iter().sum();
-            dim_stats_weighted(&pairs, total, Precision::F32)
+            let total: u64 = counts[c].iter().sum();
+            let pairs: Vec<(f64, u64)> = counts[c].iter().enumerate().map(|(v, n)| (v as f64, *n)).collect();
+            let m = Moments {
+                mean: (sum[c] as f64 / total as f64) as f32 as f64,
+                mean_sq: (sum_sq[c] as f64 / total as f64) as f32 as f64,
+            };
+            dim_stats(&pairs, total, m, Precision::F32)
         })
         .collect();
-    Ok(assemble(dims, vec![3, 1, 1], idx.len() as u64, Precision::F32, Some(255.0)))
+    Ok(assemble(dims, vec![3, 1, 1], idx.len() as u64, Some(255.0), Precision::F32))
 }
 
 // ---------------------------------------------------------------------------------------
@@ -584,7 +738,12 @@ pub fn aggregate_feature(list: &[&FeatureStats]) -> FeatureStats {
     for s in list {
         for i in 0..n {
             let d = s.mean[i] - mean[i];
-            var[i] += (s.std[i] * s.std[i] + d * d) * s.count as f64;
+            let v = if s.float32 {
+                (s.std[i] as f32 * s.std[i] as f32) as f64
+            } else {
+                s.std[i] * s.std[i]
+            };
+            var[i] += (v + d * d) * s.count as f64;
         }
     }
     let std = var.iter().map(|v| (v / tc).sqrt()).collect();
@@ -609,6 +768,7 @@ pub fn aggregate_feature(list: &[&FeatureStats]) -> FeatureStats {
         std,
         count: total,
         quantiles,
+        float32: false,
     }
 }
 

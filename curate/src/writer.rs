@@ -501,7 +501,7 @@ impl Dataset {
 
     /// Phase 2 of an append: makes staged files visible by replacing `meta/tasks.parquet`
     /// (when tasks were added or it is missing), `meta/stats.json` (previous stats
-    /// aggregated with the new episodes', as LeRobot's `aggregate_stats`) and, last,
+    /// with each new episode's folded in, as LeRobot's `aggregate_stats`) and, last,
     /// `meta/info.json` (totals, splits), each atomically.
     pub fn refresh_meta(&mut self, staged: &StagedAppend) -> Result<()> {
         if staged.base_total_episodes != self.info.total_episodes || staged.base_total_frames != self.info.total_frames {
@@ -517,12 +517,17 @@ impl Dataset {
         if !staged.new_tasks.is_empty() || !self.root.join(TASKS_PATH).exists() {
             tasks::store(&self.root, &staged.tasks)?;
         }
-        let mut parts: Vec<&Stats> = Vec::new();
-        if let Some(s) = &self.stats {
-            parts.push(s);
+        // LeRobot folds each saved episode into the running stats
+        // (`aggregate_stats([self.stats, episode_stats])`); folding in the same order gives
+        // the same floating-point result.
+        let mut new_stats = self.stats.clone();
+        for ep in &staged.episode_stats {
+            new_stats = Some(match new_stats {
+                None => ep.clone(),
+                Some(prev) => stats::aggregate(&[&prev, ep]),
+            });
         }
-        parts.extend(staged.episode_stats.iter());
-        let new_stats = stats::aggregate(&parts);
+        let new_stats = new_stats.unwrap_or_default();
         fsio::write_atomic(&self.root, STATS_PATH, &new_stats.to_json_bytes())?;
 
         let mut info = self.info.clone();

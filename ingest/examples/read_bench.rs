@@ -26,7 +26,11 @@ fn frame(k: usize, cam: usize) -> Vec<u8> {
         if d < 6.0 {
             image::Rgb([220, 40 + noise as u8, 40])
         } else {
-            image::Rgb([base as u8, (base * 0.9) as u8, (base * 0.8 + x as f32 * 0.3) as u8])
+            image::Rgb([
+                base as u8,
+                (base * 0.9) as u8,
+                (base * 0.8 + x as f32 * 0.3) as u8,
+            ])
         }
     });
     let mut out = std::io::Cursor::new(Vec::new());
@@ -35,7 +39,10 @@ fn frame(k: usize, cam: usize) -> Vec<u8> {
 }
 
 fn main() {
-    let args: Vec<usize> = std::env::args().skip(1).map(|a| a.parse().unwrap()).collect();
+    let args: Vec<usize> = std::env::args()
+        .skip(1)
+        .map(|a| a.parse().unwrap())
+        .collect();
     let episodes = args.first().copied().unwrap_or(20);
     let steps = args.get(1).copied().unwrap_or(500);
     let cams = args.get(2).copied().unwrap_or(1);
@@ -78,7 +85,11 @@ fn main() {
         for k in 0..steps {
             let state: Vec<f32> = (0..39).map(|i| (k * 39 + i) as f32 * 1e-3).collect();
             let imgs: Vec<&[u8]> = frames.iter().map(|f| f[k].as_slice()).collect();
-            let actor = if k % 5 == 4 { Actor::Expert } else { Actor::Policy };
+            let actor = if k % 5 == 4 {
+                Actor::Expert
+            } else {
+                Actor::Policy
+            };
             w.step(&StepInput {
                 timestamp_s: k as f64 / 80.0,
                 observation_state: &state,

@@ -116,6 +116,9 @@ impl Episode {
     }
 
     pub fn content_hash_hex(&self) -> String {
-        self.content_hash.iter().map(|b| format!("{b:02x}")).collect()
+        self.content_hash
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
     }
 }

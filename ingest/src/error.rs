@@ -155,7 +155,10 @@ pub enum IngestError {
     },
     /// A step or camera frame while no episode is open.
     #[error("{at}: {what} outside an episode")]
-    OutsideEpisode { at: Box<Location>, what: &'static str },
+    OutsideEpisode {
+        at: Box<Location>,
+        what: &'static str,
+    },
     /// A message names an episode uid other than the open episode's.
     #[error("{at}: message names episode {got:?}, but episode {open:?} is open")]
     EpisodeMismatch {
@@ -188,7 +191,9 @@ pub enum IngestError {
     },
     #[error("{at}: image does not decode: {reason}")]
     ImageDecode { at: Box<Location>, reason: String },
-    #[error("{at}: image is {width}x{height}, camera spec says {expected_width}x{expected_height}")]
+    #[error(
+        "{at}: image is {width}x{height}, camera spec says {expected_width}x{expected_height}"
+    )]
     ImageSize {
         at: Box<Location>,
         width: u32,

@@ -356,8 +356,8 @@ impl<'p> State<'p> {
                 self.on_message(channel_id, log_time, &data[22..])
             }
             op::HEADER | op::SCHEMA | op::CHANNEL | op::METADATA | op::DATA_END => {
-                let record = mcap::parse_record(opcode, data)
-                    .map_err(|e| self.corrupt(mcap_reason(&e)))?;
+                let record =
+                    mcap::parse_record(opcode, data).map_err(|e| self.corrupt(mcap_reason(&e)))?;
                 match record {
                     Record::Header(h) => {
                         if self.header_seen {
@@ -383,7 +383,9 @@ impl<'p> State<'p> {
                 }
             }
             // Opcodes 0x00 and 0x10..=0x7f are not MCAP records (0x80.. are private ones).
-            0x00 | 0x10..=0x7f => Err(self.corrupt(format!("record with unknown opcode {opcode:#04x}"))),
+            0x00 | 0x10..=0x7f => {
+                Err(self.corrupt(format!("record with unknown opcode {opcode:#04x}")))
+            }
             // Indexes, statistics, attachments, footer and private records carry nothing the
             // reader needs.
             _ => Ok(()),
@@ -444,7 +446,14 @@ impl<'p> State<'p> {
         c: &mcap::records::Channel,
         want: RecordingSchema,
     ) -> Result<(), IngestError> {
-        let at = || Box::new(self.loc(Some(&c.topic)));
+        // A channel first seen mid-episode is reported at the step it arrives with.
+        let at = || {
+            let loc = self.loc(Some(&c.topic));
+            Box::new(match &self.open {
+                Some(o) => loc.with_step(o.steps),
+                None => loc,
+            })
+        };
         if c.schema_id == 0 {
             return Err(IngestError::UnknownSchema {
                 at: at(),
@@ -524,7 +533,12 @@ impl<'p> State<'p> {
         Ok(())
     }
 
-    fn on_message(&mut self, channel_id: u16, log_time: u64, data: &[u8]) -> Result<(), IngestError> {
+    fn on_message(
+        &mut self,
+        channel_id: u16,
+        log_time: u64,
+        data: &[u8],
+    ) -> Result<(), IngestError> {
         let Some(channel) = self.channels.get(&channel_id) else {
             return Err(self.corrupt(format!("message on unknown channel id {channel_id}")));
         };
@@ -545,7 +559,13 @@ impl<'p> State<'p> {
             message: "EpisodeEvent",
             reason: e.to_string(),
         })?;
-        let at = || Box::new(Location::file(self.path).with_channel(topic).with_episode(event.episode_uid.clone()));
+        let at = || {
+            Box::new(
+                Location::file(self.path)
+                    .with_channel(topic)
+                    .with_episode(event.episode_uid.clone()),
+            )
+        };
         match event.event {
             None => Err(IngestError::InvalidField {
                 at: at(),
@@ -571,11 +591,21 @@ impl<'p> State<'p> {
         let topic = schema::TOPIC_EPISODE;
         if let Some(open) = &self.open {
             return Err(IngestError::MissingEpisodeEnd {
-                at: Box::new(Location::file(self.path).with_channel(topic).with_episode(open.uid.clone())),
+                at: Box::new(
+                    Location::file(self.path)
+                        .with_channel(topic)
+                        .with_episode(open.uid.clone()),
+                ),
                 reason: format!("episode {uid:?} starts before this one ended"),
             });
         }
-        let at = || Box::new(Location::file(self.path).with_channel(topic).with_episode(uid));
+        let at = || {
+            Box::new(
+                Location::file(self.path)
+                    .with_channel(topic)
+                    .with_episode(uid),
+            )
+        };
         if let Err(reason) = check_uid(uid) {
             return Err(IngestError::InvalidField {
                 at: at(),
@@ -779,7 +809,11 @@ impl<'p> State<'p> {
             }
         }
         for (field, values, expected) in [
-            ("observation_state", &msg.observation_state, open.meta.state_dim),
+            (
+                "observation_state",
+                &msg.observation_state,
+                open.meta.state_dim,
+            ),
             ("action", &msg.action, open.meta.action_dim),
         ] {
             if values.len() != expected {
@@ -1006,7 +1040,11 @@ impl<'p> State<'p> {
                         reason: format!(
                             "file ends at byte {} ({reason}) before the {} metadata record",
                             self.file_len,
-                            if self.header_seen { "collab" } else { "header and" }
+                            if self.header_seen {
+                                "collab"
+                            } else {
+                                "header and"
+                            }
                         ),
                     });
                 }

@@ -137,6 +137,8 @@ pub struct EpisodeEvent {
 }
 
 pub mod episode_event {
+    // As prost-build would generate it: the start is much larger than the end, and rare.
+    #[allow(clippy::large_enum_variant)]
     #[derive(Clone, PartialEq, prost::Oneof)]
     pub enum Event {
         #[prost(message, tag = "2")]
@@ -590,7 +592,10 @@ impl<'a> Index<'a> {
     }
 
     fn message(&self, full: &str) -> Option<&'a DescriptorProto> {
-        self.messages.iter().find(|(n, _)| n == full).map(|(_, m)| *m)
+        self.messages
+            .iter()
+            .find(|(n, _)| n == full)
+            .map(|(_, m)| *m)
     }
 
     fn enumeration(&self, full: &str) -> Option<&'a EnumDescriptorProto> {
@@ -654,7 +659,11 @@ fn check_message<'s>(
                 "{full}.{} is {}, expected {}",
                 want.name,
                 if repeated { "repeated" } else { "singular" },
-                if want.repeated { "repeated" } else { "singular" }
+                if want.repeated {
+                    "repeated"
+                } else {
+                    "singular"
+                }
             ));
         }
         if let Some(type_name) = want.type_name {
@@ -735,7 +744,10 @@ mod tests {
         FileDescriptorSet { file: vec![file] }.encode_to_vec()
     }
 
-    fn step_field<'a>(file: &'a mut FileDescriptorProto, name: &str) -> &'a mut FieldDescriptorProto {
+    fn step_field<'a>(
+        file: &'a mut FileDescriptorProto,
+        name: &str,
+    ) -> &'a mut FieldDescriptorProto {
         file.message_type
             .iter_mut()
             .find(|m| m.name() == "Step")
@@ -761,7 +773,11 @@ mod tests {
         assert!(err.contains("action is singular"), "{err}");
 
         let data = edited(|f| {
-            let m = f.message_type.iter_mut().find(|m| m.name() == "Step").unwrap();
+            let m = f
+                .message_type
+                .iter_mut()
+                .find(|m| m.name() == "Step")
+                .unwrap();
             m.field.retain(|x| x.name() != "success");
         });
         let err = check_descriptor_set(RecordingSchema::Step, &data).unwrap_err();
@@ -776,7 +792,11 @@ mod tests {
                 .iter_mut()
                 .find(|m| m.name() == "CameraSpec")
                 .unwrap();
-            m.field.iter_mut().find(|x| x.name() == "width").unwrap().number = Some(7);
+            m.field
+                .iter_mut()
+                .find(|x| x.name() == "width")
+                .unwrap()
+                .number = Some(7);
         });
         let err = check_descriptor_set(RecordingSchema::EpisodeEvent, &data).unwrap_err();
         assert!(err.contains("CameraSpec.width has number 7"), "{err}");
@@ -789,7 +809,11 @@ mod tests {
     #[test]
     fn extra_fields_and_missing_timestamp_file_are_accepted() {
         let data = edited(|f| {
-            let m = f.message_type.iter_mut().find(|m| m.name() == "Step").unwrap();
+            let m = f
+                .message_type
+                .iter_mut()
+                .find(|m| m.name() == "Step")
+                .unwrap();
             m.field.push(FieldDescriptorProto {
                 name: Some("future".into()),
                 number: Some(42),

@@ -12,9 +12,7 @@
 use crate::episode::{Actor, EpisodeMeta, ImageFormat};
 use crate::error::{IngestError, Location};
 use crate::reader::hash_message;
-use crate::schema::{
-    self, episode_event, CompressedImage, EpisodeEvent, RecordingSchema, Step,
-};
+use crate::schema::{self, episode_event, CompressedImage, EpisodeEvent, RecordingSchema, Step};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
@@ -133,8 +131,8 @@ impl<W: Write + Seek> RecordingWriter<W> {
             // complete chunks only.
             .disable_seeking(true)
             .compression_threads(0);
-        let mcap = mcap::Writer::with_options(writer, mcap_options)
-            .map_err(|e| write_err(&label, e))?;
+        let mcap =
+            mcap::Writer::with_options(writer, mcap_options).map_err(|e| write_err(&label, e))?;
         let recording_uid = options.recording_uid.clone().unwrap_or_else(new_uid);
         let mut w = RecordingWriter {
             mcap,
@@ -149,7 +147,10 @@ impl<W: Write + Seek> RecordingWriter<W> {
         };
         if options.write_metadata {
             let mut metadata = BTreeMap::from([
-                ("schema_version".to_string(), schema::SCHEMA_VERSION.to_string()),
+                (
+                    "schema_version".to_string(),
+                    schema::SCHEMA_VERSION.to_string(),
+                ),
                 ("recording_uid".to_string(), w.recording_uid.clone()),
                 ("recorder".to_string(), options.recorder.clone()),
                 (
@@ -228,7 +229,11 @@ impl<W: Write + Seek> RecordingWriter<W> {
         self.encode_and_write(schema::TOPIC_EPISODE, log_time, &event, Some(&mut hasher))?;
         self.open = Some(OpenEpisode {
             uid: uid.to_string(),
-            cameras: meta.cameras.iter().map(|c| (c.name.clone(), c.format)).collect(),
+            cameras: meta
+                .cameras
+                .iter()
+                .map(|c| (c.name.clone(), c.format))
+                .collect(),
             steps: 0,
             expert_steps: 0,
             hasher,
@@ -260,11 +265,14 @@ impl<W: Write + Seek> RecordingWriter<W> {
         s: &StepInput<'_>,
     ) -> Result<blake3::Hasher, IngestError> {
         if s.images.len() != open.cameras.len() {
-            return Err(self.err_in(open, format!(
-                "step() got {} images for {} cameras",
-                s.images.len(),
-                open.cameras.len()
-            )));
+            return Err(self.err_in(
+                open,
+                format!(
+                    "step() got {} images for {} cameras",
+                    s.images.len(),
+                    open.cameras.len()
+                ),
+            ));
         }
         let log_time = match s.log_time {
             Some(t) => {
@@ -284,7 +292,12 @@ impl<W: Write + Seek> RecordingWriter<W> {
                     ImageFormat::Jpeg => "jpeg".into(),
                 },
             };
-            self.encode_and_write(&schema::camera_topic(name), log_time, &image, Some(&mut hasher))?;
+            self.encode_and_write(
+                &schema::camera_topic(name),
+                log_time,
+                &image,
+                Some(&mut hasher),
+            )?;
         }
         let step = Step {
             episode_uid: open.uid.clone(),
@@ -310,7 +323,11 @@ impl<W: Write + Seek> RecordingWriter<W> {
     }
 
     /// Ends the open episode (writing the step counts) and closes its chunk.
-    pub fn end_episode(&mut self, success: bool, reason: &str) -> Result<EpisodeWritten, IngestError> {
+    pub fn end_episode(
+        &mut self,
+        success: bool,
+        reason: &str,
+    ) -> Result<EpisodeWritten, IngestError> {
         let Some(open) = self.open.as_ref() else {
             return Err(self.err("end_episode() while no episode is open"));
         };
@@ -339,7 +356,12 @@ impl<W: Write + Seek> RecordingWriter<W> {
             })),
         };
         let log_time = self.next_log_time();
-        self.encode_and_write(schema::TOPIC_EPISODE, log_time, &event, Some(&mut open.hasher))?;
+        self.encode_and_write(
+            schema::TOPIC_EPISODE,
+            log_time,
+            &event,
+            Some(&mut open.hasher),
+        )?;
         self.flush()?;
         Ok(EpisodeWritten {
             uid: open.uid,
@@ -459,7 +481,12 @@ impl<W: Write + Seek> RecordingWriter<W> {
 
     /// Writes raw message bytes on `topic` (a channel added before, or a collab.v1 topic).
     /// Does not touch the episode state.
-    pub fn write_raw(&mut self, topic: &str, log_time: u64, data: &[u8]) -> Result<(), IngestError> {
+    pub fn write_raw(
+        &mut self,
+        topic: &str,
+        log_time: u64,
+        data: &[u8],
+    ) -> Result<(), IngestError> {
         let id = self.standard_channel(topic)?;
         self.write_to_channel(id, log_time, data)
     }

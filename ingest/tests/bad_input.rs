@@ -157,7 +157,11 @@ fn empty_file_directory_and_missing_file() {
 
 #[test]
 fn not_mcap() {
-    expect(b"PK\x03\x04 this is a zip file, not mcap", "not_mcap", &["bad magic"]);
+    expect(
+        b"PK\x03\x04 this is a zip file, not mcap",
+        "not_mcap",
+        &["bad magic"],
+    );
     expect(b"\x89PNG\r\n", "not_mcap", &["bad magic"]);
     expect(b"x", "not_mcap", &[]);
 }
@@ -221,20 +225,31 @@ fn metadata_missing_bad_or_repeated() {
     let mut w = RecordingWriter::new(Cursor::new(Vec::new()), "mem", no_meta.clone()).unwrap();
     w.write_metadata(
         "collab",
-        [("schema_version".to_string(), "collab.v0".to_string()), ("recording_uid".into(), "r".into())].into(),
+        [
+            ("schema_version".to_string(), "collab.v0".to_string()),
+            ("recording_uid".into(), "r".into()),
+        ]
+        .into(),
     )
     .unwrap();
     expect(&finish(w), "bad_metadata", &["collab.v0"]);
 
     let mut w = RecordingWriter::new(Cursor::new(Vec::new()), "mem", no_meta).unwrap();
-    w.write_metadata("collab", [("schema_version".to_string(), "collab.v1".to_string())].into())
-        .unwrap();
+    w.write_metadata(
+        "collab",
+        [("schema_version".to_string(), "collab.v1".to_string())].into(),
+    )
+    .unwrap();
     expect(&finish(w), "bad_metadata", &["recording_uid"]);
 
     let mut w = new_writer();
     w.write_metadata(
         "collab",
-        [("schema_version".to_string(), "collab.v1".to_string()), ("recording_uid".into(), "r".into())].into(),
+        [
+            ("schema_version".to_string(), "collab.v1".to_string()),
+            ("recording_uid".into(), "r".into()),
+        ]
+        .into(),
     )
     .unwrap();
     expect(&finish(w), "bad_metadata", &["twice"]);
@@ -254,19 +269,34 @@ fn unknown_schema_name() {
         "protobuf",
     )
     .unwrap();
-    expect(&finish(w), "unknown_schema", &["channel /collab/step", "\"my.Step\""]);
+    expect(
+        &finish(w),
+        "unknown_schema",
+        &["channel /collab/step", "\"my.Step\""],
+    );
 
     let mut w = new_writer();
-    w.add_channel("/camera/main", "", "", &[], "protobuf").unwrap();
+    w.add_channel("/camera/main", "", "", &[], "protobuf")
+        .unwrap();
     expect(&finish(w), "unknown_schema", &["channel /camera/main"]);
 }
 
 #[test]
 fn unsupported_encodings() {
     let mut w = new_writer();
-    w.add_channel("/collab/step", "collab.v1.Step", "jsonschema", b"{}", "json")
-        .unwrap();
-    expect(&finish(w), "unsupported_encoding", &["channel /collab/step", "schema encoding \"jsonschema\""]);
+    w.add_channel(
+        "/collab/step",
+        "collab.v1.Step",
+        "jsonschema",
+        b"{}",
+        "json",
+    )
+    .unwrap();
+    expect(
+        &finish(w),
+        "unsupported_encoding",
+        &["channel /collab/step", "schema encoding \"jsonschema\""],
+    );
 
     let mut w = new_writer();
     w.add_channel(
@@ -277,20 +307,41 @@ fn unsupported_encodings() {
         "cdr",
     )
     .unwrap();
-    expect(&finish(w), "unsupported_encoding", &["channel /camera/main", "message encoding \"cdr\""]);
+    expect(
+        &finish(w),
+        "unsupported_encoding",
+        &["channel /camera/main", "message encoding \"cdr\""],
+    );
 }
 
 #[test]
 fn descriptor_mismatch() {
     use prost_types::FileDescriptorSet;
-    let mut set =
-        FileDescriptorSet::decode(RecordingSchema::Step.file_descriptor_set()).unwrap();
-    let step = set.file[0].message_type.iter_mut().find(|m| m.name() == "Step").unwrap();
-    step.field.iter_mut().find(|f| f.name() == "action").unwrap().number = Some(15);
-    let mut w = new_writer();
-    w.add_channel("/collab/step", "collab.v1.Step", "protobuf", &set.encode_to_vec(), "protobuf")
+    let mut set = FileDescriptorSet::decode(RecordingSchema::Step.file_descriptor_set()).unwrap();
+    let step = set.file[0]
+        .message_type
+        .iter_mut()
+        .find(|m| m.name() == "Step")
         .unwrap();
-    expect(&finish(w), "descriptor_mismatch", &["channel /collab/step", "action has number 15"]);
+    step.field
+        .iter_mut()
+        .find(|f| f.name() == "action")
+        .unwrap()
+        .number = Some(15);
+    let mut w = new_writer();
+    w.add_channel(
+        "/collab/step",
+        "collab.v1.Step",
+        "protobuf",
+        &set.encode_to_vec(),
+        "protobuf",
+    )
+    .unwrap();
+    expect(
+        &finish(w),
+        "descriptor_mismatch",
+        &["channel /collab/step", "action has number 15"],
+    );
 
     // A step schema that is really the image descriptor set.
     let mut w = new_writer();
@@ -302,7 +353,14 @@ fn descriptor_mismatch() {
         "protobuf",
     )
     .unwrap();
-    expect(&finish(w), "descriptor_mismatch", &["channel /collab/episode", "no message collab.v1.EpisodeEvent"]);
+    expect(
+        &finish(w),
+        "descriptor_mismatch",
+        &[
+            "channel /collab/episode",
+            "no message collab.v1.EpisodeEvent",
+        ],
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -312,8 +370,18 @@ fn descriptor_mismatch() {
 fn step_does_not_decode() {
     let mut w = new_writer();
     let uid = w.start_episode(&meta(vec![])).unwrap();
-    w.write_raw("/collab/step", 100, &[0x0a, 0xff, 0x01]).unwrap();
-    let err = expect(&finish(w), "decode", &["channel /collab/step", &format!("episode {uid}"), "step 0", "Step does not decode"]);
+    w.write_raw("/collab/step", 100, &[0x0a, 0xff, 0x01])
+        .unwrap();
+    let err = expect(
+        &finish(w),
+        "decode",
+        &[
+            "channel /collab/step",
+            &format!("episode {uid}"),
+            "step 0",
+            "Step does not decode",
+        ],
+    );
     assert_eq!(err.episode_uid(), Some(uid.as_str()));
     assert_eq!(err.step(), Some(0));
     assert_eq!(err.channel(), Some("/collab/step"));
@@ -323,19 +391,51 @@ fn step_does_not_decode() {
 fn event_does_not_decode_or_is_empty() {
     let mut w = new_writer();
     w.write_raw("/collab/episode", 1, &[0xff]).unwrap();
-    expect(&finish(w), "decode", &["channel /collab/episode", "EpisodeEvent"]);
+    expect(
+        &finish(w),
+        "decode",
+        &["channel /collab/episode", "EpisodeEvent"],
+    );
 
     let mut w = new_writer();
-    w.write_event(&EpisodeEvent { episode_uid: "e".into(), event: None }, 1).unwrap();
-    expect(&finish(w), "invalid_field", &["channel /collab/episode", "episode e", "neither start nor end"]);
+    w.write_event(
+        &EpisodeEvent {
+            episode_uid: "e".into(),
+            event: None,
+        },
+        1,
+    )
+    .unwrap();
+    expect(
+        &finish(w),
+        "invalid_field",
+        &[
+            "channel /collab/episode",
+            "episode e",
+            "neither start nor end",
+        ],
+    );
 }
 
 #[test]
 fn wrong_vector_length() {
     let (bytes, uid) = with_second_step(|s| s.state = vec![0.0; 3]);
-    expect(&bytes, "wrong_length", &["channel /collab/step", &format!("episode {uid}"), "step 1", "observation_state has length 3, expected 39"]);
+    expect(
+        &bytes,
+        "wrong_length",
+        &[
+            "channel /collab/step",
+            &format!("episode {uid}"),
+            "step 1",
+            "observation_state has length 3, expected 39",
+        ],
+    );
     let (bytes, _) = with_second_step(|s| s.action = vec![0.0; 5]);
-    expect(&bytes, "wrong_length", &["step 1", "action has length 5, expected 4"]);
+    expect(
+        &bytes,
+        "wrong_length",
+        &["step 1", "action has length 5, expected 4"],
+    );
 }
 
 #[test]
@@ -363,13 +463,21 @@ fn non_finite_values() {
 #[test]
 fn invalid_fields() {
     let (bytes, _) = with_second_step(|st| st.actor = Actor::Expert);
-    expect(&bytes, "invalid_field", &["step 1", "expert_kind", "empty on an expert step"]);
+    expect(
+        &bytes,
+        "invalid_field",
+        &["step 1", "expert_kind", "empty on an expert step"],
+    );
     let (bytes, _) = with_second_step(|st| {
         st.actor = Actor::Expert;
         st.expert_kind = "bci";
         st.expert_latency_s = -1.0;
     });
-    expect(&bytes, "invalid_field", &["step 1", "expert_latency_s", "negative"]);
+    expect(
+        &bytes,
+        "invalid_field",
+        &["step 1", "expert_latency_s", "negative"],
+    );
 
     let mut w = new_writer();
     let m = meta(vec![]);
@@ -377,17 +485,29 @@ fn invalid_fields() {
     let mut st = raw_step("e1", 0);
     st.actor = 0;
     w.write_step_message(&st, 2).unwrap();
-    expect(&finish(w), "invalid_field", &["episode e1", "step 0", "ACTOR_UNSPECIFIED"]);
+    expect(
+        &finish(w),
+        "invalid_field",
+        &["episode e1", "step 0", "ACTOR_UNSPECIFIED"],
+    );
 
     let mut w = new_writer();
     w.write_event(&start_event("", &m), 1).unwrap();
-    expect(&finish(w), "invalid_field", &["channel /collab/episode", "episode_uid: empty"]);
+    expect(
+        &finish(w),
+        "invalid_field",
+        &["channel /collab/episode", "episode_uid: empty"],
+    );
 }
 
 #[test]
 fn timestamps_must_increase() {
     let (bytes, _) = with_second_step(|st| st.timestamp_s = 0.0);
-    expect(&bytes, "timestamp_not_increasing", &["step 1", "timestamp_s 0 is not after"]);
+    expect(
+        &bytes,
+        "timestamp_not_increasing",
+        &["step 1", "timestamp_s 0 is not after"],
+    );
 
     // log_time going back from one step to the next.
     let mut w = new_writer();
@@ -401,7 +521,11 @@ fn timestamps_must_increase() {
     st.log_time = Some(1_000);
     w.step(&st).unwrap();
     w.end_episode(true, "success").unwrap();
-    expect(&finish(w), "timestamp_not_increasing", &["step 1", "log_time 1000"]);
+    expect(
+        &finish(w),
+        "timestamp_not_increasing",
+        &["step 1", "log_time 1000"],
+    );
 }
 
 #[test]
@@ -411,36 +535,66 @@ fn step_index_gap() {
     w.write_event(&start_event("e1", &m), 1).unwrap();
     w.write_step_message(&raw_step("e1", 0), 2).unwrap();
     w.write_step_message(&raw_step("e1", 2), 3).unwrap();
-    expect(&finish(w), "step_index_gap", &["channel /collab/step", "episode e1", "step 2", "expected 1"]);
+    expect(
+        &finish(w),
+        "step_index_gap",
+        &["channel /collab/step", "episode e1", "step 2", "expected 1"],
+    );
 }
 
 #[test]
 fn step_outside_episode_and_uid_mismatch() {
     let mut w = new_writer();
     w.write_step_message(&raw_step("ghost", 0), 2).unwrap();
-    expect(&finish(w), "outside_episode", &["channel /collab/step", "episode ghost", "step 0", "step outside an episode"]);
+    expect(
+        &finish(w),
+        "outside_episode",
+        &[
+            "channel /collab/step",
+            "episode ghost",
+            "step 0",
+            "step outside an episode",
+        ],
+    );
 
     let mut w = new_writer();
     let m = meta(vec![]);
     w.write_event(&start_event("e1", &m), 1).unwrap();
     w.write_step_message(&raw_step("e2", 0), 2).unwrap();
-    expect(&finish(w), "episode_mismatch", &["episode e1", "step 0", "\"e2\""]);
+    expect(
+        &finish(w),
+        "episode_mismatch",
+        &["episode e1", "step 0", "\"e2\""],
+    );
 
     let mut w = new_writer();
-    w.write_image_message("main", &png_msg(png(8, 8, 0)), 5).unwrap();
-    expect(&finish(w), "outside_episode", &["channel /camera/main", "camera frame outside an episode"]);
+    w.write_image_message("main", &png_msg(png(8, 8, 0)), 5)
+        .unwrap();
+    expect(
+        &finish(w),
+        "outside_episode",
+        &["channel /camera/main", "camera frame outside an episode"],
+    );
 
     let mut w = new_writer();
     w.write_event(&start_event("e1", &m), 1).unwrap();
     w.write_event(&end_event("e9", 0), 2).unwrap();
-    expect(&finish(w), "episode_mismatch", &["channel /collab/episode", "episode e9"]);
+    expect(
+        &finish(w),
+        "episode_mismatch",
+        &["channel /collab/episode", "episode e9"],
+    );
 }
 
 #[test]
 fn missing_episode_start() {
     let mut w = new_writer();
     w.write_event(&end_event("e1", 0), 2).unwrap();
-    expect(&finish(w), "missing_episode_start", &["channel /collab/episode", "episode e1"]);
+    expect(
+        &finish(w),
+        "missing_episode_start",
+        &["channel /collab/episode", "episode e1"],
+    );
 }
 
 #[test]
@@ -450,14 +604,26 @@ fn missing_episode_end() {
     write_episode(&mut w, &meta(vec![]), 2);
     let uid = w.start_episode(&meta(vec![])).unwrap();
     write_steps(&mut w, &meta(vec![]), 2);
-    expect(&finish(w), "missing_episode_end", &["channel /collab/episode", &format!("episode {uid}"), "never ended"]);
+    expect(
+        &finish(w),
+        "missing_episode_end",
+        &[
+            "channel /collab/episode",
+            &format!("episode {uid}"),
+            "never ended",
+        ],
+    );
 
     // A new start while one is open.
     let mut w = new_writer();
     let m = meta(vec![]);
     w.write_event(&start_event("e1", &m), 1).unwrap();
     w.write_event(&start_event("e2", &m), 2).unwrap();
-    expect(&finish(w), "missing_episode_end", &["episode e1", "\"e2\" starts"]);
+    expect(
+        &finish(w),
+        "missing_episode_end",
+        &["episode e1", "\"e2\" starts"],
+    );
 }
 
 #[test]
@@ -467,13 +633,21 @@ fn end_counts_disagree() {
     let uid = w.start_episode(&m).unwrap();
     write_steps(&mut w, &m, 4);
     w.end_episode_with_counts(true, "success", 5, 1).unwrap();
-    expect(&finish(w), "end_count_mismatch", &[&format!("episode {uid}"), "steps = 5, but 4 were recorded"]);
+    expect(
+        &finish(w),
+        "end_count_mismatch",
+        &[&format!("episode {uid}"), "steps = 5, but 4 were recorded"],
+    );
 
     let mut w = new_writer();
     w.start_episode(&m).unwrap();
     write_steps(&mut w, &m, 4); // step 3 is the expert's
     w.end_episode_with_counts(true, "success", 4, 0).unwrap();
-    expect(&finish(w), "end_count_mismatch", &["expert_steps = 0, but 1 were recorded"]);
+    expect(
+        &finish(w),
+        "end_count_mismatch",
+        &["expert_steps = 0, but 1 were recorded"],
+    );
 }
 
 #[test]
@@ -484,28 +658,49 @@ fn duplicate_episode_uid() {
     w.end_episode(true, "success").unwrap();
     w.start_episode_with_uid("abc", &m).unwrap();
     w.end_episode(true, "success").unwrap();
-    expect(&finish(w), "duplicate_episode", &["channel /collab/episode", "episode abc"]);
+    expect(
+        &finish(w),
+        "duplicate_episode",
+        &["channel /collab/episode", "episode abc"],
+    );
 }
 
 #[test]
 fn bad_episode_start() {
-    let cases: Vec<(Box<dyn Fn(&mut collab_ingest::EpisodeMeta)>, &str)> = vec![
+    type Edit = Box<dyn Fn(&mut collab_ingest::EpisodeMeta)>;
+    let cases: Vec<(Edit, &str)> = vec![
         (Box::new(|m| m.fps = 0.0), "fps is 0"),
         (Box::new(|m| m.fps = f64::NAN), "fps is NaN"),
         (Box::new(|m| m.state_dim = 0), "state_dim is 0"),
         (Box::new(|m| m.action_dim = 0), "action_dim is 0"),
         (Box::new(|m| m.cameras[0].width = 0), "width is 0"),
-        (Box::new(|m| m.cameras[0].name = "a.b".into()), "camera name"),
-        (Box::new(|m| m.cameras.push(m.cameras[0].clone())), "listed twice"),
-        (Box::new(|m| m.state_names = vec!["x".into()]), "1 state_names for state_dim 39"),
-        (Box::new(|m| m.extra = serde_json::json!([1, 2])), "extra_json is not a JSON object"),
+        (
+            Box::new(|m| m.cameras[0].name = "a.b".into()),
+            "camera name",
+        ),
+        (
+            Box::new(|m| m.cameras.push(m.cameras[0].clone())),
+            "listed twice",
+        ),
+        (
+            Box::new(|m| m.state_names = vec!["x".into()]),
+            "1 state_names for state_dim 39",
+        ),
+        (
+            Box::new(|m| m.extra = serde_json::json!([1, 2])),
+            "extra_json is not a JSON object",
+        ),
     ];
     for (edit, text) in cases {
         let mut w = new_writer();
         let mut m = one_cam();
         edit(&mut m);
         w.start_episode_with_uid("e1", &m).unwrap();
-        expect(&finish(w), "bad_episode_start", &["channel /collab/episode", "episode e1", text]);
+        expect(
+            &finish(w),
+            "bad_episode_start",
+            &["channel /collab/episode", "episode e1", text],
+        );
     }
 }
 
@@ -514,9 +709,19 @@ fn unsupported_image_format() {
     let mut w = new_writer();
     let mut start = collab_ingest::writer::start_message(&one_cam());
     start.cameras[0].format = "bmp".into();
-    w.write_event(&EpisodeEvent { episode_uid: "e1".into(), event: Some(Event::Start(start)) }, 1)
-        .unwrap();
-    expect(&finish(w), "unsupported_image_format", &["episode e1", "\"bmp\""]);
+    w.write_event(
+        &EpisodeEvent {
+            episode_uid: "e1".into(),
+            event: Some(Event::Start(start)),
+        },
+        1,
+    )
+    .unwrap();
+    expect(
+        &finish(w),
+        "unsupported_image_format",
+        &["episode e1", "\"bmp\""],
+    );
 
     // A frame whose format differs from its camera's.
     let mut w = new_writer();
@@ -524,7 +729,11 @@ fn unsupported_image_format() {
     let mut img = png_msg(png(8, 8, 0));
     img.format = "jpeg".into();
     w.write_image_message("main", &img, 2).unwrap();
-    expect(&finish(w), "unsupported_image_format", &["channel /camera/main", "episode e1", "step 0", "\"jpeg\""]);
+    expect(
+        &finish(w),
+        "unsupported_image_format",
+        &["channel /camera/main", "episode e1", "step 0", "\"jpeg\""],
+    );
 }
 
 #[test]
@@ -532,18 +741,28 @@ fn image_does_not_decode() {
     let mut w = new_writer();
     let m = one_cam();
     w.write_event(&start_event("e1", &m), 1).unwrap();
-    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2).unwrap();
+    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2)
+        .unwrap();
     w.write_step_message(&raw_step("e1", 0), 2).unwrap();
     let mut broken = png(8, 8, 1);
     let n = broken.len();
     broken.truncate(n - 20); // cut the IDAT/IEND
     w.write_image_message("main", &png_msg(broken), 3).unwrap();
-    expect(&finish(w), "image_decode", &["channel /camera/main", "episode e1", "step 1"]);
+    expect(
+        &finish(w),
+        "image_decode",
+        &["channel /camera/main", "episode e1", "step 1"],
+    );
 
     let mut w = new_writer();
     w.write_event(&start_event("e1", &m), 1).unwrap();
-    w.write_image_message("main", &png_msg(b"not a png at all".to_vec()), 2).unwrap();
-    expect(&finish(w), "image_decode", &["channel /camera/main", "step 0"]);
+    w.write_image_message("main", &png_msg(b"not a png at all".to_vec()), 2)
+        .unwrap();
+    expect(
+        &finish(w),
+        "image_decode",
+        &["channel /camera/main", "step 0"],
+    );
 
     // JPEG bytes that are garbage after the header.
     let mut m = meta(vec![camera("main", 8, 8, ImageFormat::Jpeg)]);
@@ -553,7 +772,16 @@ fn image_does_not_decode() {
     let mut j = image(8, 8, 0, ImageFormat::Jpeg);
     let len = j.len();
     j.truncate(len / 2);
-    w.write_image_message("main", &CompressedImage { data: j, format: "jpeg".into(), ..Default::default() }, 2).unwrap();
+    w.write_image_message(
+        "main",
+        &CompressedImage {
+            data: j,
+            format: "jpeg".into(),
+            ..Default::default()
+        },
+        2,
+    )
+    .unwrap();
     expect(&finish(w), "image_decode", &["channel /camera/main"]);
 }
 
@@ -566,7 +794,16 @@ fn image_wrong_size() {
     let img = png(16, 8, 0);
     w.step(&good_step(0, &s, &a, &[&img])).unwrap();
     w.end_episode(true, "success").unwrap();
-    expect(&finish(w), "image_size", &["channel /camera/main", &format!("episode {uid}"), "step 0", "16x8, camera spec says 8x8"]);
+    expect(
+        &finish(w),
+        "image_size",
+        &[
+            "channel /camera/main",
+            &format!("episode {uid}"),
+            "step 0",
+            "16x8, camera spec says 8x8",
+        ],
+    );
 }
 
 #[test]
@@ -574,17 +811,23 @@ fn missing_camera_frame() {
     let mut w = new_writer();
     let m = one_cam();
     w.write_event(&start_event("e1", &m), 1).unwrap();
-    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2).unwrap();
+    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2)
+        .unwrap();
     w.write_step_message(&raw_step("e1", 0), 2).unwrap();
     w.write_step_message(&raw_step("e1", 1), 3).unwrap(); // no frame
     w.write_event(&end_event("e1", 2), 4).unwrap();
-    expect(&finish(w), "missing_camera_frame", &["channel /camera/main", "episode e1", "step 1", "\"main\""]);
+    expect(
+        &finish(w),
+        "missing_camera_frame",
+        &["channel /camera/main", "episode e1", "step 1", "\"main\""],
+    );
 
     // The step before the next one lacks its frame.
     let mut w = new_writer();
     w.write_event(&start_event("e1", &m), 1).unwrap();
     w.write_step_message(&raw_step("e1", 0), 2).unwrap();
-    w.write_image_message("main", &png_msg(png(8, 8, 0)), 3).unwrap();
+    w.write_image_message("main", &png_msg(png(8, 8, 0)), 3)
+        .unwrap();
     w.write_step_message(&raw_step("e1", 1), 3).unwrap();
     expect(&finish(w), "missing_camera_frame", &["step 0"]);
 }
@@ -595,32 +838,54 @@ fn image_with_no_step() {
     // A frame whose log_time matches no step.
     let mut w = new_writer();
     w.write_event(&start_event("e1", &m), 1).unwrap();
-    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2).unwrap();
+    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2)
+        .unwrap();
     w.write_step_message(&raw_step("e1", 0), 3).unwrap();
-    expect(&finish(w), "image_without_step", &["channel /camera/main", "episode e1", "step 0", "log_time 2"]);
+    expect(
+        &finish(w),
+        "image_without_step",
+        &["channel /camera/main", "episode e1", "step 0", "log_time 2"],
+    );
 
     // A frame left over when the episode ends.
     let mut w = new_writer();
     w.write_event(&start_event("e1", &m), 1).unwrap();
-    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2).unwrap();
+    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2)
+        .unwrap();
     w.write_step_message(&raw_step("e1", 0), 2).unwrap();
-    w.write_image_message("main", &png_msg(png(8, 8, 1)), 5).unwrap();
+    w.write_image_message("main", &png_msg(png(8, 8, 1)), 5)
+        .unwrap();
     w.write_event(&end_event("e1", 1), 6).unwrap();
-    expect(&finish(w), "image_without_step", &["step 1", "log_time 5", "ends before"]);
+    expect(
+        &finish(w),
+        "image_without_step",
+        &["step 1", "log_time 5", "ends before"],
+    );
 
     // Two frames for one step.
     let mut w = new_writer();
     w.write_event(&start_event("e1", &m), 1).unwrap();
-    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2).unwrap();
+    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2)
+        .unwrap();
     w.write_step_message(&raw_step("e1", 0), 2).unwrap();
-    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2).unwrap();
-    expect(&finish(w), "image_without_step", &["step 0", "second frame"]);
+    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2)
+        .unwrap();
+    expect(
+        &finish(w),
+        "image_without_step",
+        &["step 0", "second frame"],
+    );
 
     // A camera the episode does not declare.
     let mut w = new_writer();
     w.write_event(&start_event("e1", &m), 1).unwrap();
-    w.write_image_message("side", &png_msg(png(8, 8, 0)), 2).unwrap();
-    expect(&finish(w), "image_without_step", &["channel /camera/side", "not in the episode's start"]);
+    w.write_image_message("side", &png_msg(png(8, 8, 0)), 2)
+        .unwrap();
+    expect(
+        &finish(w),
+        "image_without_step",
+        &["channel /camera/side", "not in the episode's start"],
+    );
 }
 
 #[test]
@@ -630,7 +895,10 @@ fn every_kind_is_distinct_and_stable() {
     kinds.dedup();
     assert_eq!(kinds.len(), IngestError::KINDS.len());
     for k in IngestError::KINDS {
-        assert!(k.bytes().all(|b| b.is_ascii_lowercase() || b == b'_'), "{k}");
+        assert!(
+            k.bytes().all(|b| b.is_ascii_lowercase() || b == b'_'),
+            "{k}"
+        );
     }
 }
 
@@ -641,10 +909,16 @@ fn write_api_misuse_is_an_error() {
     assert_eq!(err.kind(), "write");
     assert!(err.to_string().contains("mem.mcap"), "{err}");
     let (s, a) = (state(0), action(0));
-    assert_eq!(w.step(&good_step(0, &s, &a, &[])).unwrap_err().kind(), "write");
+    assert_eq!(
+        w.step(&good_step(0, &s, &a, &[])).unwrap_err().kind(),
+        "write"
+    );
     let m = one_cam();
     let uid = w.start_episode(&m).unwrap();
     let err = w.step(&good_step(0, &s, &a, &[])).unwrap_err();
-    assert!(err.to_string().contains(&uid) && err.to_string().contains("0 images for 1 cameras"), "{err}");
+    assert!(
+        err.to_string().contains(&uid) && err.to_string().contains("0 images for 1 cameras"),
+        "{err}"
+    );
     assert_eq!(w.start_episode(&m).unwrap_err().kind(), "write");
 }

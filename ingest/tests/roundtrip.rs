@@ -44,7 +44,11 @@ fn round_trip_file_with_two_cameras() {
                 action: &action(k),
                 actor,
                 expert_kind: "keyboard",
-                expert_latency_s: if actor == Actor::Expert { 0.5 + k as f32 } else { 0.0 },
+                expert_latency_s: if actor == Actor::Expert {
+                    0.5 + k as f32
+                } else {
+                    0.0
+                },
                 reward: -(k as f32),
                 success: k == 5,
                 images: &[&a, &b],
@@ -52,7 +56,9 @@ fn round_trip_file_with_two_cameras() {
             })
             .unwrap();
         }
-        let end = w.end_episode(e != 1, if e == 1 { "aborted" } else { "success" }).unwrap();
+        let end = w
+            .end_episode(e != 1, if e == 1 { "aborted" } else { "success" })
+            .unwrap();
         assert_eq!(end.uid, uid);
         written.push(end);
         sent_images.push(per_cam);
@@ -84,10 +90,20 @@ fn round_trip_file_with_two_cameras() {
         assert_eq!(ep.meta, want_meta);
         for k in 0..steps {
             assert_eq!(ep.timestamps[k], k as f64 * 0.0125);
-            assert_eq!(&ep.states[k * STATE_DIM..(k + 1) * STATE_DIM], &state(k)[..]);
-            assert_eq!(&ep.actions[k * ACTION_DIM..(k + 1) * ACTION_DIM], &action(k)[..]);
+            assert_eq!(
+                &ep.states[k * STATE_DIM..(k + 1) * STATE_DIM],
+                &state(k)[..]
+            );
+            assert_eq!(
+                &ep.actions[k * ACTION_DIM..(k + 1) * ACTION_DIM],
+                &action(k)[..]
+            );
             assert_eq!(ep.actors[k], actor(k));
-            let lat = if actor(k) == Actor::Expert { 0.5 + k as f32 } else { 0.0 };
+            let lat = if actor(k) == Actor::Expert {
+                0.5 + k as f32
+            } else {
+                0.0
+            };
             assert_eq!(ep.expert_latency_s[k], lat);
             assert_eq!(ep.rewards[k], -(k as f32));
             assert_eq!(ep.success[k], k == 5);
@@ -207,7 +223,10 @@ fn images_may_follow_their_step_at_the_same_log_time() {
     )
     .unwrap();
     let rec = read_recording_bytes(label(), &finish(w)).unwrap();
-    assert_eq!(rec.episodes[0].cameras["main"].frames, vec![png(8, 8, 0), png(8, 8, 1)]);
+    assert_eq!(
+        rec.episodes[0].cameras["main"].frames,
+        vec![png(8, 8, 0), png(8, 8, 1)]
+    );
 }
 
 #[test]
@@ -223,7 +242,10 @@ fn extra_topics_are_ignored() {
     assert_eq!(rec.episodes[0].len(), 2);
 }
 
-fn arb_episode() -> impl Strategy<Value = (usize, usize, Vec<(Vec<f32>, Vec<f32>, bool, f32, f32, bool)>, u8)> {
+/// state, action, expert?, latency, reward, success
+type ArbStep = (Vec<f32>, Vec<f32>, bool, f32, f32, bool);
+
+fn arb_episode() -> impl Strategy<Value = (usize, usize, Vec<ArbStep>, u8)> {
     (1usize..12, 1usize..6, 0u8..3).prop_flat_map(|(sd, ad, cams)| {
         let step = (
             prop::collection::vec(-1e6f32..1e6, sd),
@@ -233,7 +255,12 @@ fn arb_episode() -> impl Strategy<Value = (usize, usize, Vec<(Vec<f32>, Vec<f32>
             -5.0f32..5.0,
             any::<bool>(),
         );
-        (Just(sd), Just(ad), prop::collection::vec(step, 0..20), Just(cams))
+        (
+            Just(sd),
+            Just(ad),
+            prop::collection::vec(step, 0..20),
+            Just(cams),
+        )
     })
 }
 

@@ -87,7 +87,7 @@ fn every_cut_point_keeps_the_complete_episodes() {
     let start_end: Vec<u64> = s
         .start_flushed
         .iter()
-        .map(|&f| *ends.iter().filter(|&&e| e <= f).last().unwrap())
+        .map(|&f| *ends.iter().rfind(|&&e| e <= f).unwrap())
         .collect();
     let data_end = summary_start(&s.bytes);
     let total = s.bytes.len() as u64;
@@ -112,13 +112,21 @@ fn every_cut_point_keeps_the_complete_episodes() {
         let open = (0..4).find(|&i| start_end[i] <= cut && cut < body_end[i]);
         match open {
             Some(i) => {
-                assert_eq!(t.episode_uid.as_deref(), Some(s.uids[i].as_str()), "cut {cut}");
+                assert_eq!(
+                    t.episode_uid.as_deref(),
+                    Some(s.uids[i].as_str()),
+                    "cut {cut}"
+                );
                 assert_eq!(t.steps_read, 0);
                 seen_cut_named += 1;
                 let err = rec.clone().into_complete().unwrap_err();
                 assert_eq!(err.kind(), "truncated");
                 assert_eq!(err.episode_uid(), Some(s.uids[i].as_str()));
-                assert!(err.to_string().contains(&format!("file ends at byte {cut}")), "{err}");
+                assert!(
+                    err.to_string()
+                        .contains(&format!("file ends at byte {cut}")),
+                    "{err}"
+                );
             }
             None => assert_eq!(t.episode_uid, None, "cut {cut}"),
         }
@@ -166,14 +174,20 @@ fn killed_recorder_file() {
     drop(w.abandon());
     let rec = read_recording(&path).unwrap();
     assert_eq!(
-        rec.episodes.iter().map(|e| e.uid.clone()).collect::<Vec<_>>(),
+        rec.episodes
+            .iter()
+            .map(|e| e.uid.clone())
+            .collect::<Vec<_>>(),
         vec![a.uid, b.uid]
     );
     let t = rec.truncated.as_ref().unwrap();
     assert_eq!(t.episode_uid.as_deref(), Some(open.as_str()));
     assert!(!t.data_complete);
     let err = rec.into_complete().unwrap_err();
-    assert!(err.to_string().contains(&format!("episode {open}")), "{err}");
+    assert!(
+        err.to_string().contains(&format!("episode {open}")),
+        "{err}"
+    );
     assert!(err.to_string().contains("killed.mcap"), "{err}");
 }
 
@@ -181,7 +195,15 @@ fn killed_recorder_file() {
 fn an_error_before_the_cut_still_fails_the_file() {
     // All-or-nothing: a bad step in the open (cut) episode is still an error.
     let buf = SharedBuf::default();
-    let mut w = RecordingWriter::new(buf.clone(), "mem.mcap", WriterOptions { chunk_size: 500, ..Default::default() }).unwrap();
+    let mut w = RecordingWriter::new(
+        buf.clone(),
+        "mem.mcap",
+        WriterOptions {
+            chunk_size: 500,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let m = meta(vec![]);
     write_episode(&mut w, &m, 2);
     w.start_episode(&m).unwrap();
@@ -221,7 +243,10 @@ fn no_flipped_byte_goes_unnoticed() {
                 // Only bytes nothing reads may change: the result must be the same, or a
                 // clearly reported cut.
                 if rec.truncated.is_none() {
-                    assert_eq!(rec.episodes, full.episodes, "flip at {i} changed the content");
+                    assert_eq!(
+                        rec.episodes, full.episodes,
+                        "flip at {i} changed the content"
+                    );
                     assert_eq!(rec.metadata, full.metadata, "flip at {i}");
                 } else {
                     assert!(rec.episodes.len() <= full.episodes.len());
@@ -229,7 +254,11 @@ fn no_flipped_byte_goes_unnoticed() {
                         assert_eq!(a, b, "flip at {i}");
                     }
                 }
-                let k = if rec.truncated.is_some() { "accepted_as_cut" } else { "accepted" };
+                let k = if rec.truncated.is_some() {
+                    "accepted_as_cut"
+                } else {
+                    "accepted"
+                };
                 *kinds.entry(k).or_default() += 1;
             }
         }

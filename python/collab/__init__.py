@@ -29,6 +29,12 @@ def _version() -> str:
         return "0.1.0.dev0"
 
 
-__version__ = _version()
+def __getattr__(name: str):
+    # __version__ is computed on first use: importlib.metadata is not free to import.
+    if name == "__version__":
+        v = globals()["__version__"] = _version()
+        return v
+    raise AttributeError(f"module 'collab' has no attribute {name!r}")
+
 
 __all__ = ["__version__"]

@@ -121,3 +121,36 @@ def test_cli_run_json_and_collect(tmp_path, subprocess_env):
     (e,) = read_recording(p).episodes
     assert e.start.schedule == "expert-only" and len(e.start.cameras) == 0 and e.complete
     assert np.isfinite(e.steps[0].state).all()
+
+
+class ChunkPolicy:
+    """Returns a chunk of 3 scripted actions; counts its calls."""
+
+    name = "chunk@1"
+
+    def __init__(self):
+        self.calls = 0
+
+    def reset(self, **kw):
+        pass
+
+    def act(self, obs):
+        from collab.experts.scripted import scripted_action
+
+        self.calls += 1
+        return np.stack([scripted_action(obs.task, obs.sim_state)] * 3)
+
+
+def test_action_chunks_and_a_slow_expert(tmp_path):
+    policy = ChunkPolicy()
+    cfg = _cfg(tmp_path, env=EnvConfig(render=False), tasks=["reach-v3"], episodes_per_task=1, max_steps=50,
+               stop_on_success=False, policy=lambda: policy, expert_kwargs={"latency_s": 0.01, "sleep": True})
+    rep = Runner(cfg).run()
+    (r,) = rep.results
+    assert r.steps == 50 and r.expert_steps == 10
+    # per PPPPE cycle: a call at step 0 (plays 0-2) and at step 3 (rest dropped by the expert step)
+    assert policy.calls == 20
+    assert r.expert_wait_s >= 10 * 0.01
+    (e,) = _episodes_by_uid(rep.recordings).values()
+    assert {round(s.msg.expert_latency_s, 4) for s in e.steps if s.actor == "expert"} == {0.01}
+    assert e.start.policy == "chunk@1" and len(e.start.cameras) == 0

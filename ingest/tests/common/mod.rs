@@ -63,11 +63,15 @@ pub fn png(w: u32, h: u32, seed: u32) -> Vec<u8> {
 
 /// The state vector of step `k`.
 pub fn state(k: usize) -> Vec<f32> {
-    (0..STATE_DIM).map(|i| (k * 100 + i) as f32 * 0.01).collect()
+    (0..STATE_DIM)
+        .map(|i| (k * 100 + i) as f32 * 0.01)
+        .collect()
 }
 
 pub fn action(k: usize) -> Vec<f32> {
-    (0..ACTION_DIM).map(|i| ((k + i) % 5) as f32 * 0.5 - 1.0).collect()
+    (0..ACTION_DIM)
+        .map(|i| ((k + i) % 5) as f32 * 0.5 - 1.0)
+        .collect()
 }
 
 pub fn actor(k: usize) -> Actor {
@@ -116,7 +120,12 @@ pub fn write_episode<W: Write + Seek>(
 }
 
 pub fn new_writer() -> RecordingWriter<Cursor<Vec<u8>>> {
-    RecordingWriter::new(Cursor::new(Vec::new()), "mem.mcap", WriterOptions::default()).unwrap()
+    RecordingWriter::new(
+        Cursor::new(Vec::new()),
+        "mem.mcap",
+        WriterOptions::default(),
+    )
+    .unwrap()
 }
 
 pub fn finish(w: RecordingWriter<Cursor<Vec<u8>>>) -> Vec<u8> {

@@ -7,8 +7,9 @@ Prints:
   1. render fps from the paper's camera at 64, 96, 128, 224 px (fast settings) and at 64 px
      with MuJoCo's default visual quality;
   2. PNG / JPEG encode time for a 64x64 frame (OpenCV, Pillow);
-  3. steps/s of the runner (scripted expert, recording MCAP with 64x64 PNG frames) against a
-     bare ``env.step`` + render loop on the same episodes and actions, and the overhead %;
+  3. steps/s of the runner's episode loop (scripted expert, with and without recording MCAP
+     with 64x64 PNG frames) against a bare ``env.step`` + render loop on the same episodes and
+     actions, and the overhead % (best of N interleaved repeats);
   4. wall time to collect K scripted demonstrations x MT10 (`collab collect`), with the
      extrapolation to 50 per task when K < 50.
 """
@@ -96,64 +97,84 @@ def bench_encode(n: int) -> dict:
     return {k: {"us": round(v[0], 1), "bytes": v[1]} for k, v in res.items()}
 
 
-def bench_overhead(tasks, episodes_per_task: int) -> dict:
-    """Same episodes, same (scripted) actions: bare loop vs runner + recorder."""
+def bench_overhead(tasks, episodes_per_task: int, repeats: int = 3) -> dict:
+    """Same episodes, same (scripted) actions: a bare loop vs the runner's episode loop (with
+    and without recording). Environments (and the recorder) are made before timing; the
+    three variants run interleaved ``repeats`` times and the fastest of each counts, which
+    keeps the comparison fair on a machine shared with other work."""
     import metaworld.env_dict as d
 
     from collab.envs import SceneRenderer, episodes, suite_for
     from collab.experts.scripted import scripted_action
-    from collab.runner import EnvConfig, RecordConfig, RunConfig, Runner
+    from collab.runner import EnvConfig, EpisodeWorker, RecordConfig, RunConfig
 
     suite = suite_for("train-v1", "MT10")
     specs = episodes("train-v1", "MT10", tasks=tasks, episodes_per_task=episodes_per_task)
+    variants = [suite.variant(s.task, s.variant) for s in specs]
 
-    # bare: raw MetaWorld env, fast renderer, scripted action, no bookkeeping, no recording
-    envs = {}
-    bare_steps = 0
-    t0 = time.perf_counter()
-    for s in specs:
-        if s.task not in envs:
-            e = d.ALL_V3_ENVIRONMENTS[s.task]()
-            envs[s.task] = (e, SceneRenderer(e.model, 64, 64))
-        env, r = envs[s.task]
-        env.set_task(suite.variant(s.task, s.variant))
-        obs, _ = env.reset()
-        for _ in range(500):
-            r.render(env.data)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                obs, _, _, _, info = env.step(scripted_action(s.task, obs))
-            bare_steps += 1
-            if info["success"]:
-                break
-    bare_s = time.perf_counter() - t0
-    for e, r in envs.values():
+    bare_envs = {}
+    for t in tasks:
+        e = d.ALL_V3_ENVIRONMENTS[t]()
+        bare_envs[t] = (e, SceneRenderer(e.model, 64, 64))
+
+    def bare() -> int:
+        n = 0
+        for s, v in zip(specs, variants):
+            env, r = bare_envs[s.task]
+            env.set_task(v)
+            obs, _ = env.reset()
+            for _ in range(500):
+                r.render(env.data)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    obs, _, _, _, info = env.step(scripted_action(s.task, obs))
+                n += 1
+                if info["success"]:
+                    break
+        return n
+
+    tmp = tempfile.mkdtemp()
+    workers = {}
+    for label, out in (("runner_no_recording", None), ("runner_recording", os.path.join(tmp, "bench.mcap"))):
+        cfg = RunConfig(
+            env=EnvConfig(image_size=64),
+            record=RecordConfig(out=tmp if out else None),
+            seed_set="train-v1",
+            tasks=tasks,
+            schedule="expert-only",
+            policy=None,
+            max_envs_per_worker=len(tasks),
+        )
+        w = EpisodeWorker(cfg, recording_path=out)
+        for t in tasks:
+            w.env(t)
+        _ = w.recorder
+        workers[label] = w
+
+    def runner(w) -> int:
+        return sum(w.run_episode(s, v).steps for s, v in zip(specs, variants))
+
+    best = {"bare": float("inf"), "runner_no_recording": float("inf"), "runner_recording": float("inf")}
+    steps = {}
+    for _ in range(repeats):
+        for label in best:
+            t0 = time.perf_counter()
+            n = bare() if label == "bare" else runner(workers[label])
+            best[label] = min(best[label], time.perf_counter() - t0)
+            steps[label] = n
+    size = 0
+    for label, w in workers.items():
+        w.close()
+        if w.recording_path:
+            size = os.path.getsize(w.recording_path)
+    for e, r in bare_envs.values():
         r.close()
         e.close()
-
-    res = {"bare": {"steps": bare_steps, "seconds": bare_s, "steps_per_s": bare_steps / bare_s}}
-    with tempfile.TemporaryDirectory() as tmp:
-        for label, out in (("runner_no_recording", None), ("runner_recording", tmp)):
-            cfg = RunConfig(
-                env=EnvConfig(image_size=64),
-                record=RecordConfig(out=out),
-                seed_set="train-v1",
-                tasks=tasks,
-                episodes_per_task=episodes_per_task,
-                schedule="expert-only",
-                policy=None,
-                workers=1,
-            )
-            runner = Runner(cfg)
-            t0 = time.perf_counter()
-            rep = runner.run()
-            sec = time.perf_counter() - t0
-            steps = rep.total.steps
-            size = sum(os.path.getsize(p) for p in rep.recordings) if rep.recordings else 0
-            res[label] = {"steps": steps, "seconds": sec, "steps_per_s": steps / sec, "bytes": size}
+    res = {k: {"steps": steps[k], "seconds": best[k], "steps_per_s": steps[k] / best[k]} for k in best}
+    res["runner_recording"]["bytes_per_step"] = size / (steps["runner_recording"] * repeats)
     for k in ("runner_no_recording", "runner_recording"):
-        assert res[k]["steps"] == bare_steps, (k, res[k]["steps"], bare_steps)
-        res[k]["overhead_pct"] = (res["bare"]["steps_per_s"] / res[k]["steps_per_s"] - 1) * 100
+        assert steps[k] == steps["bare"], (k, steps[k], steps["bare"])
+        res[k]["overhead_pct"] = (best[k] / best["bare"] - 1) * 100
     return res
 
 
@@ -194,6 +215,7 @@ def main(argv=None) -> int:
     ap.add_argument("--encode-n", type=int, default=500)
     ap.add_argument("--overhead-tasks", nargs="+", default=["reach-v3", "pick-place-v3", "door-open-v3"])
     ap.add_argument("--overhead-episodes-per-task", type=int, default=3)
+    ap.add_argument("--overhead-repeats", type=int, default=3)
     ap.add_argument("--collect-episodes-per-task", type=int, default=50, help="demos per MT10 task (0: skip)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--skip", nargs="*", default=[], choices=["render", "encode", "overhead", "collect"])
@@ -209,13 +231,13 @@ def main(argv=None) -> int:
         e = res["encode_64x64"] = bench_encode(a.encode_n)
         print("encode a 64x64 frame:", ", ".join(f"{k} {v['us']:.0f} us / {v['bytes']} B" for k, v in e.items()))
     if "overhead" not in a.skip:
-        o = res["overhead"] = bench_overhead(a.overhead_tasks, a.overhead_episodes_per_task)
+        o = res["overhead"] = bench_overhead(a.overhead_tasks, a.overhead_episodes_per_task, a.overhead_repeats)
         print(
             f"bare env.step + render: {o['bare']['steps_per_s']:.0f} steps/s ({o['bare']['steps']} steps); "
             f"runner without recording: {o['runner_no_recording']['steps_per_s']:.0f} steps/s "
             f"(+{o['runner_no_recording']['overhead_pct']:.1f}%); "
             f"runner recording 64x64 PNG: {o['runner_recording']['steps_per_s']:.0f} steps/s "
-            f"(+{o['runner_recording']['overhead_pct']:.1f}%, {o['runner_recording']['bytes'] / o['runner_recording']['steps']:.0f} B/step)"
+            f"(+{o['runner_recording']['overhead_pct']:.1f}%, {o['runner_recording']['bytes_per_step']:.0f} B/step)"
         )
     if a.collect_episodes_per_task and "collect" not in a.skip:
         c = res["collect"] = bench_collect(a.collect_episodes_per_task, a.workers)

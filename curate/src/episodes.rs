@@ -133,7 +133,11 @@ fn nested_f64(rows: &[Vec<f64>], shape: &[usize]) -> ArrayRef {
     let mut inner_count = rows.len() * shape.iter().product::<usize>();
     // Wrap from the innermost dimension outwards.
     for (level, dim) in shape.iter().enumerate().rev() {
-        let lists = if level == 0 { rows.len() } else { inner_count / dim };
+        let lists = if level == 0 {
+            rows.len()
+        } else {
+            inner_count / dim
+        };
         let offsets = OffsetBuffer::from_lengths(std::iter::repeat_n(*dim, lists));
         let field = element(arr.data_type().clone());
         arr = Arc::new(ListArray::new(field, offsets, arr, None));
@@ -189,7 +193,11 @@ pub fn episodes_schema(features: &Features, with_collab: bool) -> Schema {
 }
 
 /// One episodes file's batch: the records (all with `collab`) and their stats.
-pub fn episodes_batch(features: &Features, rows: &[(EpisodeRecord, Stats)], rel: &str) -> Result<RecordBatch> {
+pub fn episodes_batch(
+    features: &Features,
+    rows: &[(EpisodeRecord, Stats)],
+    rel: &str,
+) -> Result<RecordBatch> {
     let schema = Arc::new(episodes_schema(features, true));
     let ints = |f: &dyn Fn(&EpisodeRecord) -> i64| -> ArrayRef {
         Arc::new(Int64Array::from_iter_values(rows.iter().map(|(r, _)| f(r))))
@@ -216,11 +224,19 @@ pub fn episodes_batch(features: &Features, rows: &[(EpisodeRecord, Stats)], rel:
             .iter()
             .map(|(r, s)| {
                 s.get(k).ok_or_else(|| {
-                    CurateError::format(rel, format!("stats/{k}"), format!("episode {} has no stats for it", r.episode_index))
+                    CurateError::format(
+                        rel,
+                        format!("stats/{k}"),
+                        format!("episode {} has no stats for it", r.episode_index),
+                    )
                 })
             })
             .collect::<Result<_>>()?;
-        let shape: Vec<usize> = if f.is_visual() { vec![3, 1, 1] } else { vec![f.numel().max(1)] };
+        let shape: Vec<usize> = if f.is_visual() {
+            vec![3, 1, 1]
+        } else {
+            vec![f.numel().max(1)]
+        };
         for s in STAT_NAMES {
             if s == "count" {
                 let values: Vec<i64> = per_ep.iter().map(|p| p.count as i64).collect();
@@ -235,20 +251,35 @@ pub fn episodes_batch(features: &Features, rows: &[(EpisodeRecord, Stats)], rel:
             }
             let vals: Vec<Vec<f64>> = per_ep
                 .iter()
-                .map(|p| p.stat(s).unwrap_or_else(|| vec![f64::NAN; shape.iter().product()]))
+                .map(|p| {
+                    p.stat(s)
+                        .unwrap_or_else(|| vec![f64::NAN; shape.iter().product()])
+                })
                 .collect();
             cols.push(nested_f64(&vals, &shape));
         }
     }
     cols.push(ints(&|r| r.meta_chunk_index));
     cols.push(ints(&|r| r.meta_file_index));
-    let collab: Vec<CollabEpisode> = rows.iter().map(|(r, _)| r.collab.clone().unwrap_or_default()).collect();
+    let collab: Vec<CollabEpisode> = rows
+        .iter()
+        .map(|(r, _)| r.collab.clone().unwrap_or_default())
+        .collect();
     for c in COLLAB_STRING_COLUMNS {
-        cols.push(Arc::new(StringArray::from_iter_values(collab.iter().map(|e| collab_string(e, c)))));
+        cols.push(Arc::new(StringArray::from_iter_values(
+            collab.iter().map(|e| collab_string(e, c)),
+        )));
     }
-    cols.push(Arc::new(BooleanArray::from(collab.iter().map(|e| e.success).collect::<Vec<_>>())));
-    cols.push(Arc::new(Int64Array::from_iter_values(collab.iter().map(|e| e.expert_steps))));
-    RecordBatch::try_new(schema, cols).map_err(|source| CurateError::Arrow { path: rel.into(), source })
+    cols.push(Arc::new(BooleanArray::from(
+        collab.iter().map(|e| e.success).collect::<Vec<_>>(),
+    )));
+    cols.push(Arc::new(Int64Array::from_iter_values(
+        collab.iter().map(|e| e.expert_steps),
+    )));
+    RecordBatch::try_new(schema, cols).map_err(|source| CurateError::Arrow {
+        path: rel.into(),
+        source,
+    })
 }
 
 /// The episodes metadata files, sorted (LeRobot's `sorted(glob("*/*.parquet"))`).
@@ -271,7 +302,8 @@ pub fn nested_parquet_files(root: &Path, dir: &str) -> Result<Vec<String>> {
             continue;
         }
         let cname = chunk.file_name().to_string_lossy().into_owned();
-        let rd2 = std::fs::read_dir(chunk.path()).map_err(|e| CurateError::io(chunk.path(), "list", e))?;
+        let rd2 = std::fs::read_dir(chunk.path())
+            .map_err(|e| CurateError::io(chunk.path(), "list", e))?;
         for f in rd2 {
             let f = f.map_err(|e| CurateError::io(chunk.path(), "list", e))?;
             let fname = f.file_name().to_string_lossy().into_owned();
@@ -359,11 +391,18 @@ pub(crate) fn list_at(col: &dyn Array, i: usize) -> Option<ArrayRef> {
 
 /// A (nested) numeric list cell flattened, with its nesting shape.
 pub(crate) fn nested_at(col: &dyn Array, i: usize) -> Option<(Vec<f64>, Vec<usize>)> {
-    fn flatten_all(a: &dyn Array, out: &mut Vec<f64>, shape: &mut Vec<usize>, depth: usize) -> bool {
+    fn flatten_all(
+        a: &dyn Array,
+        out: &mut Vec<f64>,
+        shape: &mut Vec<usize>,
+        depth: usize,
+    ) -> bool {
         match a.data_type() {
             DataType::List(_) | DataType::LargeList(_) | DataType::FixedSizeList(_, _) => {
                 for j in 0..a.len() {
-                    let Some(inner) = list_at(a, j) else { return false };
+                    let Some(inner) = list_at(a, j) else {
+                        return false;
+                    };
                     if j == 0 && shape.len() == depth + 1 {
                         shape.push(inner.len());
                     }
@@ -405,8 +444,9 @@ fn batch_records(batch: &RecordBatch, rel: &str, out: &mut Vec<EpisodeRecord>) -
             .ok_or_else(|| CurateError::format(rel, name, "column missing"))
     };
     let int = |name: &str, i: usize| -> Result<i64> {
-        int_at(req(name)?.as_ref(), i)
-            .ok_or_else(|| CurateError::format(rel, name, format!("row {i}: null or not an integer")))
+        int_at(req(name)?.as_ref(), i).ok_or_else(|| {
+            CurateError::format(rel, name, format!("row {i}: null or not an integer"))
+        })
     };
     let schema = batch.schema();
     let video_keys: Vec<String> = schema
@@ -421,17 +461,26 @@ fn batch_records(batch: &RecordBatch, rel: &str, out: &mut Vec<EpisodeRecord>) -
         .collect();
     let has_collab = batch.column_by_name("collab/episode_uid").is_some();
     for i in 0..batch.num_rows() {
-        let tasks = strings_at(req("tasks")?.as_ref(), i)
-            .ok_or_else(|| CurateError::format(rel, "tasks", format!("row {i}: not a list of strings")))?;
+        let tasks = strings_at(req("tasks")?.as_ref(), i).ok_or_else(|| {
+            CurateError::format(rel, "tasks", format!("row {i}: not a list of strings"))
+        })?;
         let mut videos = Vec::new();
         for k in &video_keys {
             let f = |s: &str| batch.column_by_name(&format!("videos/{k}/{s}"));
             videos.push(VideoSpan {
                 key: k.clone(),
-                chunk_index: f("chunk_index").and_then(|c| int_at(c.as_ref(), i)).unwrap_or(-1),
-                file_index: f("file_index").and_then(|c| int_at(c.as_ref(), i)).unwrap_or(-1),
-                from_timestamp: f("from_timestamp").and_then(|c| f64_at(c.as_ref(), i)).unwrap_or(f64::NAN),
-                to_timestamp: f("to_timestamp").and_then(|c| f64_at(c.as_ref(), i)).unwrap_or(f64::NAN),
+                chunk_index: f("chunk_index")
+                    .and_then(|c| int_at(c.as_ref(), i))
+                    .unwrap_or(-1),
+                file_index: f("file_index")
+                    .and_then(|c| int_at(c.as_ref(), i))
+                    .unwrap_or(-1),
+                from_timestamp: f("from_timestamp")
+                    .and_then(|c| f64_at(c.as_ref(), i))
+                    .unwrap_or(f64::NAN),
+                to_timestamp: f("to_timestamp")
+                    .and_then(|c| f64_at(c.as_ref(), i))
+                    .unwrap_or(f64::NAN),
             });
         }
         let collab = if has_collab {
@@ -443,7 +492,11 @@ fn batch_records(batch: &RecordBatch, rel: &str, out: &mut Vec<EpisodeRecord>) -
             }
             c.success = batch
                 .column_by_name("collab/success")
-                .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().map(|b| !b.is_null(i) && b.value(i)))
+                .and_then(|c| {
+                    c.as_any()
+                        .downcast_ref::<BooleanArray>()
+                        .map(|b| !b.is_null(i) && b.value(i))
+                })
                 .unwrap_or(false);
             c.expert_steps = batch
                 .column_by_name("collab/expert_steps")
@@ -525,7 +578,15 @@ pub fn load_episode_stats(root: &Path, rel: &str) -> Result<Vec<(i64, Stats)>> {
                         .and_then(|c| nested_at(c.as_ref(), i))
                 };
                 let field = |s: &str| format!("stats/{feat}/{s}");
-                let need = |s: &str| get(s).ok_or_else(|| CurateError::format(rel, field(s), format!("row {i}: missing or not numeric")));
+                let need = |s: &str| {
+                    get(s).ok_or_else(|| {
+                        CurateError::format(
+                            rel,
+                            field(s),
+                            format!("row {i}: missing or not numeric"),
+                        )
+                    })
+                };
                 let (min, shape) = need("min")?;
                 let mut quantiles = Vec::new();
                 for (q, _) in QUANTILES {

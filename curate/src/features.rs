@@ -28,7 +28,8 @@ pub const INTERVENTION: &str = "intervention";
 pub const EXPERT_LATENCY: &str = "expert_latency_s";
 
 /// The columns LeRobot fills in itself (`DEFAULT_FEATURES`), in its order.
-pub const DEFAULT_FEATURE_KEYS: [&str; 5] = [TIMESTAMP, FRAME_INDEX, EPISODE_INDEX, INDEX, TASK_INDEX];
+pub const DEFAULT_FEATURE_KEYS: [&str; 5] =
+    [TIMESTAMP, FRAME_INDEX, EPISODE_INDEX, INDEX, TASK_INDEX];
 
 /// The feature key of a camera: `observation.images.<name>`.
 pub fn camera_key(name: &str) -> String {
@@ -169,11 +170,12 @@ impl Features {
     /// plus the collaboration ones (docs/dataset-format.md).
     pub fn for_episode(meta: &EpisodeMeta) -> Features {
         let mut f = Vec::new();
-        let state_names = if !meta.state_names.is_empty() && meta.state_names.len() == meta.state_dim {
-            json!(meta.state_names)
-        } else {
-            Value::Null
-        };
+        let state_names =
+            if !meta.state_names.is_empty() && meta.state_names.len() == meta.state_dim {
+                json!(meta.state_names)
+            } else {
+                Value::Null
+            };
         f.push((
             OBS_STATE.to_string(),
             Feature::new("float32", vec![meta.state_dim], state_names),
@@ -231,12 +233,18 @@ impl Features {
 
     /// Image features (stored in `data/`), in order.
     pub fn image_keys(&self) -> Vec<&str> {
-        self.iter().filter(|(_, f)| f.is_image()).map(|(k, _)| k).collect()
+        self.iter()
+            .filter(|(_, f)| f.is_image())
+            .map(|(k, _)| k)
+            .collect()
     }
 
     /// Video features (stored in `videos/`), in order.
     pub fn video_keys(&self) -> Vec<&str> {
-        self.iter().filter(|(_, f)| f.is_video()).map(|(k, _)| k).collect()
+        self.iter()
+            .filter(|(_, f)| f.is_video())
+            .map(|(k, _)| k)
+            .collect()
     }
 
     /// The Arrow schema of `data/` files: every non-video feature, in order.
@@ -250,7 +258,10 @@ impl Features {
                 CurateError::format(
                     "meta/info.json",
                     format!("features.{k}"),
-                    format!("dtype {} with shape {:?} has no Parquet column type here", f.dtype, f.shape),
+                    format!(
+                        "dtype {} with shape {:?} has no Parquet column type here",
+                        f.dtype, f.shape
+                    ),
                 )
             })?;
             fields.push(Field::new(k, t, true));
@@ -279,13 +290,22 @@ impl Features {
                 None => out.push(format!("`{k}` missing from the episode")),
                 Some(g) => {
                     if f.dtype != g.dtype {
-                        out.push(format!("`{k}` dtype {} (dataset) vs {} (episode)", f.dtype, g.dtype));
+                        out.push(format!(
+                            "`{k}` dtype {} (dataset) vs {} (episode)",
+                            f.dtype, g.dtype
+                        ));
                     }
                     if f.shape != g.shape {
-                        out.push(format!("`{k}` shape {:?} (dataset) vs {:?} (episode)", f.shape, g.shape));
+                        out.push(format!(
+                            "`{k}` shape {:?} (dataset) vs {:?} (episode)",
+                            f.shape, g.shape
+                        ));
                     }
                     if f.names != g.names {
-                        out.push(format!("`{k}` names {} (dataset) vs {} (episode)", f.names, g.names));
+                        out.push(format!(
+                            "`{k}` names {} (dataset) vs {} (episode)",
+                            f.names, g.names
+                        ));
                     }
                 }
             }
@@ -318,7 +338,10 @@ impl<'de> Deserialize<'de> for Features {
             fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
                 f.write_str("a map of feature name to {dtype, shape, names}")
             }
-            fn visit_map<A: MapAccess<'de>>(self, mut a: A) -> std::result::Result<Features, A::Error> {
+            fn visit_map<A: MapAccess<'de>>(
+                self,
+                mut a: A,
+            ) -> std::result::Result<Features, A::Error> {
                 let mut v = Vec::new();
                 while let Some((k, f)) = a.next_entry::<String, Feature>()? {
                     v.push((k, f));

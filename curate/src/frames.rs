@@ -19,7 +19,11 @@ use crate::stats::{self, ColumnData, Stats};
 /// The dataset's fps for an episode: LeRobot's info.json holds an integer.
 pub fn episode_fps(ep: &Episode) -> Result<u32> {
     let fps = ep.meta.fps;
-    if !(fps.is_finite() && fps >= 1.0 && (fps - fps.round()).abs() < 1e-9 && fps <= u32::MAX as f64) {
+    if !(fps.is_finite()
+        && fps >= 1.0
+        && (fps - fps.round()).abs() < 1e-9
+        && fps <= u32::MAX as f64)
+    {
         return Err(CurateError::episode(
             &ep.uid,
             "meta.fps",
@@ -57,7 +61,10 @@ pub fn check_episode(ep: &Episode) -> Result<()> {
     ];
     for (field, got, want) in checks {
         if got != want {
-            return bad(field, format!("has {got} values, expected {want} ({n} steps)"));
+            return bad(
+                field,
+                format!("has {got} values, expected {want} ({n} steps)"),
+            );
         }
     }
     if m.state_dim == 0 {
@@ -69,13 +76,20 @@ pub fn check_episode(ep: &Episode) -> Result<()> {
     episode_fps(ep)?;
     for (i, l) in ep.expert_latency_s.iter().enumerate() {
         if !l.is_finite() || *l < 0.0 {
-            return bad("expert_latency_s", format!("step {i}: {l} is not a finite value >= 0"));
+            return bad(
+                "expert_latency_s",
+                format!("step {i}: {l} is not a finite value >= 0"),
+            );
         }
     }
     if ep.cameras.len() != m.cameras.len() {
         return bad(
             "cameras",
-            format!("{} camera streams, meta.cameras lists {}", ep.cameras.len(), m.cameras.len()),
+            format!(
+                "{} camera streams, meta.cameras lists {}",
+                ep.cameras.len(),
+                m.cameras.len()
+            ),
         );
     }
     for spec in &m.cameras {
@@ -84,7 +98,10 @@ pub fn check_episode(ep: &Episode) -> Result<()> {
             return bad(&field, "listed in meta.cameras but has no frames".into());
         };
         if cam.frames.len() != n {
-            return bad(&field, format!("has {} frames, expected {n}", cam.frames.len()));
+            return bad(
+                &field,
+                format!("has {} frames, expected {n}", cam.frames.len()),
+            );
         }
         for (i, bytes) in cam.frames.iter().enumerate() {
             check_frame(bytes, spec.width, spec.height, spec.format)
@@ -96,7 +113,12 @@ pub fn check_episode(ep: &Episode) -> Result<()> {
 
 /// A frame must be a PNG/JPEG of the declared size with 8-bit RGB pixels (what the
 /// `image` feature's shape `[H, W, 3]` promises LeRobot).
-pub fn check_frame(bytes: &[u8], width: u32, height: u32, format: ImageFormat) -> std::result::Result<(), String> {
+pub fn check_frame(
+    bytes: &[u8],
+    width: u32,
+    height: u32,
+    format: ImageFormat,
+) -> std::result::Result<(), String> {
     let is_png = bytes.starts_with(b"\x89PNG\r\n\x1a\n");
     let is_jpeg = bytes.starts_with(&[0xFF, 0xD8, 0xFF]);
     match format {
@@ -104,16 +126,25 @@ pub fn check_frame(bytes: &[u8], width: u32, height: u32, format: ImageFormat) -
         ImageFormat::Jpeg if !is_jpeg => return Err("not a JPEG file (bad signature)".into()),
         _ => {}
     }
-    let fmt = if is_png { image::ImageFormat::Png } else { image::ImageFormat::Jpeg };
+    let fmt = if is_png {
+        image::ImageFormat::Png
+    } else {
+        image::ImageFormat::Jpeg
+    };
     let reader = image::ImageReader::with_format(Cursor::new(bytes), fmt);
-    let dec = reader.into_decoder().map_err(|e| format!("unreadable header: {e}"))?;
+    let dec = reader
+        .into_decoder()
+        .map_err(|e| format!("unreadable header: {e}"))?;
     use image::ImageDecoder;
     let (w, h) = dec.dimensions();
     if (w, h) != (width, height) {
         return Err(format!("is {w}x{h}, the camera spec says {width}x{height}"));
     }
     if dec.color_type() != image::ColorType::Rgb8 {
-        return Err(format!("has pixel type {:?}, expected 8-bit RGB", dec.color_type()));
+        return Err(format!(
+            "has pixel type {:?}, expected 8-bit RGB",
+            dec.color_type()
+        ));
     }
     Ok(())
 }
@@ -141,7 +172,8 @@ fn image_column(frames: &[Vec<u8>], format: ImageFormat) -> ArrayRef {
         ImageFormat::Jpeg => "jpg",
     };
     // HF's embed_storage keeps the file's base name; ours names the frame.
-    let paths = StringArray::from_iter_values((0..frames.len()).map(|i| format!("frame-{i:06}.{ext}")));
+    let paths =
+        StringArray::from_iter_values((0..frames.len()).map(|i| format!("frame-{i:06}.{ext}")));
     Arc::new(StructArray::new(
         image_struct_fields(),
         vec![Arc::new(bytes) as ArrayRef, Arc::new(paths)],
@@ -159,7 +191,12 @@ pub(crate) struct Placement {
 }
 
 /// The `data/` rows of one episode, one column per (non-video) feature, in schema order.
-pub(crate) fn data_batch(features: &Features, schema: SchemaRef, ep: &Episode, at: Placement) -> Result<RecordBatch> {
+pub(crate) fn data_batch(
+    features: &Features,
+    schema: SchemaRef,
+    ep: &Episode,
+    at: Placement,
+) -> Result<RecordBatch> {
     let n = ep.len();
     let mut cols: Vec<ArrayRef> = Vec::with_capacity(schema.fields().len());
     for field in schema.fields() {
@@ -170,7 +207,9 @@ pub(crate) fn data_batch(features: &Features, schema: SchemaRef, ep: &Episode, a
             features::REWARD => Arc::new(Float32Array::from(ep.rewards.clone())),
             features::DONE => Arc::new(BooleanArray::from_iter((0..n).map(|i| Some(i + 1 == n)))),
             features::SUCCESS => Arc::new(BooleanArray::from(ep.success.clone())),
-            features::ACTOR => Arc::new(Int64Array::from_iter_values(ep.actors.iter().map(|a| a.code()))),
+            features::ACTOR => Arc::new(Int64Array::from_iter_values(
+                ep.actors.iter().map(|a| a.code()),
+            )),
             features::INTERVENTION => Arc::new(BooleanArray::from_iter(
                 ep.actors.iter().map(|a| Some(*a == Actor::Expert)),
             )),
@@ -179,13 +218,25 @@ pub(crate) fn data_batch(features: &Features, schema: SchemaRef, ep: &Episode, a
                 (0..n).map(|i| (i as f64 / at.fps as f64) as f32),
             )),
             features::FRAME_INDEX => Arc::new(Int64Array::from_iter_values(0..n as i64)),
-            features::EPISODE_INDEX => Arc::new(Int64Array::from_iter_values(std::iter::repeat_n(at.episode_index, n))),
-            features::INDEX => Arc::new(Int64Array::from_iter_values(at.start_index..at.start_index + n as i64)),
-            features::TASK_INDEX => Arc::new(Int64Array::from_iter_values(std::iter::repeat_n(at.task_index, n))),
+            features::EPISODE_INDEX => Arc::new(Int64Array::from_iter_values(std::iter::repeat_n(
+                at.episode_index,
+                n,
+            ))),
+            features::INDEX => Arc::new(Int64Array::from_iter_values(
+                at.start_index..at.start_index + n as i64,
+            )),
+            features::TASK_INDEX => Arc::new(Int64Array::from_iter_values(std::iter::repeat_n(
+                at.task_index,
+                n,
+            ))),
             k => {
-                let cam = k.strip_prefix(features::IMAGE_PREFIX).and_then(|c| ep.cameras.get(c));
+                let cam = k
+                    .strip_prefix(features::IMAGE_PREFIX)
+                    .and_then(|c| ep.cameras.get(c));
                 match (cam, features.get(k)) {
-                    (Some(cam), Some(f)) if f.is_image() => image_column(&cam.frames, cam.spec.format),
+                    (Some(cam), Some(f)) if f.is_image() => {
+                        image_column(&cam.frames, cam.spec.format)
+                    }
                     _ => {
                         return Err(CurateError::episode(
                             &ep.uid,
@@ -198,12 +249,19 @@ pub(crate) fn data_batch(features: &Features, schema: SchemaRef, ep: &Episode, a
         };
         cols.push(col);
     }
-    RecordBatch::try_new(schema, cols).map_err(|e| CurateError::episode(&ep.uid, "<columns>", e.to_string()))
+    RecordBatch::try_new(schema, cols)
+        .map_err(|e| CurateError::episode(&ep.uid, "<columns>", e.to_string()))
 }
 
 /// One episode's stats of every feature, as LeRobot's `compute_episode_stats` computes them
 /// from its episode buffer (timestamps there are float64 `frame_index / fps`).
-pub(crate) fn episode_stats(features: &Features, ep: &Episode, at: Placement) -> Result<Stats> {
+/// `threads` is how many threads may decode image frames.
+pub(crate) fn episode_stats(
+    features: &Features,
+    ep: &Episode,
+    at: Placement,
+    threads: usize,
+) -> Result<Stats> {
     let n = ep.len();
     let done: Vec<bool> = (0..n).map(|i| i + 1 == n).collect();
     let actor: Vec<i64> = ep.actors.iter().map(|a| a.code()).collect();
@@ -219,27 +277,59 @@ pub(crate) fn episode_stats(features: &Features, ep: &Episode, at: Placement) ->
             continue;
         }
         let data = match key {
-            features::OBS_STATE => ColumnData::F32 { values: &ep.states, dim: ep.meta.state_dim },
-            features::ACTION => ColumnData::F32 { values: &ep.actions, dim: ep.meta.action_dim },
-            features::REWARD => ColumnData::F32 { values: &ep.rewards, dim: 1 },
+            features::OBS_STATE => ColumnData::F32 {
+                values: &ep.states,
+                dim: ep.meta.state_dim,
+            },
+            features::ACTION => ColumnData::F32 {
+                values: &ep.actions,
+                dim: ep.meta.action_dim,
+            },
+            features::REWARD => ColumnData::F32 {
+                values: &ep.rewards,
+                dim: 1,
+            },
             features::DONE => ColumnData::Bool(&done),
             features::SUCCESS => ColumnData::Bool(&ep.success),
             features::ACTOR => ColumnData::I64(&actor),
             features::INTERVENTION => ColumnData::Bool(&intervention),
-            features::EXPERT_LATENCY => ColumnData::F32 { values: &ep.expert_latency_s, dim: 1 },
-            features::TIMESTAMP => ColumnData::F64 { values: &ts, dim: 1 },
+            features::EXPERT_LATENCY => ColumnData::F32 {
+                values: &ep.expert_latency_s,
+                dim: 1,
+            },
+            features::TIMESTAMP => ColumnData::F64 {
+                values: &ts,
+                dim: 1,
+            },
             features::FRAME_INDEX => ColumnData::I64(&frame_index),
             features::EPISODE_INDEX => ColumnData::I64(&episode_index),
             features::INDEX => ColumnData::I64(&index),
             features::TASK_INDEX => ColumnData::I64(&task_index),
-            k => match k.strip_prefix(features::IMAGE_PREFIX).and_then(|c| ep.cameras.get(c)) {
-                Some(cam) => ColumnData::Images(&cam.frames),
+            k => match k
+                .strip_prefix(features::IMAGE_PREFIX)
+                .and_then(|c| ep.cameras.get(c))
+            {
+                Some(cam) => {
+                    let what = format!("episode `{}` {key}", ep.uid);
+                    out.push((
+                        key.to_string(),
+                        stats::image_stats_threads(&cam.frames, &what, threads)?,
+                    ));
+                    continue;
+                }
                 None => {
-                    return Err(CurateError::episode(&ep.uid, k, "no data for this feature's stats"));
+                    return Err(CurateError::episode(
+                        &ep.uid,
+                        k,
+                        "no data for this feature's stats",
+                    ));
                 }
             },
         };
-        out.push((key.to_string(), stats::feature_stats(data, &format!("episode `{}` {key}", ep.uid))?));
+        out.push((
+            key.to_string(),
+            stats::feature_stats(data, &format!("episode `{}` {key}", ep.uid))?,
+        ));
     }
     Ok(Stats(out))
 }

@@ -32,7 +32,8 @@ fn sync_dir(dir: &Path) {
 
 pub(crate) fn create_parent(path: &Path) -> Result<()> {
     if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent).map_err(|e| CurateError::io(parent, "create directory", e))?;
+        std::fs::create_dir_all(parent)
+            .map_err(|e| CurateError::io(parent, "create directory", e))?;
     }
     Ok(())
 }
@@ -109,8 +110,10 @@ impl Drop for TempFile {
 }
 
 fn write_all_synced(file: &mut File, temp: &Path, bytes: &[u8]) -> Result<()> {
-    file.write_all(bytes).map_err(|e| CurateError::io(temp, "write", e))?;
-    file.sync_all().map_err(|e| CurateError::io(temp, "sync", e))
+    file.write_all(bytes)
+        .map_err(|e| CurateError::io(temp, "write", e))?;
+    file.sync_all()
+        .map_err(|e| CurateError::io(temp, "sync", e))
 }
 
 /// Replaces `root/rel` with `bytes` atomically (temp file + rename).
@@ -134,6 +137,7 @@ pub(crate) fn to_json_pretty<T: Serialize>(v: &T) -> Vec<u8> {
     let mut out = Vec::new();
     let fmt = serde_json::ser::PrettyFormatter::with_indent(b"    ");
     let mut ser = serde_json::Serializer::with_formatter(&mut out, fmt);
-    v.serialize(&mut ser).expect("serializing to memory cannot fail");
+    v.serialize(&mut ser)
+        .expect("serializing to memory cannot fail");
     out
 }

@@ -98,12 +98,19 @@ impl DatasetInfo {
         let path = root.join(INFO_PATH);
         let bytes = std::fs::read(&path).map_err(|e| CurateError::io(&path, "read", e))?;
         let info: DatasetInfo =
-            serde_json::from_slice(&bytes).map_err(|source| CurateError::Json { path: INFO_PATH.into(), source })?;
+            serde_json::from_slice(&bytes).map_err(|source| CurateError::Json {
+                path: INFO_PATH.into(),
+                source,
+            })?;
         if info.fps == 0 {
             return Err(CurateError::format(INFO_PATH, "fps", "must be positive"));
         }
         if info.chunks_size == 0 {
-            return Err(CurateError::format(INFO_PATH, "chunks_size", "must be positive"));
+            return Err(CurateError::format(
+                INFO_PATH,
+                "chunks_size",
+                "must be positive",
+            ));
         }
         Ok(info)
     }
@@ -156,7 +163,11 @@ pub fn format_path(template: &str, video_key: Option<&str>, chunk: u64, file: u6
         };
         match (name, value) {
             (_, Some(v)) => {
-                let width: usize = fmt.trim_start_matches('0').trim_end_matches('d').parse().unwrap_or(0);
+                let width: usize = fmt
+                    .trim_start_matches('0')
+                    .trim_end_matches('d')
+                    .parse()
+                    .unwrap_or(0);
                 out.push_str(&format!("{v:0width$}"));
             }
             ("video_key", None) => out.push_str(video_key.unwrap_or("")),
@@ -183,12 +194,18 @@ mod tests {
 
     #[test]
     fn formats_lerobot_templates() {
-        assert_eq!(format_path(DEFAULT_DATA_PATH, None, 0, 7), "data/chunk-000/file-007.parquet");
+        assert_eq!(
+            format_path(DEFAULT_DATA_PATH, None, 0, 7),
+            "data/chunk-000/file-007.parquet"
+        );
         assert_eq!(
             format_path(DEFAULT_VIDEO_PATH, Some("observation.images.top"), 12, 1234),
             "videos/observation.images.top/chunk-012/file-1234.mp4"
         );
-        assert_eq!(episodes_file(1, 2), "meta/episodes/chunk-001/file-002.parquet");
+        assert_eq!(
+            episodes_file(1, 2),
+            "meta/episodes/chunk-001/file-002.parquet"
+        );
     }
 
     #[test]

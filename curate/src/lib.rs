@@ -25,7 +25,9 @@ pub use episodes::{CollabEpisode, EpisodeRecord, VideoSpan};
 pub use error::{CurateError, Result};
 pub use features::{Feature, Features};
 pub use info::DatasetInfo;
-pub use reader::{CameraFrame, CameraInfo, CameraStorage, DatasetReader, EpisodeFrames, VectorColumn};
+pub use reader::{
+    CameraFrame, CameraInfo, CameraStorage, DatasetReader, EpisodeFrames, VectorColumn,
+};
 pub use stats::{FeatureStats, Stats};
 pub use validate::{validate, Violation};
 pub use writer::{AppendReport, AppendedEpisode, Dataset, DatasetSpec, StagedAppend};

@@ -65,7 +65,10 @@ pub(crate) fn write_row_groups(
     groups: impl IntoIterator<Item = Result<RecordBatch>>,
 ) -> Result<TempFile> {
     let (temp, file) = TempFile::new(root, rel)?;
-    let perr = |source| CurateError::Parquet { path: rel.into(), source };
+    let perr = |source| CurateError::Parquet {
+        path: rel.into(),
+        source,
+    };
     let mut w = ArrowWriter::try_new(file, schema, Some(props)).map_err(perr)?;
     for batch in groups {
         let batch = batch?;
@@ -73,14 +76,21 @@ pub(crate) fn write_row_groups(
         w.flush().map_err(perr)?;
     }
     let file = w.into_inner().map_err(perr)?;
-    file.sync_all().map_err(|e| CurateError::io(&temp.temp, "sync", e))?;
+    file.sync_all()
+        .map_err(|e| CurateError::io(&temp.temp, "sync", e))?;
     Ok(temp)
 }
 
-pub(crate) fn open_builder(root: &Path, rel: &str) -> Result<ParquetRecordBatchReaderBuilder<File>> {
+pub(crate) fn open_builder(
+    root: &Path,
+    rel: &str,
+) -> Result<ParquetRecordBatchReaderBuilder<File>> {
     let path = root.join(rel);
     let f = File::open(&path).map_err(|e| CurateError::io(&path, "open", e))?;
-    ParquetRecordBatchReaderBuilder::try_new(f).map_err(|source| CurateError::Parquet { path: rel.into(), source })
+    ParquetRecordBatchReaderBuilder::try_new(f).map_err(|source| CurateError::Parquet {
+        path: rel.into(),
+        source,
+    })
 }
 
 /// The file's metadata and Arrow schema, without reading data.
@@ -115,10 +125,16 @@ pub(crate) fn read_columns(
     let reader = b
         .with_batch_size(64 * 1024)
         .build()
-        .map_err(|source| CurateError::Parquet { path: rel.into(), source })?;
+        .map_err(|source| CurateError::Parquet {
+            path: rel.into(),
+            source,
+        })?;
     let mut out = Vec::new();
     for batch in reader {
-        out.push(batch.map_err(|source| CurateError::Arrow { path: rel.into(), source })?);
+        out.push(batch.map_err(|source| CurateError::Arrow {
+            path: rel.into(),
+            source,
+        })?);
     }
     Ok(out)
 }
@@ -128,12 +144,20 @@ pub(crate) fn concat(schema: SchemaRef, batches: &[RecordBatch], rel: &str) -> R
     if batches.is_empty() {
         return Ok(RecordBatch::new_empty(schema));
     }
-    arrow_select::concat::concat_batches(&batches[0].schema(), batches)
-        .map_err(|source| CurateError::Arrow { path: rel.into(), source })
+    arrow_select::concat::concat_batches(&batches[0].schema(), batches).map_err(|source| {
+        CurateError::Arrow {
+            path: rel.into(),
+            source,
+        }
+    })
 }
 
 /// A column by name, downcast, or a Format error naming file and field.
-pub(crate) fn column<'a, T: Array + 'static>(batch: &'a RecordBatch, name: &str, rel: &str) -> Result<&'a T> {
+pub(crate) fn column<'a, T: Array + 'static>(
+    batch: &'a RecordBatch,
+    name: &str,
+    rel: &str,
+) -> Result<&'a T> {
     let col = batch
         .column_by_name(name)
         .ok_or_else(|| CurateError::format(rel, name, "column missing"))?;
@@ -141,7 +165,14 @@ pub(crate) fn column<'a, T: Array + 'static>(batch: &'a RecordBatch, name: &str,
         CurateError::format(
             rel,
             name,
-            format!("has Arrow type {}, expected {}", col.data_type(), std::any::type_name::<T>().rsplit("::").next().unwrap_or("?")),
+            format!(
+                "has Arrow type {}, expected {}",
+                col.data_type(),
+                std::any::type_name::<T>()
+                    .rsplit("::")
+                    .next()
+                    .unwrap_or("?")
+            ),
         )
     })
 }

@@ -83,7 +83,10 @@ impl EpisodeFrames {
 #[derive(Debug, Clone, PartialEq)]
 pub enum CameraFrame {
     /// The stored file, unchanged (`format` None when it is neither PNG nor JPEG).
-    Encoded { bytes: Vec<u8>, format: Option<ImageFormat> },
+    Encoded {
+        bytes: Vec<u8>,
+        format: Option<ImageFormat>,
+    },
     /// The frame is in a video file at this timestamp (not decoded here).
     Video { path: PathBuf, timestamp_s: f64 },
 }
@@ -99,6 +102,9 @@ pub fn sniff_format(bytes: &[u8]) -> Option<ImageFormat> {
     }
 }
 
+/// A batch read from a data file and the rows of it that belong to one episode.
+type RowsOf = (RecordBatch, Vec<usize>);
+
 /// A read-only view of a LeRobot v3.0 dataset.
 #[derive(Debug, Clone)]
 pub struct DatasetReader {
@@ -113,11 +119,17 @@ fn vector_column(col: &dyn Array, rows: &[usize], rel: &str, name: &str) -> Resu
     let mut values = Vec::new();
     let mut dim = None;
     for &i in rows {
-        let cell = list_at(col, i).ok_or_else(|| CurateError::format(rel, name, format!("row {i}: null or not a list")))?;
+        let cell = list_at(col, i).ok_or_else(|| {
+            CurateError::format(rel, name, format!("row {i}: null or not a list"))
+        })?;
         match dim {
             None => dim = Some(cell.len()),
             Some(d) if d != cell.len() => {
-                return Err(CurateError::format(rel, name, format!("row {i}: {} values, earlier rows {d}", cell.len())))
+                return Err(CurateError::format(
+                    rel,
+                    name,
+                    format!("row {i}: {} values, earlier rows {d}", cell.len()),
+                ))
             }
             _ => {}
         }
@@ -133,12 +145,20 @@ fn vector_column(col: &dyn Array, rows: &[usize], rel: &str, name: &str) -> Resu
 
 fn scalar_f32(batch: &RecordBatch, name: &str, rows: &[usize]) -> Option<Vec<f32>> {
     let c = batch.column_by_name(name)?;
-    Some(rows.iter().map(|&i| f64_at(c.as_ref(), i).unwrap_or(f64::NAN) as f32).collect())
+    Some(
+        rows.iter()
+            .map(|&i| f64_at(c.as_ref(), i).unwrap_or(f64::NAN) as f32)
+            .collect(),
+    )
 }
 
 fn scalar_i64(batch: &RecordBatch, name: &str, rows: &[usize]) -> Option<Vec<i64>> {
     let c = batch.column_by_name(name)?;
-    Some(rows.iter().map(|&i| int_at(c.as_ref(), i).unwrap_or(-1)).collect())
+    Some(
+        rows.iter()
+            .map(|&i| int_at(c.as_ref(), i).unwrap_or(-1))
+            .collect(),
+    )
 }
 
 fn scalar_bool(batch: &RecordBatch, name: &str, rows: &[usize]) -> Option<Vec<bool>> {
@@ -148,13 +168,26 @@ fn scalar_bool(batch: &RecordBatch, name: &str, rows: &[usize]) -> Option<Vec<bo
 }
 
 /// The encoded bytes of an image struct cell (`bytes`, else the file `path` points to).
-pub(crate) fn image_cell(col: &dyn Array, i: usize, root: &Path, rel: &str, name: &str) -> Result<Vec<u8>> {
-    let s = col
-        .as_any()
-        .downcast_ref::<StructArray>()
-        .ok_or_else(|| CurateError::format(rel, name, format!("has type {}, expected struct<bytes, path>", col.data_type())))?;
+pub(crate) fn image_cell(
+    col: &dyn Array,
+    i: usize,
+    root: &Path,
+    rel: &str,
+    name: &str,
+) -> Result<Vec<u8>> {
+    let s = col.as_any().downcast_ref::<StructArray>().ok_or_else(|| {
+        CurateError::format(
+            rel,
+            name,
+            format!("has type {}, expected struct<bytes, path>", col.data_type()),
+        )
+    })?;
     if s.is_null(i) {
-        return Err(CurateError::format(rel, name, format!("row {i}: null image")));
+        return Err(CurateError::format(
+            rel,
+            name,
+            format!("row {i}: null image"),
+        ));
     }
     if let Some(b) = s.column_by_name("bytes") {
         if let Some(bin) = b.as_any().downcast_ref::<BinaryArray>() {
@@ -170,8 +203,18 @@ pub(crate) fn image_cell(col: &dyn Array, i: usize, root: &Path, rel: &str, name
     let path = s
         .column_by_name("path")
         .and_then(|p| str_at(p.as_ref(), i))
-        .ok_or_else(|| CurateError::format(rel, name, format!("row {i}: image has neither bytes nor path")))?;
-    let p = if Path::new(&path).is_absolute() { PathBuf::from(&path) } else { root.join(&path) };
+        .ok_or_else(|| {
+            CurateError::format(
+                rel,
+                name,
+                format!("row {i}: image has neither bytes nor path"),
+            )
+        })?;
+    let p = if Path::new(&path).is_absolute() {
+        PathBuf::from(&path)
+    } else {
+        root.join(&path)
+    };
     std::fs::read(&p).map_err(|e| CurateError::io(p, "read image", e))
 }
 
@@ -219,7 +262,10 @@ impl DatasetReader {
                 CurateError::not_found(
                     "meta/episodes",
                     "episode_index",
-                    format!("no episode {episode_index} (the dataset has {})", self.episodes.len()),
+                    format!(
+                        "no episode {episode_index} (the dataset has {})",
+                        self.episodes.len()
+                    ),
                 )
             })
     }
@@ -229,7 +275,10 @@ impl DatasetReader {
         match std::fs::read(self.root.join(STATS_PATH)) {
             Ok(b) => {
                 let v: serde_json::Value =
-                    serde_json::from_slice(&b).map_err(|source| CurateError::Json { path: STATS_PATH.into(), source })?;
+                    serde_json::from_slice(&b).map_err(|source| CurateError::Json {
+                        path: STATS_PATH.into(),
+                        source,
+                    })?;
                 Ok(Some(Stats::from_json(&v, STATS_PATH)?))
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
@@ -244,7 +293,13 @@ impl DatasetReader {
             .into_iter()
             .find(|(e, _)| *e == episode_index)
             .map(|(_, s)| s)
-            .ok_or_else(|| CurateError::not_found(&rec.file, "episode_index", format!("no stats row for episode {episode_index}")))
+            .ok_or_else(|| {
+                CurateError::not_found(
+                    &rec.file,
+                    "episode_index",
+                    format!("no stats row for episode {episode_index}"),
+                )
+            })
     }
 
     /// The camera (image and video) features.
@@ -256,7 +311,11 @@ impl DatasetReader {
             .map(|(k, f)| CameraInfo {
                 key: k.to_string(),
                 name: k.rsplit('.').next().unwrap_or(k).to_string(),
-                storage: if f.is_video() { CameraStorage::Video } else { CameraStorage::Image },
+                storage: if f.is_video() {
+                    CameraStorage::Video
+                } else {
+                    CameraStorage::Image
+                },
                 shape: f.shape.clone(),
             })
             .collect()
@@ -277,21 +336,26 @@ impl DatasetReader {
                     "features",
                     format!(
                         "no camera `{camera}`; cameras: {}",
-                        cams.iter().map(|c| c.key.as_str()).collect::<Vec<_>>().join(", ")
+                        cams.iter()
+                            .map(|c| c.key.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
                     ),
                 )
             })
     }
 
     fn data_file_of(&self, rec: &EpisodeRecord) -> String {
-        self.info.data_file(rec.data_chunk_index as u64, rec.data_file_index as u64)
+        self.info
+            .data_file(rec.data_chunk_index as u64, rec.data_file_index as u64)
     }
 
     /// Reads `columns` of one episode's rows: the batches and, per batch, its row numbers.
-    fn episode_rows(&self, rec: &EpisodeRecord, columns: &[&str]) -> Result<(String, Vec<(RecordBatch, Vec<usize>)>)> {
+    fn episode_rows(&self, rec: &EpisodeRecord, columns: &[&str]) -> Result<(String, Vec<RowsOf>)> {
         let rel = self.data_file_of(rec);
         let (md, _) = parquet_io::read_metadata(&self.root, &rel)?;
-        let rgs = parquet_io::row_groups_containing(&md, features::EPISODE_INDEX, rec.episode_index);
+        let rgs =
+            parquet_io::row_groups_containing(&md, features::EPISODE_INDEX, rec.episode_index);
         let mut cols: Vec<&str> = columns.to_vec();
         if !cols.contains(&features::EPISODE_INDEX) {
             cols.push(features::EPISODE_INDEX);
@@ -299,9 +363,9 @@ impl DatasetReader {
         let batches = parquet_io::read_columns(&self.root, &rel, Some(&cols), Some(rgs))?;
         let mut out = Vec::new();
         for b in batches {
-            let ep = b
-                .column_by_name(features::EPISODE_INDEX)
-                .ok_or_else(|| CurateError::format(&rel, features::EPISODE_INDEX, "column missing"))?;
+            let ep = b.column_by_name(features::EPISODE_INDEX).ok_or_else(|| {
+                CurateError::format(&rel, features::EPISODE_INDEX, "column missing")
+            })?;
             let rows: Vec<usize> = (0..b.num_rows())
                 .filter(|&i| int_at(ep.as_ref(), i) == Some(rec.episode_index))
                 .collect();
@@ -350,45 +414,66 @@ impl DatasetReader {
             }
         }
         let need_i64 = |b: &RecordBatch, name: &str, rows: &[usize]| {
-            scalar_i64(b, name, rows).ok_or_else(|| CurateError::format(&rel, name, "column missing"))
+            scalar_i64(b, name, rows)
+                .ok_or_else(|| CurateError::format(&rel, name, "column missing"))
         };
         for (b, rows) in &parts {
             out.index.extend(need_i64(b, features::INDEX, rows)?);
-            out.frame_index.extend(need_i64(b, features::FRAME_INDEX, rows)?);
-            out.task_index.extend(need_i64(b, features::TASK_INDEX, rows)?);
+            out.frame_index
+                .extend(need_i64(b, features::FRAME_INDEX, rows)?);
+            out.task_index
+                .extend(need_i64(b, features::TASK_INDEX, rows)?);
             out.timestamp.extend(
-                scalar_f32(b, features::TIMESTAMP, rows)
-                    .ok_or_else(|| CurateError::format(&rel, features::TIMESTAMP, "column missing"))?,
+                scalar_f32(b, features::TIMESTAMP, rows).ok_or_else(|| {
+                    CurateError::format(&rel, features::TIMESTAMP, "column missing")
+                })?,
             );
             if let Some(c) = b.column_by_name(features::OBS_STATE) {
-                ext_vec(&mut out.state, vector_column(c.as_ref(), rows, &rel, features::OBS_STATE)?);
+                ext_vec(
+                    &mut out.state,
+                    vector_column(c.as_ref(), rows, &rel, features::OBS_STATE)?,
+                );
             }
             if let Some(c) = b.column_by_name(features::ACTION) {
-                ext_vec(&mut out.action, vector_column(c.as_ref(), rows, &rel, features::ACTION)?);
+                ext_vec(
+                    &mut out.action,
+                    vector_column(c.as_ref(), rows, &rel, features::ACTION)?,
+                );
             }
             ext(&mut out.reward, scalar_f32(b, features::REWARD, rows));
             ext(&mut out.done, scalar_bool(b, features::DONE, rows));
             ext(&mut out.success, scalar_bool(b, features::SUCCESS, rows));
             ext(&mut out.actor, scalar_i64(b, features::ACTOR, rows));
-            ext(&mut out.intervention, scalar_bool(b, features::INTERVENTION, rows));
-            ext(&mut out.expert_latency_s, scalar_f32(b, features::EXPERT_LATENCY, rows));
+            ext(
+                &mut out.intervention,
+                scalar_bool(b, features::INTERVENTION, rows),
+            );
+            ext(
+                &mut out.expert_latency_s,
+                scalar_f32(b, features::EXPERT_LATENCY, rows),
+            );
         }
         Ok(out)
     }
 
     /// Any scalar or vector feature of one episode, as f32 rows (`dim` 1 for scalars).
     pub fn feature_column(&self, episode_index: i64, feature: &str) -> Result<VectorColumn> {
-        let f: &Feature = self
-            .info
-            .features
-            .get(feature)
-            .ok_or_else(|| CurateError::not_found(INFO_PATH, "features", format!("no feature `{feature}`")))?;
+        let f: &Feature = self.info.features.get(feature).ok_or_else(|| {
+            CurateError::not_found(INFO_PATH, "features", format!("no feature `{feature}`"))
+        })?;
         if f.is_visual() {
-            return Err(CurateError::not_found(INFO_PATH, feature, "is a camera; use camera_frame"));
+            return Err(CurateError::not_found(
+                INFO_PATH,
+                feature,
+                "is a camera; use camera_frame",
+            ));
         }
         let rec = self.episode(episode_index)?.clone();
         let (rel, parts) = self.episode_rows(&rec, &[feature])?;
-        let mut out = VectorColumn { dim: 1, values: Vec::new() };
+        let mut out = VectorColumn {
+            dim: 1,
+            values: Vec::new(),
+        };
         for (b, rows) in &parts {
             let c = b
                 .column_by_name(feature)
@@ -398,9 +483,13 @@ impl DatasetReader {
                 out.dim = v.dim;
                 out.values.extend(v.values);
             } else if let Some(bools) = c.as_any().downcast_ref::<BooleanArray>() {
-                out.values.extend(rows.iter().map(|&i| if bools.value(i) { 1.0 } else { 0.0 }));
+                out.values
+                    .extend(rows.iter().map(|&i| if bools.value(i) { 1.0 } else { 0.0 }));
             } else {
-                out.values.extend(rows.iter().map(|&i| f64_at(c.as_ref(), i).unwrap_or(f64::NAN) as f32));
+                out.values.extend(
+                    rows.iter()
+                        .map(|&i| f64_at(c.as_ref(), i).unwrap_or(f64::NAN) as f32),
+                );
             }
         }
         Ok(out)
@@ -408,24 +497,46 @@ impl DatasetReader {
 
     /// One camera frame by (episode, frame_index, camera): the stored file for image
     /// features, the video file and timestamp for video features.
-    pub fn camera_frame(&self, episode_index: i64, frame_index: i64, camera: &str) -> Result<CameraFrame> {
+    pub fn camera_frame(
+        &self,
+        episode_index: i64,
+        frame_index: i64,
+        camera: &str,
+    ) -> Result<CameraFrame> {
         let cam = self.camera(camera)?;
         let rec = self.episode(episode_index)?.clone();
         if frame_index < 0 || frame_index >= rec.length {
             return Err(CurateError::not_found(
                 &rec.file,
                 "length",
-                format!("episode {episode_index} has {} frames, no frame {frame_index}", rec.length),
+                format!(
+                    "episode {episode_index} has {} frames, no frame {frame_index}",
+                    rec.length
+                ),
             ));
         }
         if cam.storage == CameraStorage::Video {
-            let span = rec.videos.iter().find(|v| v.key == cam.key).ok_or_else(|| {
-                CurateError::format(&rec.file, format!("videos/{}/chunk_index", cam.key), "missing for this episode")
-            })?;
+            let span = rec
+                .videos
+                .iter()
+                .find(|v| v.key == cam.key)
+                .ok_or_else(|| {
+                    CurateError::format(
+                        &rec.file,
+                        format!("videos/{}/chunk_index", cam.key),
+                        "missing for this episode",
+                    )
+                })?;
             let rel = self
                 .info
                 .video_file(&cam.key, span.chunk_index as u64, span.file_index as u64)
-                .ok_or_else(|| CurateError::format(INFO_PATH, "video_path", "null, but the dataset has video features"))?;
+                .ok_or_else(|| {
+                    CurateError::format(
+                        INFO_PATH,
+                        "video_path",
+                        "null, but the dataset has video features",
+                    )
+                })?;
             return Ok(CameraFrame::Video {
                 path: self.root.join(rel),
                 timestamp_s: span.from_timestamp + frame_index as f64 / self.info.fps as f64,
@@ -433,9 +544,9 @@ impl DatasetReader {
         }
         let (rel, parts) = self.episode_rows(&rec, &[features::FRAME_INDEX, &cam.key])?;
         for (b, rows) in &parts {
-            let fi = b
-                .column_by_name(features::FRAME_INDEX)
-                .ok_or_else(|| CurateError::format(&rel, features::FRAME_INDEX, "column missing"))?;
+            let fi = b.column_by_name(features::FRAME_INDEX).ok_or_else(|| {
+                CurateError::format(&rel, features::FRAME_INDEX, "column missing")
+            })?;
             let col = b
                 .column_by_name(&cam.key)
                 .ok_or_else(|| CurateError::format(&rel, &cam.key, "column missing"))?;
@@ -456,7 +567,12 @@ impl DatasetReader {
 
     /// One camera frame as a PNG file: stored PNGs unchanged, other images re-encoded.
     /// Video frames are not decoded here (error naming the video file).
-    pub fn camera_frame_png(&self, episode_index: i64, frame_index: i64, camera: &str) -> Result<Vec<u8>> {
+    pub fn camera_frame_png(
+        &self,
+        episode_index: i64,
+        frame_index: i64,
+        camera: &str,
+    ) -> Result<Vec<u8>> {
         match self.camera_frame(episode_index, frame_index, camera)? {
             CameraFrame::Encoded {
                 bytes,

@@ -53,7 +53,10 @@ pub struct FeatureStats {
 
 impl FeatureStats {
     pub fn quantile(&self, key: &str) -> Option<&[f64]> {
-        self.quantiles.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_slice())
+        self.quantiles
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.as_slice())
     }
 
     /// A stat by LeRobot name (`min`, `q50`, ...); `count` is returned as one float.
@@ -92,7 +95,9 @@ impl FeatureStats {
             let x = obj
                 .get(name)
                 .ok_or_else(|| CurateError::format(path, field(name), "missing"))?;
-            flatten(x).ok_or_else(|| CurateError::format(path, field(name), "not a (nested) list of numbers"))
+            flatten(x).ok_or_else(|| {
+                CurateError::format(path, field(name), "not a (nested) list of numbers")
+            })
         };
         let (min, shape) = get("min")?;
         let (max, _) = get("max")?;
@@ -113,7 +118,11 @@ impl FeatureStats {
         let n = min.len();
         for (name, len) in [("max", max.len()), ("mean", mean.len()), ("std", std.len())] {
             if len != n {
-                return Err(CurateError::format(path, field(name), format!("has {len} values, min has {n}")));
+                return Err(CurateError::format(
+                    path,
+                    field(name),
+                    format!("has {len} values, min has {n}"),
+                ));
             }
         }
         Ok(FeatureStats {
@@ -207,7 +216,11 @@ pub fn nest(values: &[f64], shape: &[usize]) -> Value {
             [] | [_] => Value::Array(values.iter().map(|v| json_f64(*v)).collect()),
             [n, rest @ ..] => {
                 let inner: usize = rest.iter().product();
-                Value::Array((0..*n).map(|i| go(&values[i * inner..(i + 1) * inner], rest)).collect())
+                Value::Array(
+                    (0..*n)
+                        .map(|i| go(&values[i * inner..(i + 1) * inner], rest))
+                        .collect(),
+                )
             }
         }
     }
@@ -216,7 +229,9 @@ pub fn nest(values: &[f64], shape: &[usize]) -> Value {
 
 fn json_f64(v: f64) -> Value {
     // NaN/inf are not JSON; Python's json writes NaN, which serde_json cannot, so null.
-    serde_json::Number::from_f64(v).map(Value::Number).unwrap_or(Value::Null)
+    serde_json::Number::from_f64(v)
+        .map(Value::Number)
+        .unwrap_or(Value::Null)
 }
 
 /// Flattens a nested list of numbers, returning the values and the nesting shape.
@@ -270,8 +285,14 @@ pub enum Precision {
 /// One episode's values of one feature.
 pub enum ColumnData<'a> {
     /// Row-major `[frames, dim]`.
-    F32 { values: &'a [f32], dim: usize },
-    F64 { values: &'a [f64], dim: usize },
+    F32 {
+        values: &'a [f32],
+        dim: usize,
+    },
+    F64 {
+        values: &'a [f64],
+        dim: usize,
+    },
     I64(&'a [i64]),
     Bool(&'a [bool]),
     /// Encoded PNG/JPEG frames (decoded, sampled and downsampled as LeRobot does).
@@ -301,7 +322,9 @@ pub fn sample_indices(len: usize) -> Vec<usize> {
     }
     // np.round(np.linspace(0, len - 1, num)) with round-half-to-even.
     let step = (len - 1) as f64 / (num - 1) as f64;
-    let mut out: Vec<usize> = (0..num).map(|i| (i as f64 * step).round_ties_even() as usize).collect();
+    let mut out: Vec<usize> = (0..num)
+        .map(|i| (i as f64 * step).round_ties_even() as usize)
+        .collect();
     out[num - 1] = len - 1;
     out
 }
@@ -317,7 +340,9 @@ fn bin_edges(min: f64, max: f64, p: Precision) -> Vec<f64> {
             let delta = hi - lo;
             let step = delta / n as f64;
             let mut e: Vec<f64> = if step == 0.0 {
-                (0..=n).map(|i| (i as f64 / n as f64) * delta + lo).collect()
+                (0..=n)
+                    .map(|i| (i as f64 / n as f64) * delta + lo)
+                    .collect()
             } else {
                 (0..=n).map(|i| i as f64 * step + lo).collect()
             };
@@ -331,7 +356,9 @@ fn bin_edges(min: f64, max: f64, p: Precision) -> Vec<f64> {
             let delta = hi - lo;
             let step = delta / n as f32;
             let mut e: Vec<f64> = if step == 0.0 {
-                (0..=n).map(|i| ((i as f32 / n as f32) * delta + lo) as f64).collect()
+                (0..=n)
+                    .map(|i| ((i as f32 / n as f32) * delta + lo) as f64)
+                    .collect()
             } else {
                 (0..=n).map(|i| (i as f32 * step + lo) as f64).collect()
             };
@@ -480,7 +507,9 @@ fn moments_f32(values: &[f32], sequential: bool) -> Moments {
 fn moments_f64(values: &[f64], sequential: bool) -> Moments {
     let n = values.len() as f64;
     let (s, sq) = if sequential {
-        values.iter().fold((0.0, 0.0), |(s, q), v| (s + v, q + v * v))
+        values
+            .iter()
+            .fold((0.0, 0.0), |(s, q), v| (s + v, q + v * v))
     } else {
         let squares: Vec<f64> = values.iter().map(|v| v * v).collect();
         (pairwise_f64(values), pairwise_f64(&squares))
@@ -505,7 +534,11 @@ fn std_of(m: Moments, p: Precision) -> f64 {
 /// Min, max and histogram quantiles of a weighted sample (`(value, how many times)`, any
 /// order); `n` is the total weight. The second array says which quantiles are bin edges
 /// returned as is (float32 in NumPy for float32 data) rather than interpolated (float64).
-fn extrema_quantiles(pairs: &[(f64, u64)], n: u64, p: Precision) -> (f64, f64, [f64; 5], [bool; 5]) {
+fn extrema_quantiles(
+    pairs: &[(f64, u64)],
+    n: u64,
+    p: Precision,
+) -> (f64, f64, [f64; 5], [bool; 5]) {
     let mut min = f64::INFINITY;
     let mut max = f64::NEG_INFINITY;
     for &(v, c) in pairs {
@@ -575,7 +608,13 @@ fn pairs_of(values: impl Iterator<Item = f64>) -> Vec<(f64, u64)> {
     pairs
 }
 
-fn assemble(dims: Vec<DimStats>, shape: Vec<usize>, count: u64, scale: Option<f64>, p: Precision) -> FeatureStats {
+fn assemble(
+    dims: Vec<DimStats>,
+    shape: Vec<usize>,
+    count: u64,
+    scale: Option<f64>,
+    p: Precision,
+) -> FeatureStats {
     let per = |f: &dyn Fn(&DimStats) -> f64| -> Vec<f64> {
         dims.iter()
             .map(|d| match scale {
@@ -628,7 +667,12 @@ fn f32_vector_stats(values: &[f32], dim: usize) -> FeatureStats {
         .map(|d| {
             let col: Vec<f32> = (0..n).map(|i| values[i * dim + d]).collect();
             let m = moments_f32(&col, dim > 1);
-            dim_stats(&pairs_of(col.iter().map(|v| *v as f64)), n as u64, m, Precision::F32)
+            dim_stats(
+                &pairs_of(col.iter().map(|v| *v as f64)),
+                n as u64,
+                m,
+                Precision::F32,
+            )
         })
         .collect();
     assemble(dims, vec![dim], n as u64, None, Precision::F32)
@@ -665,40 +709,81 @@ pub fn feature_stats(data: ColumnData<'_>, what: &str) -> Result<FeatureStats> {
     })
 }
 
+/// The pixels LeRobot uses from one decoded frame (`auto_downsample_height_width` with
+/// target 150, threshold 300), interleaved RGB, in row-major order.
+fn downsampled(rgb: Vec<u8>, w: usize, h: usize) -> Vec<u8> {
+    let f = if w.max(h) < 300 {
+        return rgb;
+    } else if w > h {
+        (w / 150).max(1)
+    } else {
+        (h / 150).max(1)
+    };
+    let mut out = Vec::with_capacity((h / f + 1) * (w / f + 1) * 3);
+    for y in (0..h).step_by(f) {
+        let row = &rgb[y * w * 3..(y + 1) * w * 3];
+        for x in (0..w).step_by(f) {
+            out.extend_from_slice(&row[x * 3..x * 3 + 3]);
+        }
+    }
+    out
+}
+
 /// Per-channel stats over the sampled, downsampled frames, scaled to [0, 1]; shape (3,1,1).
 fn image_stats(frames: &[Vec<u8>], what: &str) -> Result<FeatureStats> {
+    image_stats_threads(frames, what, 1)
+}
+
+/// [`image_stats`] with the sampled frames decoded on `threads` threads.
+pub(crate) fn image_stats_threads(
+    frames: &[Vec<u8>],
+    what: &str,
+    threads: usize,
+) -> Result<FeatureStats> {
     let idx = sample_indices(frames.len());
+    let decode = |i: usize| -> Result<Vec<u8>> {
+        let (rgb, w, h) = decode_rgb8(&frames[i], &format!("{what} frame {i}"))?;
+        Ok(downsampled(rgb, w, h))
+    };
+    let decoded: Vec<Vec<u8>> = if threads <= 1 || idx.len() < 16 {
+        idx.iter().map(|&i| decode(i)).collect::<Result<_>>()?
+    } else {
+        let per = idx.len().div_ceil(threads);
+        std::thread::scope(|s| {
+            let jobs: Vec<_> = idx
+                .chunks(per)
+                .map(|part| {
+                    s.spawn(move || part.iter().map(|&i| decode(i)).collect::<Result<Vec<_>>>())
+                })
+                .collect();
+            let mut all = Vec::with_capacity(idx.len());
+            for j in jobs {
+                all.extend(j.join().expect("image decoding thread panicked")?);
+            }
+            Ok::<_, CurateError>(all)
+        })?
+    };
     let mut counts = [[0u64; 256]; 3];
     // Sequential float32 sums in NumPy's order (image, row, column) per channel.
     let mut sum = [0.0f32; 3];
     let mut sum_sq = [0.0f32; 3];
-    for &i in &idx {
-        let (rgb, w, h) = decode_rgb8(&frames[i], &format!("{what} frame {i}"))?;
-        // auto_downsample_height_width(target_size=150, max_size_threshold=300)
-        let f = if w.max(h) < 300 {
-            1
-        } else if w > h {
-            (w / 150).max(1)
-        } else {
-            (h / 150).max(1)
-        };
-        for y in (0..h).step_by(f) {
-            let row = &rgb[y * w * 3..(y + 1) * w * 3];
-            for x in (0..w).step_by(f) {
-                for c in 0..3 {
-                    let v = row[x * 3 + c];
-                    counts[c][v as usize] += 1;
-                    let fv = v as f32;
-                    sum[c] += fv;
-                    sum_sq[c] += fv * fv;
-                }
-            }
+    for px in decoded.iter().flat_map(|d| d.chunks_exact(3)) {
+        for c in 0..3 {
+            let v = px[c];
+            counts[c][v as usize] += 1;
+            let fv = v as f32;
+            sum[c] += fv;
+            sum_sq[c] += fv * fv;
         }
     }
     let dims = (0..3)
         .map(|c| {
             let total: u64 = counts[c].iter().sum();
-            let pairs: Vec<(f64, u64)> = counts[c].iter().enumerate().map(|(v, n)| (v as f64, *n)).collect();
+            let pairs: Vec<(f64, u64)> = counts[c]
+                .iter()
+                .enumerate()
+                .map(|(v, n)| (v as f64, *n))
+                .collect();
             let m = Moments {
                 mean: (sum[c] as f64 / total as f64) as f32 as f64,
                 mean_sq: (sum_sq[c] as f64 / total as f64) as f32 as f64,
@@ -706,7 +791,13 @@ fn image_stats(frames: &[Vec<u8>], what: &str) -> Result<FeatureStats> {
             dim_stats(&pairs, total, m, Precision::F32)
         })
         .collect();
-    Ok(assemble(dims, vec![3, 1, 1], idx.len() as u64, Some(255.0), Precision::F32))
+    Ok(assemble(
+        dims,
+        vec![3, 1, 1],
+        idx.len() as u64,
+        Some(255.0),
+        Precision::F32,
+    ))
 }
 
 // ---------------------------------------------------------------------------------------
@@ -819,9 +910,143 @@ mod tests {
         assert_eq!(shape, vec![3, 1, 1]);
     }
 
+    /// Values LeRobot 0.6.1 wrote for a 12-frame episode (`compute_episode_stats`, as read
+    /// back from its meta/episodes parquet): our stats must be identical, not just close.
+    #[test]
+    fn matches_lerobot_bit_for_bit() {
+        let q = |s: &FeatureStats| -> Vec<f64> {
+            QUANTILES
+                .iter()
+                .map(|(k, _)| s.quantile(k).unwrap()[0])
+                .collect()
+        };
+        // next.reward: float32 i * 0.5
+        let reward: Vec<f32> = (0..12).map(|i| i as f32 * 0.5).collect();
+        let s = feature_stats(
+            ColumnData::F32 {
+                values: &reward,
+                dim: 1,
+            },
+            "r",
+        )
+        .unwrap();
+        assert_eq!(
+            (s.min[0], s.max[0], s.mean[0], s.std[0], s.count),
+            (0.0, 5.5, 2.75, 1.7260264158248901, 12)
+        );
+        assert_eq!(
+            q(&s),
+            vec![
+                -1.000000013351432e-10,
+                0.49961999654769895,
+                2.5002999305725098,
+                5.000379848480224,
+                5.499867992401123
+            ]
+        );
+        // next.done: bool, last frame true
+        let done: Vec<bool> = (0..12).map(|i| i == 11).collect();
+        let s = feature_stats(ColumnData::Bool(&done), "d").unwrap();
+        assert_eq!(
+            (s.mean[0], s.std[0]),
+            (0.0833333358168602, 0.2763853967189789)
+        );
+        assert_eq!(
+            q(&s),
+            vec![
+                -1.000000013351432e-10,
+                -1.000000013351432e-10,
+                -1.000000013351432e-10,
+                -1.000000013351432e-10,
+                0.999975996017456
+            ]
+        );
+        // timestamp: float64 i / fps in LeRobot's buffer
+        let ts: Vec<f64> = (0..12).map(|i| i as f64 / 10.0).collect();
+        let s = feature_stats(
+            ColumnData::F64 {
+                values: &ts,
+                dim: 1,
+            },
+            "t",
+        )
+        .unwrap();
+        assert_eq!(
+            (s.min[0], s.max[0], s.mean[0], s.std[0]),
+            (0.0, 1.1, 0.5499999999999999, 0.34520525295346643)
+        );
+        assert_eq!(
+            q(&s),
+            vec![
+                -1e-10,
+                0.09992399991816801,
+                0.50005999999092,
+                1.000076000081832,
+                1.0999736000999953
+            ]
+        );
+        // frame_index: int64 0..12
+        let fi: Vec<i64> = (0..12).collect();
+        let s = feature_stats(ColumnData::I64(&fi), "f").unwrap();
+        assert_eq!((s.mean[0], s.std[0]), (5.5, 3.452052529534663));
+        assert_eq!(
+            q(&s),
+            vec![
+                -1e-10,
+                0.9992399999181679,
+                5.00059999999092,
+                10.000760000081831,
+                10.999736000099995
+            ]
+        );
+        // episode_index: constant 0
+        let s = feature_stats(ColumnData::I64(&[0; 12]), "e").unwrap();
+        assert_eq!(
+            (s.min[0], s.max[0], s.mean[0], s.std[0]),
+            (0.0, 0.0, 0.0, 0.0)
+        );
+        assert_eq!(
+            q(&s),
+            vec![
+                3.9999999999994176e-16,
+                3.999999999999418e-15,
+                1.9999999999997088e-14,
+                3.599999999999476e-14,
+                3.959999999999423e-14
+            ]
+        );
+    }
+
+    #[test]
+    fn pairwise_sum_is_numpys() {
+        // For n > 128 NumPy splits at n/2 rounded down to a multiple of 8; with values whose
+        // float32 sum depends on the order, a sequential sum differs.
+        let v: Vec<f32> = (0..1000)
+            .map(|i| {
+                if i % 3 == 0 {
+                    1e7
+                } else {
+                    0.3 + i as f32 * 1e-3
+                }
+            })
+            .collect();
+        let seq: f32 = v.iter().sum();
+        let pw = pairwise_f32(&v);
+        assert_ne!(pw, seq);
+        let halves = pairwise_f32(&v[..496]) + pairwise_f32(&v[496..]);
+        assert_eq!(pw, halves);
+    }
+
     #[test]
     fn single_frame_uses_basic_stats() {
-        let s = feature_stats(ColumnData::F32 { values: &[1.5, -2.0], dim: 2 }, "x").unwrap();
+        let s = feature_stats(
+            ColumnData::F32 {
+                values: &[1.5, -2.0],
+                dim: 2,
+            },
+            "x",
+        )
+        .unwrap();
         assert_eq!(s.count, 1);
         assert_eq!(s.min, vec![1.5, -2.0]);
         assert_eq!(s.std, vec![0.0, 0.0]);
@@ -835,7 +1060,14 @@ mod tests {
         let all: Vec<f32> = a.iter().chain(b.iter()).copied().collect();
         let sa = feature_stats(ColumnData::F32 { values: &a, dim: 1 }, "a").unwrap();
         let sb = feature_stats(ColumnData::F32 { values: &b, dim: 1 }, "b").unwrap();
-        let sall = feature_stats(ColumnData::F32 { values: &all, dim: 1 }, "all").unwrap();
+        let sall = feature_stats(
+            ColumnData::F32 {
+                values: &all,
+                dim: 1,
+            },
+            "all",
+        )
+        .unwrap();
         let agg = aggregate_feature(&[&sa, &sb]);
         assert_eq!(agg.count, 30);
         assert_eq!(agg.min, sall.min);
@@ -843,7 +1075,8 @@ mod tests {
         assert!((agg.mean[0] - sall.mean[0]).abs() < 1e-4);
         assert!((agg.std[0] - sall.std[0]).abs() < 1e-4);
         // quantiles aggregate as count-weighted means (LeRobot's rule)
-        let q = (sa.quantile("q50").unwrap()[0] * 10.0 + sb.quantile("q50").unwrap()[0] * 20.0) / 30.0;
+        let q =
+            (sa.quantile("q50").unwrap()[0] * 10.0 + sb.quantile("q50").unwrap()[0] * 20.0) / 30.0;
         assert!((agg.quantile("q50").unwrap()[0] - q).abs() < 1e-12);
     }
 }

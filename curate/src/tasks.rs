@@ -28,7 +28,7 @@ pub fn pandas_metadata() -> String {
              "numpy_type": "object", "metadata": null}
         ],
         "attributes": {},
-        "creator": {"library": "pyarrow", "version": "26.0.1"},
+        "creator": {"library": "collab-curate", "version": env!("CARGO_PKG_VERSION")},
         "pandas_version": "2.3.3"
     })
     .to_string()
@@ -52,7 +52,10 @@ pub fn store(root: &Path, tasks: &[String]) -> Result<()> {
             Arc::new(StringArray::from_iter_values(tasks.iter())),
         ],
     )
-    .map_err(|source| CurateError::Arrow { path: TASKS_PATH.into(), source })?;
+    .map_err(|source| CurateError::Arrow {
+        path: TASKS_PATH.into(),
+        source,
+    })?;
     let props = parquet_io::writer_properties(&kv, &[]);
     let temp = parquet_io::write_row_groups(root, TASKS_PATH, schema, props, [Ok(batch)])?;
     temp.publish_replace()
@@ -75,13 +78,25 @@ impl TaskTable {
 
 fn strings(col: &dyn Array) -> Option<Vec<String>> {
     if let Some(a) = col.as_any().downcast_ref::<StringArray>() {
-        return Some(a.iter().map(|s| s.unwrap_or_default().to_string()).collect());
+        return Some(
+            a.iter()
+                .map(|s| s.unwrap_or_default().to_string())
+                .collect(),
+        );
     }
     if let Some(a) = col.as_any().downcast_ref::<LargeStringArray>() {
-        return Some(a.iter().map(|s| s.unwrap_or_default().to_string()).collect());
+        return Some(
+            a.iter()
+                .map(|s| s.unwrap_or_default().to_string())
+                .collect(),
+        );
     }
     if let Some(a) = col.as_any().downcast_ref::<StringViewArray>() {
-        return Some(a.iter().map(|s| s.unwrap_or_default().to_string()).collect());
+        return Some(
+            a.iter()
+                .map(|s| s.unwrap_or_default().to_string())
+                .collect(),
+        );
     }
     None
 }
@@ -94,7 +109,11 @@ pub fn load(root: &Path) -> Result<TaskTable> {
     let pandas_index_columns = kv.get("pandas").and_then(|p| {
         let v: serde_json::Value = serde_json::from_str(p).ok()?;
         let cols = v.get("index_columns")?.as_array()?;
-        Some(cols.iter().filter_map(|c| c.as_str().map(str::to_string)).collect::<Vec<_>>())
+        Some(
+            cols.iter()
+                .filter_map(|c| c.as_str().map(str::to_string))
+                .collect::<Vec<_>>(),
+        )
     });
     let task_col = pandas_index_columns
         .as_ref()
@@ -106,8 +125,13 @@ pub fn load(root: &Path) -> Result<TaskTable> {
     let col = batch
         .column_by_name(&task_col)
         .ok_or_else(|| CurateError::format(TASKS_PATH, &task_col, "task string column missing"))?;
-    let names = strings(col.as_ref())
-        .ok_or_else(|| CurateError::format(TASKS_PATH, &task_col, format!("has type {}, expected string", col.data_type())))?;
+    let names = strings(col.as_ref()).ok_or_else(|| {
+        CurateError::format(
+            TASKS_PATH,
+            &task_col,
+            format!("has type {}, expected string", col.data_type()),
+        )
+    })?;
     let idx = parquet_io::column::<Int64Array>(&batch, "task_index", TASKS_PATH)?;
     let rows = idx.iter().map(|v| v.unwrap_or(-1)).zip(names).collect();
     Ok(TaskTable {

@@ -70,34 +70,79 @@ pub fn validate(root: impl AsRef<Path>) -> Vec<Violation> {
 
 fn check_info(c: &mut Check, info: &DatasetInfo) {
     if info.codebase_version != CODEBASE_VERSION {
-        c.bad(INFO_PATH, "codebase_version", format!("is {:?}, expected {CODEBASE_VERSION:?}", info.codebase_version));
+        c.bad(
+            INFO_PATH,
+            "codebase_version",
+            format!(
+                "is {:?}, expected {CODEBASE_VERSION:?}",
+                info.codebase_version
+            ),
+        );
     }
     for k in features::DEFAULT_FEATURE_KEYS {
         match info.features.get(k) {
-            None => c.bad(INFO_PATH, format!("features.{k}"), "missing (LeRobot requires it)"),
+            None => c.bad(
+                INFO_PATH,
+                format!("features.{k}"),
+                "missing (LeRobot requires it)",
+            ),
             Some(f) => {
-                let want = if k == features::TIMESTAMP { "float32" } else { "int64" };
+                let want = if k == features::TIMESTAMP {
+                    "float32"
+                } else {
+                    "int64"
+                };
                 if f.dtype != want || f.shape != [1] {
-                    c.bad(INFO_PATH, format!("features.{k}"), format!("is {} {:?}, expected {want} [1]", f.dtype, f.shape));
+                    c.bad(
+                        INFO_PATH,
+                        format!("features.{k}"),
+                        format!("is {} {:?}, expected {want} [1]", f.dtype, f.shape),
+                    );
                 }
             }
         }
     }
     for (k, f) in info.features.iter() {
+        if k.contains('/') {
+            c.bad(
+                INFO_PATH,
+                format!("features.{k}"),
+                "feature names must not contain '/' (LeRobot refuses them)",
+            );
+        }
         if f.is_image() && f.shape.len() != 3 {
-            c.bad(INFO_PATH, format!("features.{k}.shape"), format!("{:?} is not [H, W, C]", f.shape));
+            c.bad(
+                INFO_PATH,
+                format!("features.{k}.shape"),
+                format!("{:?} is not [H, W, C]", f.shape),
+            );
         }
         if !f.is_visual() && f.arrow_type().is_none() && f.dtype != "language" {
-            c.bad(INFO_PATH, format!("features.{k}"), format!("dtype {} with shape {:?} is not supported", f.dtype, f.shape));
+            c.bad(
+                INFO_PATH,
+                format!("features.{k}"),
+                format!(
+                    "dtype {} with shape {:?} is not supported",
+                    f.dtype, f.shape
+                ),
+            );
         }
     }
     if !info.features.video_keys().is_empty() && info.video_path.is_none() {
-        c.bad(INFO_PATH, "video_path", "null, but the dataset has video features");
+        c.bad(
+            INFO_PATH,
+            "video_path",
+            "null, but the dataset has video features",
+        );
     }
     if info.total_episodes > 0 {
         let want = format!("0:{}", info.total_episodes);
         if info.splits.get("train") != Some(&want) {
-            c.bad(INFO_PATH, "splits.train", format!("is {:?}, expected {want:?}", info.splits.get("train")));
+            c.bad(
+                INFO_PATH,
+                "splits.train",
+                format!("is {:?}, expected {want:?}", info.splits.get("train")),
+            );
         }
     }
 }
@@ -117,32 +162,61 @@ fn check_tasks(c: &mut Check, root: &Path, info: &DatasetInfo) -> Option<Vec<Str
         }
     };
     match &t.pandas_index_columns {
-        None => c.bad(TASKS_PATH, "pandas", "no pandas metadata: `task` would not be the DataFrame index"),
-        Some(cols) if cols != &["task".to_string()] => {
-            c.bad(TASKS_PATH, "pandas.index_columns", format!("is {cols:?}, expected [\"task\"]"))
-        }
+        None => c.bad(
+            TASKS_PATH,
+            "pandas",
+            "no pandas metadata: `task` would not be the DataFrame index",
+        ),
+        Some(cols) if cols != &["task".to_string()] => c.bad(
+            TASKS_PATH,
+            "pandas.index_columns",
+            format!("is {cols:?}, expected [\"task\"]"),
+        ),
         _ => {}
     }
     let mut seen = HashSet::new();
     for (pos, (idx, task)) in t.rows.iter().enumerate() {
         if *idx != pos as i64 {
-            c.bad(TASKS_PATH, "task_index", format!("row {pos} has task_index {idx}: rows must be sorted by task_index, 0..n"));
+            c.bad(
+                TASKS_PATH,
+                "task_index",
+                format!("row {pos} has task_index {idx}: rows must be sorted by task_index, 0..n"),
+            );
         }
         if !seen.insert(task.clone()) {
-            c.bad(TASKS_PATH, "task", format!("row {pos}: task {task:?} appears twice"));
+            c.bad(
+                TASKS_PATH,
+                "task",
+                format!("row {pos}: task {task:?} appears twice"),
+            );
         }
     }
     if t.rows.len() as u64 != info.total_tasks {
-        c.bad(INFO_PATH, "total_tasks", format!("is {}, tasks.parquet has {} rows", info.total_tasks, t.rows.len()));
+        c.bad(
+            INFO_PATH,
+            "total_tasks",
+            format!(
+                "is {}, tasks.parquet has {} rows",
+                info.total_tasks,
+                t.rows.len()
+            ),
+        );
     }
     Some(t.by_position())
 }
 
 fn is_hex_hash(s: &str) -> bool {
-    s.len() == 64 && s.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+    s.len() == 64
+        && s.bytes()
+            .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
 }
 
-fn check_episodes(c: &mut Check, root: &Path, info: &DatasetInfo, tasks: Option<&[String]>) -> Vec<EpisodeRecord> {
+fn check_episodes(
+    c: &mut Check,
+    root: &Path,
+    info: &DatasetInfo,
+    tasks: Option<&[String]>,
+) -> Vec<EpisodeRecord> {
     let files = match episodes::episode_files(root) {
         Ok(f) => f,
         Err(e) => {
@@ -166,7 +240,12 @@ fn check_episodes(c: &mut Check, root: &Path, info: &DatasetInfo, tasks: Option<
                     }
                 }
                 for v in info.features.video_keys() {
-                    for s in ["chunk_index", "file_index", "from_timestamp", "to_timestamp"] {
+                    for s in [
+                        "chunk_index",
+                        "file_index",
+                        "from_timestamp",
+                        "to_timestamp",
+                    ] {
                         let col = format!("videos/{v}/{s}");
                         if schema.index_of(&col).is_err() {
                             c.bad(rel, col, "column missing for a video feature");
@@ -185,46 +264,98 @@ fn check_episodes(c: &mut Check, root: &Path, info: &DatasetInfo, tasks: Option<
         }
     }
     if all.len() as u64 != info.total_episodes {
-        c.bad(INFO_PATH, "total_episodes", format!("is {}, meta/episodes has {} rows", info.total_episodes, all.len()));
+        c.bad(
+            INFO_PATH,
+            "total_episodes",
+            format!(
+                "is {}, meta/episodes has {} rows",
+                info.total_episodes,
+                all.len()
+            ),
+        );
     }
     let mut expected_from = 0i64;
     let mut frames = 0i64;
     for (pos, e) in all.iter().enumerate() {
         let f = e.file.as_str();
         if e.episode_index != pos as i64 {
-            c.bad(f, "episode_index", format!("row {pos} has episode_index {}: rows must be ordered 0..n", e.episode_index));
+            c.bad(
+                f,
+                "episode_index",
+                format!(
+                    "row {pos} has episode_index {}: rows must be ordered 0..n",
+                    e.episode_index
+                ),
+            );
         }
         if e.length <= 0 {
-            c.bad(f, "length", format!("episode {}: length {}", e.episode_index, e.length));
+            c.bad(
+                f,
+                "length",
+                format!("episode {}: length {}", e.episode_index, e.length),
+            );
         }
         if e.dataset_from_index != expected_from {
             c.bad(
                 f,
                 "dataset_from_index",
-                format!("episode {}: is {}, expected {expected_from} (previous dataset_to_index)", e.episode_index, e.dataset_from_index),
+                format!(
+                    "episode {}: is {}, expected {expected_from} (previous dataset_to_index)",
+                    e.episode_index, e.dataset_from_index
+                ),
             );
         }
         if e.dataset_to_index - e.dataset_from_index != e.length {
             c.bad(
                 f,
                 "dataset_to_index",
-                format!("episode {}: {} - {} != length {}", e.episode_index, e.dataset_to_index, e.dataset_from_index, e.length),
+                format!(
+                    "episode {}: {} - {} != length {}",
+                    e.episode_index, e.dataset_to_index, e.dataset_from_index, e.length
+                ),
             );
         }
         expected_from = e.dataset_to_index;
         frames += e.length;
-        let here = crate::info::episodes_file(e.meta_chunk_index.max(0) as u64, e.meta_file_index.max(0) as u64);
+        let here = crate::info::episodes_file(
+            e.meta_chunk_index.max(0) as u64,
+            e.meta_file_index.max(0) as u64,
+        );
         if here != f {
-            c.bad(f, "meta/episodes/file_index", format!("episode {}: names {here}, but the row is in {f}", e.episode_index));
+            c.bad(
+                f,
+                "meta/episodes/file_index",
+                format!(
+                    "episode {}: names {here}, but the row is in {f}",
+                    e.episode_index
+                ),
+            );
         }
-        let data = info.data_file(e.data_chunk_index.max(0) as u64, e.data_file_index.max(0) as u64);
+        let data = info.data_file(
+            e.data_chunk_index.max(0) as u64,
+            e.data_file_index.max(0) as u64,
+        );
         if !root.join(&data).is_file() {
-            c.bad(f, "data/file_index", format!("episode {}: data file {data} does not exist", e.episode_index));
+            c.bad(
+                f,
+                "data/file_index",
+                format!(
+                    "episode {}: data file {data} does not exist",
+                    e.episode_index
+                ),
+            );
         }
         if let Some(tasks) = tasks {
             for t in &e.tasks {
                 if !tasks.contains(t) {
-                    c.bad(f, "tasks", format!("episode {}: task {t:?} is not in tasks.parquet", e.episode_index));
+                    c.bad(
+                        f,
+                        "tasks",
+                        format!(
+                            "episode {}: task {t:?} is not in tasks.parquet",
+                            e.episode_index
+                        ),
+                    );
                 }
             }
         }
@@ -232,33 +363,78 @@ fn check_episodes(c: &mut Check, root: &Path, info: &DatasetInfo, tasks: Option<
             c.bad(f, "tasks", format!("episode {}: no task", e.episode_index));
         }
         for v in &e.videos {
-            match info.video_file(&v.key, v.chunk_index.max(0) as u64, v.file_index.max(0) as u64) {
-                Some(p) if !root.join(&p).is_file() => {
-                    c.bad(f, format!("videos/{}/file_index", v.key), format!("episode {}: {p} does not exist", e.episode_index))
-                }
+            match info.video_file(
+                &v.key,
+                v.chunk_index.max(0) as u64,
+                v.file_index.max(0) as u64,
+            ) {
+                Some(p) if !root.join(&p).is_file() => c.bad(
+                    f,
+                    format!("videos/{}/file_index", v.key),
+                    format!("episode {}: {p} does not exist", e.episode_index),
+                ),
                 _ => {}
             }
-            if !(v.to_timestamp >= v.from_timestamp) {
-                c.bad(f, format!("videos/{}/to_timestamp", v.key), format!("episode {}: before from_timestamp", e.episode_index));
+            if v.to_timestamp
+                .partial_cmp(&v.from_timestamp)
+                .is_none_or(|o| o.is_lt())
+            {
+                c.bad(
+                    f,
+                    format!("videos/{}/to_timestamp", v.key),
+                    format!("episode {}: before from_timestamp", e.episode_index),
+                );
             }
         }
         if let Some(col) = &e.collab {
             if !is_hex_hash(&col.content_hash) {
-                c.bad(f, "collab/content_hash", format!("episode {}: {:?} is not 64 lowercase hex digits", e.episode_index, col.content_hash));
+                c.bad(
+                    f,
+                    "collab/content_hash",
+                    format!(
+                        "episode {}: {:?} is not 64 lowercase hex digits",
+                        e.episode_index, col.content_hash
+                    ),
+                );
             }
             if col.expert_steps < 0 || col.expert_steps > e.length {
-                c.bad(f, "collab/expert_steps", format!("episode {}: {} is not in 0..={}", e.episode_index, col.expert_steps, e.length));
+                c.bad(
+                    f,
+                    "collab/expert_steps",
+                    format!(
+                        "episode {}: {} is not in 0..={}",
+                        e.episode_index, col.expert_steps, e.length
+                    ),
+                );
             }
             if col.episode_uid.is_empty() {
-                c.bad(f, "collab/episode_uid", format!("episode {}: empty", e.episode_index));
+                c.bad(
+                    f,
+                    "collab/episode_uid",
+                    format!("episode {}: empty", e.episode_index),
+                );
             }
-            if !matches!(serde_json::from_str::<serde_json::Value>(&col.extra_json), Ok(serde_json::Value::Object(_))) {
-                c.bad(f, "collab/extra_json", format!("episode {}: not a JSON object", e.episode_index));
+            if !matches!(
+                serde_json::from_str::<serde_json::Value>(&col.extra_json),
+                Ok(serde_json::Value::Object(_))
+            ) {
+                c.bad(
+                    f,
+                    "collab/extra_json",
+                    format!("episode {}: not a JSON object", e.episode_index),
+                );
             }
         }
     }
     if frames as u64 != info.total_frames {
-        c.bad(INFO_PATH, "total_frames", format!("is {}, the episodes' lengths sum to {frames}", info.total_frames));
+        c.bad(
+            INFO_PATH,
+            "total_frames",
+            format!(
+                "is {}, the episodes' lengths sum to {frames}",
+                info.total_frames
+            ),
+        );
     }
     all
 }
@@ -268,25 +444,44 @@ fn type_ok(f: &Feature, t: &DataType) -> Result<(), String> {
     let ok = if f.is_image() {
         match t {
             DataType::Struct(fields) => {
-                let bytes = fields.iter().find(|x| x.name() == "bytes").map(|x| x.data_type().clone());
-                let path = fields.iter().find(|x| x.name() == "path").map(|x| x.data_type().clone());
-                matches!(bytes, Some(DataType::Binary | DataType::LargeBinary | DataType::BinaryView))
-                    && matches!(path, Some(DataType::Utf8 | DataType::LargeUtf8 | DataType::Utf8View))
+                let bytes = fields
+                    .iter()
+                    .find(|x| x.name() == "bytes")
+                    .map(|x| x.data_type().clone());
+                let path = fields
+                    .iter()
+                    .find(|x| x.name() == "path")
+                    .map(|x| x.data_type().clone());
+                matches!(
+                    bytes,
+                    Some(DataType::Binary | DataType::LargeBinary | DataType::BinaryView)
+                ) && matches!(
+                    path,
+                    Some(DataType::Utf8 | DataType::LargeUtf8 | DataType::Utf8View)
+                )
             }
             _ => false,
         }
     } else {
         match (f.shape.as_slice(), t) {
             ([1], t) => Some(t) == want_scalar.as_ref(),
-            ([n], DataType::FixedSizeList(child, len)) => *len as usize == *n && Some(child.data_type()) == want_scalar.as_ref(),
+            ([n], DataType::FixedSizeList(child, len)) => {
+                *len as usize == *n && Some(child.data_type()) == want_scalar.as_ref()
+            }
             _ => false,
         }
     };
     if ok {
         Ok(())
     } else {
-        let expected = f.arrow_type().map(|t| t.to_string()).unwrap_or_else(|| "?".into());
-        Err(format!("has Arrow type {t}, the feature ({} {:?}) needs {expected}", f.dtype, f.shape))
+        let expected = f
+            .arrow_type()
+            .map(|t| t.to_string())
+            .unwrap_or_else(|| "?".into());
+        Err(format!(
+            "has Arrow type {t}, the feature ({} {:?}) needs {expected}",
+            f.dtype, f.shape
+        ))
     }
 }
 
@@ -300,7 +495,13 @@ struct Seen {
     contiguous: bool,
 }
 
-fn check_data(c: &mut Check, root: &Path, info: &DatasetInfo, tasks: Option<&[String]>, eps: &[EpisodeRecord]) {
+fn check_data(
+    c: &mut Check,
+    root: &Path,
+    info: &DatasetInfo,
+    tasks: Option<&[String]>,
+    eps: &[EpisodeRecord],
+) {
     let files = match episodes::nested_parquet_files(root, DATA_DIR) {
         Ok(f) => f,
         Err(e) => {
@@ -311,7 +512,12 @@ fn check_data(c: &mut Check, root: &Path, info: &DatasetInfo, tasks: Option<&[St
     let features = &info.features;
     let referenced: HashSet<String> = eps
         .iter()
-        .map(|e| info.data_file(e.data_chunk_index.max(0) as u64, e.data_file_index.max(0) as u64))
+        .map(|e| {
+            info.data_file(
+                e.data_chunk_index.max(0) as u64,
+                e.data_file_index.max(0) as u64,
+            )
+        })
         .collect();
     let by_index: HashMap<i64, &EpisodeRecord> = eps.iter().map(|e| (e.episode_index, e)).collect();
     let fps = info.fps as f64;
@@ -346,7 +552,11 @@ fn check_data(c: &mut Check, root: &Path, info: &DatasetInfo, tasks: Option<&[St
         }
         for field in schema.fields() {
             if !features.contains(field.name()) {
-                c.bad(rel, field.name(), "column not declared in info.json features");
+                c.bad(
+                    rel,
+                    field.name(),
+                    "column not declared in info.json features",
+                );
             }
         }
         if !image_keys.is_empty() && !parquet_io::kv_metadata(&md).contains_key("huggingface") {
@@ -367,15 +577,26 @@ fn check_data(c: &mut Check, root: &Path, info: &DatasetInfo, tasks: Option<&[St
         .filter(|k| schema.index_of(k).is_ok())
         .collect();
         for rg in 0..md.num_row_groups() {
-            let batches = match parquet_io::read_columns(root, rel, Some(&scalar_cols), Some(vec![rg])) {
-                Ok(b) => b,
-                Err(e) => {
-                    c.bad(rel, "<file>", e.to_string());
-                    break;
-                }
-            };
+            let batches =
+                match parquet_io::read_columns(root, rel, Some(&scalar_cols), Some(vec![rg])) {
+                    Ok(b) => b,
+                    Err(e) => {
+                        c.bad(rel, "<file>", e.to_string());
+                        break;
+                    }
+                };
             for b in &batches {
-                check_rows(c, rel, b, &mut global, &mut seen, &mut last_ep, &by_index, tasks, fps);
+                check_rows(
+                    c,
+                    rel,
+                    b,
+                    &mut global,
+                    &mut seen,
+                    &mut last_ep,
+                    &by_index,
+                    tasks,
+                    fps,
+                );
             }
             if !image_keys.is_empty() {
                 check_images(c, root, rel, rg, features, &image_keys);
@@ -383,19 +604,41 @@ fn check_data(c: &mut Check, root: &Path, info: &DatasetInfo, tasks: Option<&[St
         }
     }
     if global as u64 != info.total_frames {
-        c.bad(INFO_PATH, "total_frames", format!("is {}, data/ has {global} rows", info.total_frames));
+        c.bad(
+            INFO_PATH,
+            "total_frames",
+            format!("is {}, data/ has {global} rows", info.total_frames),
+        );
     }
     for e in eps {
         let f = e.file.as_str();
         match seen.get(&e.episode_index) {
-            None => c.bad(f, "episode_index", format!("episode {}: no rows in data/", e.episode_index)),
+            None => c.bad(
+                f,
+                "episode_index",
+                format!("episode {}: no rows in data/", e.episode_index),
+            ),
             Some(s) => {
-                let want = info.data_file(e.data_chunk_index.max(0) as u64, e.data_file_index.max(0) as u64);
+                let want = info.data_file(
+                    e.data_chunk_index.max(0) as u64,
+                    e.data_file_index.max(0) as u64,
+                );
                 if s.file != want {
-                    c.bad(f, "data/file_index", format!("episode {}: rows are in {}, the row names {want}", e.episode_index, s.file));
+                    c.bad(
+                        f,
+                        "data/file_index",
+                        format!(
+                            "episode {}: rows are in {}, the row names {want}",
+                            e.episode_index, s.file
+                        ),
+                    );
                 }
                 if !s.contiguous {
-                    c.bad(&s.file, "episode_index", format!("episode {}: rows are not contiguous", e.episode_index));
+                    c.bad(
+                        &s.file,
+                        "episode_index",
+                        format!("episode {}: rows are not contiguous", e.episode_index),
+                    );
                 }
                 if s.start != e.dataset_from_index || s.rows != e.length {
                     c.bad(
@@ -416,7 +659,10 @@ fn check_data(c: &mut Check, root: &Path, info: &DatasetInfo, tasks: Option<&[St
                         c.bad(
                             f,
                             "collab/expert_steps",
-                            format!("episode {}: is {}, its frames have {} with actor == 1", e.episode_index, col.expert_steps, s.expert),
+                            format!(
+                                "episode {}: is {}, its frames have {} with actor == 1",
+                                e.episode_index, col.expert_steps, s.expert
+                            ),
                         );
                     }
                 }
@@ -449,7 +695,9 @@ fn check_rows(
     };
     let actor = col(features::ACTOR);
     let intervention = col(features::INTERVENTION);
-    let intervention = intervention.as_ref().and_then(|c| c.as_any().downcast_ref::<BooleanArray>());
+    let intervention = intervention
+        .as_ref()
+        .and_then(|c| c.as_any().downcast_ref::<BooleanArray>());
     let latency = col(features::EXPERT_LATENCY);
     const MAX_PER_FIELD: usize = 5;
     let mut counts: HashMap<&'static str, usize> = HashMap::new();
@@ -459,7 +707,11 @@ fn check_rows(
         if *n <= MAX_PER_FIELD {
             c.bad(rel, field, reason);
         } else if *n == MAX_PER_FIELD + 1 {
-            c.bad(rel, field, "(further violations of this field in this row group not listed)".to_string());
+            c.bad(
+                rel,
+                field,
+                "(further violations of this field in this row group not listed)".to_string(),
+            );
         }
     };
     for i in 0..b.num_rows() {
@@ -467,7 +719,11 @@ fn check_rows(
         *global += 1;
         let idx = int_at(index.as_ref(), i);
         if idx != Some(g) {
-            report(c, features::INDEX, format!("row {g}: index is {idx:?}, expected the global row number {g}"));
+            report(
+                c,
+                features::INDEX,
+                format!("row {g}: index is {idx:?}, expected the global row number {g}"),
+            );
         }
         let Some(e) = int_at(ep.as_ref(), i) else {
             report(c, features::EPISODE_INDEX, format!("row {g}: null"));
@@ -488,12 +744,24 @@ fn check_rows(
         s.rows += 1;
         let f = int_at(fi.as_ref(), i);
         if f != Some(frame) {
-            report(c, features::FRAME_INDEX, format!("row {g} (episode {e}): frame_index {f:?}, expected {frame}"));
+            report(
+                c,
+                features::FRAME_INDEX,
+                format!("row {g} (episode {e}): frame_index {f:?}, expected {frame}"),
+            );
         }
         if let Some(t) = f64_at(ts.as_ref(), i) {
             let want = frame as f64 / fps;
-            if !((t - want).abs() <= TIMESTAMP_TOLERANCE_S) {
-                report(c, features::TIMESTAMP, format!("row {g} (episode {e}): {t}, expected frame_index / fps = {want}"));
+            if (t - want)
+                .abs()
+                .partial_cmp(&TIMESTAMP_TOLERANCE_S)
+                .is_none_or(|o| o.is_gt())
+            {
+                report(
+                    c,
+                    features::TIMESTAMP,
+                    format!("row {g} (episode {e}): {t}, expected frame_index / fps = {want}"),
+                );
             }
         } else {
             report(c, features::TIMESTAMP, format!("row {g}: null"));
@@ -510,13 +778,21 @@ fn check_rows(
                     }
                 }
             }
-            (t, _) => report(c, features::TASK_INDEX, format!("row {g}: task_index {t:?} is not a row of tasks.parquet")),
+            (t, _) => report(
+                c,
+                features::TASK_INDEX,
+                format!("row {g}: task_index {t:?} is not a row of tasks.parquet"),
+            ),
         }
         if let Some(a) = &actor {
             let v = int_at(a.as_ref(), i);
             match v {
                 Some(0) | Some(1) => {}
-                _ => report(c, features::ACTOR, format!("row {g}: {v:?} is not 0 (policy) or 1 (expert)")),
+                _ => report(
+                    c,
+                    features::ACTOR,
+                    format!("row {g}: {v:?} is not 0 (policy) or 1 (expert)"),
+                ),
             }
             if v == Some(1) {
                 s.expert += 1;
@@ -524,20 +800,35 @@ fn check_rows(
             if let Some(iv) = intervention {
                 let x = !iv.is_null(i) && iv.value(i);
                 if iv.is_null(i) || x != (v == Some(1)) {
-                    report(c, features::INTERVENTION, format!("row {g}: intervention {x} but actor {v:?}"));
+                    report(
+                        c,
+                        features::INTERVENTION,
+                        format!("row {g}: intervention {x} but actor {v:?}"),
+                    );
                 }
             }
         }
         if let Some(l) = &latency {
             let v = f64_at(l.as_ref(), i);
             if !matches!(v, Some(x) if x.is_finite() && x >= 0.0) {
-                report(c, features::EXPERT_LATENCY, format!("row {g}: {v:?} is not a finite value >= 0"));
+                report(
+                    c,
+                    features::EXPERT_LATENCY,
+                    format!("row {g}: {v:?} is not a finite value >= 0"),
+                );
             }
         }
     }
 }
 
-fn check_images(c: &mut Check, root: &Path, rel: &str, rg: usize, features: &Features, keys: &[&str]) {
+fn check_images(
+    c: &mut Check,
+    root: &Path,
+    rel: &str,
+    rg: usize,
+    features: &Features,
+    keys: &[&str],
+) {
     for key in keys {
         let batches = match parquet_io::read_columns(root, rel, Some(&[key]), Some(vec![rg])) {
             Ok(b) => b,
@@ -547,10 +838,15 @@ fn check_images(c: &mut Check, root: &Path, rel: &str, rg: usize, features: &Fea
             }
         };
         let Some(f) = features.get(key) else { continue };
-        let (h, w) = (f.shape.first().copied().unwrap_or(0), f.shape.get(1).copied().unwrap_or(0));
+        let (h, w) = (
+            f.shape.first().copied().unwrap_or(0),
+            f.shape.get(1).copied().unwrap_or(0),
+        );
         let mut bad = 0;
         for b in &batches {
-            let Some(col) = b.column_by_name(key) else { continue };
+            let Some(col) = b.column_by_name(key) else {
+                continue;
+            };
             for i in 0..b.num_rows() {
                 let err = match image_cell(col.as_ref(), i, root, rel, key) {
                     Err(e) => Some(e.to_string()),
@@ -615,22 +911,41 @@ fn check_stats(c: &mut Check, root: &Path, info: &DatasetInfo) {
     };
     for (k, s) in &stats.0 {
         let Some(f) = info.features.get(k) else {
-            c.bad(STATS_PATH, k, "stats for a feature info.json does not declare");
+            c.bad(
+                STATS_PATH,
+                k,
+                "stats for a feature info.json does not declare",
+            );
             continue;
         };
         let want = if f.is_visual() { 3 } else { f.numel() };
         if f.is_visual() {
             if !(s.shape == [3, 1, 1] || s.shape == [1, 1, 1]) {
-                c.bad(STATS_PATH, format!("{k}.min"), format!("shape {:?}, expected [3, 1, 1]", s.shape));
+                c.bad(
+                    STATS_PATH,
+                    format!("{k}.min"),
+                    format!("shape {:?}, expected [3, 1, 1]", s.shape),
+                );
             }
         } else if s.min.len() != want {
-            c.bad(STATS_PATH, format!("{k}.min"), format!("{} values, the feature has {want}", s.min.len()));
+            c.bad(
+                STATS_PATH,
+                format!("{k}.min"),
+                format!("{} values, the feature has {want}", s.min.len()),
+            );
         }
         if s.min.iter().zip(&s.max).any(|(a, b)| a > b) {
             c.bad(STATS_PATH, format!("{k}.max"), "below min");
         }
         if !f.is_visual() && s.count != info.total_frames {
-            c.bad(STATS_PATH, format!("{k}.count"), format!("is {}, the dataset has {} frames", s.count, info.total_frames));
+            c.bad(
+                STATS_PATH,
+                format!("{k}.count"),
+                format!(
+                    "is {}, the dataset has {} frames",
+                    s.count, info.total_frames
+                ),
+            );
         }
     }
 }

@@ -8,6 +8,7 @@
 //!    `meta/info.json` atomically (temp file + rename), info.json last.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use arrow_schema::SchemaRef;
 use collab_ingest::Episode;
@@ -111,7 +112,12 @@ pub struct Dataset {
 /// `chunk-XXX/file-YYY.parquet` -> (XXX, YYY).
 fn parse_chunk_file(rel: &str) -> Option<(u64, u64)> {
     let mut parts = rel.rsplit('/');
-    let file = parts.next()?.strip_prefix("file-")?.strip_suffix(".parquet")?.parse().ok()?;
+    let file = parts
+        .next()?
+        .strip_prefix("file-")?
+        .strip_suffix(".parquet")?
+        .parse()
+        .ok()?;
     let chunk = parts.next()?.strip_prefix("chunk-")?.parse().ok()?;
     Some((chunk, file))
 }
@@ -137,8 +143,14 @@ fn data_column_options(features: &Features) -> Vec<(ColumnPath, ColumnOptions)> 
     };
     for (k, f) in features.iter() {
         if f.is_image() {
-            out.push((ColumnPath::new(vec![k.to_string(), "bytes".into()]), off.clone()));
-            out.push((ColumnPath::new(vec![k.to_string(), "path".into()]), off.clone()));
+            out.push((
+                ColumnPath::new(vec![k.to_string(), "bytes".into()]),
+                off.clone(),
+            ));
+            out.push((
+                ColumnPath::new(vec![k.to_string(), "path".into()]),
+                off.clone(),
+            ));
         } else if f.shape.len() == 1 && f.shape[0] > 1 && f.dtype.starts_with("float") {
             out.push((
                 ColumnPath::new(vec![k.to_string(), "list".into(), "element".into()]),
@@ -161,7 +173,11 @@ fn data_column_options(features: &Features) -> Vec<(ColumnPath, ColumnOptions)> 
 }
 
 fn estimated_bytes(ep: &Episode) -> u64 {
-    let images: usize = ep.cameras.values().flat_map(|c| c.frames.iter().map(Vec::len)).sum();
+    let images: usize = ep
+        .cameras
+        .values()
+        .flat_map(|c| c.frames.iter().map(Vec::len))
+        .sum();
     (images + 4 * (ep.states.len() + ep.actions.len()) + 64 * ep.len()) as u64
 }
 
@@ -201,12 +217,24 @@ impl Dataset {
             return Err(CurateError::format(INFO_PATH, "fps", "must be positive"));
         }
         spec.features.data_schema()?;
+        if let Some(k) = spec.features.keys().find(|k| k.contains('/')) {
+            return Err(CurateError::format(
+                INFO_PATH,
+                format!("features.{k}"),
+                "LeRobot feature names must not contain '/'",
+            ));
+        }
         for k in features::DEFAULT_FEATURE_KEYS {
             if !spec.features.contains(k) {
-                return Err(CurateError::format(INFO_PATH, format!("features.{k}"), "LeRobot requires this feature"));
+                return Err(CurateError::format(
+                    INFO_PATH,
+                    format!("features.{k}"),
+                    "LeRobot requires this feature",
+                ));
             }
         }
-        std::fs::create_dir_all(root.join("meta")).map_err(|e| CurateError::io(&root, "create directory", e))?;
+        std::fs::create_dir_all(root.join("meta"))
+            .map_err(|e| CurateError::io(&root, "create directory", e))?;
         let info = DatasetInfo::new(spec.fps, spec.features.clone(), spec.robot_type.clone());
         fsio::write_new(
             &root,
@@ -235,7 +263,11 @@ impl Dataset {
             return Err(CurateError::format(
                 INFO_PATH,
                 "codebase_version",
-                format!("is {}, only {} is supported", info.codebase_version, info::CODEBASE_VERSION),
+                format!(
+                    "is {}, only {} is supported",
+                    info.codebase_version,
+                    info::CODEBASE_VERSION
+                ),
             ));
         }
         let repo_id = match std::fs::read(root.join(COLLAB_META_PATH)) {
@@ -249,7 +281,9 @@ impl Dataset {
             }
             Err(_) => format!(
                 "local/{}",
-                root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+                root.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default()
             ),
         };
         let tasks = if root.join(TASKS_PATH).exists() {
@@ -270,7 +304,10 @@ impl Dataset {
         let stats = match std::fs::read(root.join(STATS_PATH)) {
             Ok(b) => {
                 let v: serde_json::Value =
-                    serde_json::from_slice(&b).map_err(|source| CurateError::Json { path: STATS_PATH.into(), source })?;
+                    serde_json::from_slice(&b).map_err(|source| CurateError::Json {
+                        path: STATS_PATH.into(),
+                        source,
+                    })?;
                 Some(Stats::from_json(&v, STATS_PATH)?)
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
@@ -331,7 +368,9 @@ impl Dataset {
                     episode_index: r.episode_index,
                     uid: e.uid.clone(),
                     frames: r.length as u64,
-                    data_file: self.info.data_file(r.data_chunk_index as u64, r.data_file_index as u64),
+                    data_file: self
+                        .info
+                        .data_file(r.data_chunk_index as u64, r.data_file_index as u64),
                     dataset_from_index: r.dataset_from_index,
                     dataset_to_index: r.dataset_to_index,
                 })
@@ -349,14 +388,21 @@ impl Dataset {
     /// without writing anything.
     pub fn check(&self, episodes: &[Episode]) -> Result<()> {
         if episodes.is_empty() {
-            return Err(CurateError::episode("<none>", "episodes", "nothing to append"));
+            return Err(CurateError::episode(
+                "<none>",
+                "episodes",
+                "nothing to append",
+            ));
         }
         for ep in episodes {
             let f = Features::for_episode(&ep.meta);
             let mut diffs = self.info.features.differences(&f);
             let fps = frames::episode_fps(ep)?;
             if fps != self.info.fps {
-                diffs.push(format!("fps {} (dataset) vs {fps} (episode)", self.info.fps));
+                diffs.push(format!(
+                    "fps {} (dataset) vs {fps} (episode)",
+                    self.info.fps
+                ));
             }
             if !diffs.is_empty() {
                 return Err(CurateError::FeatureMismatch {
@@ -434,21 +480,56 @@ impl Dataset {
         let mut records = Vec::with_capacity(episodes.len());
         let mut file_of = vec![(0u64, 0u64); episodes.len()];
 
-        // Stats (image decoding) run on a second thread while the data files are encoded.
+        // Stats (mostly image decoding) run on worker threads, one episode at a time each,
+        // while this thread encodes the data files. With fewer episodes than workers, each
+        // episode's frames are decoded on several threads.
+        let workers = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+            .max(1);
+        let ep_workers = workers.min(episodes.len()).max(1);
+        let decode_threads = (workers / ep_workers).max(1);
+        let next = AtomicUsize::new(0);
         let episode_stats: Vec<Stats> = std::thread::scope(|s| -> Result<Vec<Stats>> {
-            let stats_job = s.spawn(|| {
-                episodes
-                    .iter()
-                    .zip(&placements)
-                    .map(|(ep, at)| frames::episode_stats(features, ep, *at))
-                    .collect::<Result<Vec<Stats>>>()
-            });
+            let jobs: Vec<_> = (0..ep_workers)
+                .map(|_| {
+                    s.spawn(|| {
+                        let mut done = Vec::new();
+                        loop {
+                            let i = next.fetch_add(1, Ordering::Relaxed);
+                            if i >= episodes.len() {
+                                return done;
+                            }
+                            done.push((
+                                i,
+                                frames::episode_stats(
+                                    features,
+                                    &episodes[i],
+                                    placements[i],
+                                    decode_threads,
+                                ),
+                            ));
+                        }
+                    })
+                })
+                .collect();
+            let stats_job = move || -> Result<Vec<Stats>> {
+                let mut all: Vec<(usize, Result<Stats>)> = Vec::with_capacity(episodes.len());
+                for j in jobs {
+                    all.extend(j.join().expect("stats thread panicked"));
+                }
+                all.sort_by_key(|(i, _)| *i);
+                all.into_iter().map(|(_, r)| r).collect()
+            };
             let mut cursor = self.next_data;
             for g in &groups {
                 let rel = self.info.data_file(cursor.0, cursor.1);
                 let props = parquet_io::writer_properties(&kv, &col_opts);
-                let batches = g.iter().map(|&i| frames::data_batch(features, schema.clone(), &episodes[i], placements[i]));
-                let temp = parquet_io::write_row_groups(&self.root, &rel, schema.clone(), props, batches)?;
+                let batches = g.iter().map(|&i| {
+                    frames::data_batch(features, schema.clone(), &episodes[i], placements[i])
+                });
+                let temp =
+                    parquet_io::write_row_groups(&self.root, &rel, schema.clone(), props, batches)?;
                 temp.publish_new()?;
                 published.files.push(rel);
                 for &i in g {
@@ -456,7 +537,7 @@ impl Dataset {
                 }
                 cursor = info::next_chunk_file(cursor.0, cursor.1, self.info.chunks_size);
             }
-            stats_job.join().expect("stats thread panicked")
+            stats_job()
         })?;
 
         let meta_rel = info::episodes_file(self.next_meta.0, self.next_meta.1);
@@ -477,10 +558,20 @@ impl Dataset {
                 file: meta_rel.clone(),
             });
         }
-        let rows: Vec<(EpisodeRecord, Stats)> = records.iter().cloned().zip(episode_stats.iter().cloned()).collect();
+        let rows: Vec<(EpisodeRecord, Stats)> = records
+            .iter()
+            .cloned()
+            .zip(episode_stats.iter().cloned())
+            .collect();
         let batch = episodes::episodes_batch(features, &rows, &meta_rel)?;
         let props = parquet_io::writer_properties(&[], &[]);
-        let temp = parquet_io::write_row_groups(&self.root, &meta_rel, batch.schema(), props, [Ok(batch)])?;
+        let temp = parquet_io::write_row_groups(
+            &self.root,
+            &meta_rel,
+            batch.schema(),
+            props,
+            [Ok(batch)],
+        )?;
         temp.publish_new()?;
         published.files.push(meta_rel.clone());
 
@@ -504,13 +595,18 @@ impl Dataset {
     /// with each new episode's folded in, as LeRobot's `aggregate_stats`) and, last,
     /// `meta/info.json` (totals, splits), each atomically.
     pub fn refresh_meta(&mut self, staged: &StagedAppend) -> Result<()> {
-        if staged.base_total_episodes != self.info.total_episodes || staged.base_total_frames != self.info.total_frames {
+        if staged.base_total_episodes != self.info.total_episodes
+            || staged.base_total_frames != self.info.total_frames
+        {
             return Err(CurateError::format(
                 INFO_PATH,
                 "total_episodes",
                 format!(
                     "the append was staged on {} episodes / {} frames, the dataset now has {} / {}",
-                    staged.base_total_episodes, staged.base_total_frames, self.info.total_episodes, self.info.total_frames
+                    staged.base_total_episodes,
+                    staged.base_total_frames,
+                    self.info.total_episodes,
+                    self.info.total_frames
                 ),
             ));
         }
@@ -534,7 +630,9 @@ impl Dataset {
         info.total_episodes += staged.episodes.len() as u64;
         info.total_frames += staged.frames;
         info.total_tasks = staged.tasks.len() as u64;
-        info.splits = [("train".to_string(), format!("0:{}", info.total_episodes))].into_iter().collect();
+        info.splits = [("train".to_string(), format!("0:{}", info.total_episodes))]
+            .into_iter()
+            .collect();
         info.store(&self.root)?;
 
         self.info = info;

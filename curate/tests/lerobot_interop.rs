@@ -22,10 +22,16 @@ fn reads_and_validates_lerobot_written_datasets() {
         assert_eq!(r.tasks().len() as u64, info.total_tasks);
         let mut expected_index = 0i64;
         for rec in r.episodes() {
-            assert!(rec.collab.is_none(), "LeRobot's writer has no collab/* columns");
+            assert!(
+                rec.collab.is_none(),
+                "LeRobot's writer has no collab/* columns"
+            );
             let f = r.frames(rec.episode_index).unwrap();
             assert_eq!(f.len() as i64, rec.length);
-            assert_eq!(f.index, (expected_index..expected_index + rec.length).collect::<Vec<_>>());
+            assert_eq!(
+                f.index,
+                (expected_index..expected_index + rec.length).collect::<Vec<_>>()
+            );
             expected_index += rec.length;
             assert!(f.actor.is_none());
             let stored = r.episode_stats(rec.episode_index).unwrap();
@@ -38,21 +44,34 @@ fn reads_and_validates_lerobot_written_datasets() {
                 let ts: Vec<f64>;
                 let ints: Vec<i64>;
                 let bools: Vec<bool>;
-                let col = if feat.is_image() { None } else { Some(col.unwrap()) };
+                let col = if feat.is_image() {
+                    None
+                } else {
+                    Some(col.unwrap())
+                };
                 let data = match (feat.dtype.as_str(), &col) {
                     ("image", _) => {
                         frames = (0..rec.length)
-                            .map(|i| match r.camera_frame(rec.episode_index, i, key).unwrap() {
-                                CameraFrame::Encoded { bytes, .. } => bytes,
-                                other => panic!("{other:?}"),
-                            })
+                            .map(
+                                |i| match r.camera_frame(rec.episode_index, i, key).unwrap() {
+                                    CameraFrame::Encoded { bytes, .. } => bytes,
+                                    other => panic!("{other:?}"),
+                                },
+                            )
                             .collect();
                         ColumnData::Images(&frames)
                     }
                     // LeRobot's buffer holds timestamps as float64 frame_index / fps.
                     _ if key == "timestamp" => {
-                        ts = f.frame_index.iter().map(|i| *i as f64 / info.fps as f64).collect();
-                        ColumnData::F64 { values: &ts, dim: 1 }
+                        ts = f
+                            .frame_index
+                            .iter()
+                            .map(|i| *i as f64 / info.fps as f64)
+                            .collect();
+                        ColumnData::F64 {
+                            values: &ts,
+                            dim: 1,
+                        }
                     }
                     ("int64", Some(c)) => {
                         ints = c.values.iter().map(|v| *v as i64).collect();
@@ -62,21 +81,41 @@ fn reads_and_validates_lerobot_written_datasets() {
                         bools = c.values.iter().map(|v| *v != 0.0).collect();
                         ColumnData::Bool(&bools)
                     }
-                    ("float32", Some(c)) => ColumnData::F32 { values: &c.values, dim: c.dim },
+                    ("float32", Some(c)) => ColumnData::F32 {
+                        values: &c.values,
+                        dim: c.dim,
+                    },
                     (d, _) => panic!("{key}: dtype {d} not covered"),
                 };
                 let ours = feature_stats(data, key).unwrap();
-                let theirs = stored.get(key).unwrap_or_else(|| panic!("{key}: no stored stats"));
+                let theirs = stored
+                    .get(key)
+                    .unwrap_or_else(|| panic!("{key}: no stored stats"));
                 assert_eq!(ours.count, theirs.count, "{key} count");
-                for s in ["min", "max", "mean", "std", "q01", "q10", "q50", "q90", "q99"] {
-                    assert_eq!(ours.stat(s), theirs.stat(s), "{}: episode {} {key}.{s}", dir.display(), rec.episode_index);
+                for s in [
+                    "min", "max", "mean", "std", "q01", "q10", "q50", "q90", "q99",
+                ] {
+                    assert_eq!(
+                        ours.stat(s),
+                        theirs.stat(s),
+                        "{}: episode {} {key}.{s}",
+                        dir.display(),
+                        rec.episode_index
+                    );
                 }
             }
             for cam in r.cameras() {
-                match (cam.storage, r.camera_frame(rec.episode_index, rec.length - 1, &cam.name).unwrap()) {
+                match (
+                    cam.storage,
+                    r.camera_frame(rec.episode_index, rec.length - 1, &cam.name)
+                        .unwrap(),
+                ) {
                     (CameraStorage::Image, CameraFrame::Encoded { bytes, .. }) => {
                         let img = image::load_from_memory(&bytes).unwrap();
-                        assert_eq!((img.height() as usize, img.width() as usize), (cam.shape[0], cam.shape[1]));
+                        assert_eq!(
+                            (img.height() as usize, img.width() as usize),
+                            (cam.shape[0], cam.shape[1])
+                        );
                         let png = r.camera_frame_png(rec.episode_index, 0, &cam.key).unwrap();
                         assert!(png.starts_with(b"\x89PNG"));
                     }
@@ -89,6 +128,11 @@ fn reads_and_validates_lerobot_written_datasets() {
                 }
             }
         }
-        eprintln!("{}: ok ({} episodes, {} frames)", dir.display(), info.total_episodes, info.total_frames);
+        eprintln!(
+            "{}: ok ({} episodes, {} frames)",
+            dir.display(),
+            info.total_episodes,
+            info.total_frames
+        );
     }
 }

@@ -14,7 +14,13 @@ fn opts(steps: usize, instruction: &str) -> EpisodeOpts {
     }
 }
 
-fn check_episode_frames(r: &DatasetReader, ep_index: i64, ep: &Episode, start: i64, task_index: i64) {
+fn check_episode_frames(
+    r: &DatasetReader,
+    ep_index: i64,
+    ep: &Episode,
+    start: i64,
+    task_index: i64,
+) {
     let f = r.frames(ep_index).unwrap();
     let n = ep.len();
     assert_eq!(f.len(), n);
@@ -43,7 +49,10 @@ fn check_episode_frames(r: &DatasetReader, ep_index: i64, ep: &Episode, start: i
         for i in [0, n / 2, n - 1] {
             match r.camera_frame(ep_index, i as i64, name).unwrap() {
                 CameraFrame::Encoded { bytes, format } => {
-                    assert_eq!(bytes, cam.frames[i], "episode {ep_index} frame {i} camera {name}");
+                    assert_eq!(
+                        bytes, cam.frames[i],
+                        "episode {ep_index} frame {i} camera {name}"
+                    );
                     assert_eq!(format, Some(collab_ingest::ImageFormat::Png));
                 }
                 other => panic!("unexpected {other:?}"),
@@ -71,7 +80,10 @@ fn create_append_twice_reopen_read_back() {
     let rep = ds.append(&[e0.clone(), e1.clone()]).unwrap();
     assert_eq!(rep.frames, 19);
     assert_eq!(rep.data_files, vec!["data/chunk-000/file-000.parquet"]);
-    assert_eq!(rep.episodes_file, "meta/episodes/chunk-000/file-000.parquet");
+    assert_eq!(
+        rep.episodes_file,
+        "meta/episodes/chunk-000/file-000.parquet"
+    );
     assert_eq!(rep.new_tasks, vec!["pick up the puck", "open the drawer"]);
     assert!(validate(&root).is_empty(), "{:#?}", validate(&root));
 
@@ -80,10 +92,19 @@ fn create_append_twice_reopen_read_back() {
 
     let mut ds = Dataset::open(&root).unwrap();
     assert_eq!(ds.repo_id(), "local/test");
-    assert_eq!(ds.tasks(), &["pick up the puck".to_string(), "open the drawer".to_string()]);
+    assert_eq!(
+        ds.tasks(),
+        &[
+            "pick up the puck".to_string(),
+            "open the drawer".to_string()
+        ]
+    );
     let rep = ds.append(&[e2.clone(), e3.clone()]).unwrap();
     assert_eq!(rep.data_files, vec!["data/chunk-000/file-001.parquet"]);
-    assert_eq!(rep.episodes_file, "meta/episodes/chunk-000/file-001.parquet");
+    assert_eq!(
+        rep.episodes_file,
+        "meta/episodes/chunk-000/file-001.parquet"
+    );
     assert_eq!(rep.new_tasks, vec!["close the window"]);
     assert_eq!(rep.total_episodes, 4);
     assert_eq!(rep.total_frames, 33);
@@ -111,7 +132,10 @@ fn create_append_twice_reopen_read_back() {
     assert_eq!(info.total_tasks, 3);
     assert_eq!(info.robot_type.as_deref(), Some("sawyer"));
     assert_eq!(info.splits.get("train").map(String::as_str), Some("0:4"));
-    assert_eq!(r.tasks(), &["pick up the puck", "open the drawer", "close the window"]);
+    assert_eq!(
+        r.tasks(),
+        &["pick up the puck", "open the drawer", "close the window"]
+    );
     let cams = r.cameras();
     assert_eq!(cams.len(), 1);
     assert_eq!(cams[0].key, "observation.images.main");
@@ -142,7 +166,10 @@ fn create_append_twice_reopen_read_back() {
         assert_eq!(c.success, ep.meta.success);
         assert_eq!(c.expert_steps, ep.expert_steps() as i64);
         assert_eq!(c.end_reason, ep.meta.end_reason);
-        assert_eq!(serde_json::from_str::<serde_json::Value>(&c.extra_json).unwrap(), ep.meta.extra);
+        assert_eq!(
+            serde_json::from_str::<serde_json::Value>(&c.extra_json).unwrap(),
+            ep.meta.extra
+        );
         check_episode_frames(&r, i as i64, ep, *start, *task);
     }
 
@@ -153,20 +180,31 @@ fn create_append_twice_reopen_read_back() {
     assert_eq!(st.shape, vec![39]);
     let all: Vec<&Episode> = vec![&e0, &e1, &e2, &e3];
     for d in 0..39 {
-        let vals: Vec<f32> = all.iter().flat_map(|e| (0..e.len()).map(move |i| e.states[i * 39 + d])).collect();
+        let vals: Vec<f32> = all
+            .iter()
+            .flat_map(|e| (0..e.len()).map(move |i| e.states[i * 39 + d]))
+            .collect();
         let min = vals.iter().cloned().fold(f32::INFINITY, f32::min) as f64;
         let max = vals.iter().cloned().fold(f32::NEG_INFINITY, f32::max) as f64;
         let mean = vals.iter().map(|v| *v as f64).sum::<f64>() / vals.len() as f64;
         assert_eq!(st.min[d], min);
         assert_eq!(st.max[d], max);
-        assert!((st.mean[d] - mean).abs() < 1e-6, "dim {d}: {} vs {mean}", st.mean[d]);
+        assert!(
+            (st.mean[d] - mean).abs() < 1e-6,
+            "dim {d}: {} vs {mean}",
+            st.mean[d]
+        );
     }
     let idx = stats.get("index").unwrap();
     assert_eq!((idx.min[0], idx.max[0], idx.count), (0.0, 32.0, 33));
     let img = stats.get("observation.images.main").unwrap();
     assert_eq!(img.shape, vec![3, 1, 1]);
     assert_eq!(img.count, 33); // short episodes: every frame is sampled
-    assert!(img.min.iter().zip(&img.max).all(|(a, b)| 0.0 <= *a && a <= b && *b <= 1.0));
+    assert!(img
+        .min
+        .iter()
+        .zip(&img.max)
+        .all(|(a, b)| 0.0 <= *a && a <= b && *b <= 1.0));
     let iv = stats.get("intervention").unwrap();
     let experts: usize = all.iter().map(|e| e.expert_steps()).sum();
     assert!((iv.mean[0] - experts as f64 / 33.0).abs() < 1e-6);
@@ -177,15 +215,38 @@ fn create_append_twice_reopen_read_back() {
     assert_eq!(s2.get("episode_index").unwrap().mean, vec![2.0]);
 
     // info.json as LeRobot writes it.
-    let raw: serde_json::Value = serde_json::from_slice(&std::fs::read(root.join("meta/info.json")).unwrap()).unwrap();
-    let keys: Vec<&str> = raw["features"].as_object().unwrap().keys().map(String::as_str).collect();
-    for k in ["observation.state", "action", "observation.images.main", "timestamp", "index", "actor", "intervention", "expert_latency_s", "next.reward", "next.done"] {
+    let raw: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("meta/info.json")).unwrap()).unwrap();
+    let keys: Vec<&str> = raw["features"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(String::as_str)
+        .collect();
+    for k in [
+        "observation.state",
+        "action",
+        "observation.images.main",
+        "timestamp",
+        "index",
+        "actor",
+        "intervention",
+        "expert_latency_s",
+        "next.reward",
+        "next.done",
+    ] {
         assert!(keys.contains(&k), "{k} missing from info.json");
     }
     assert_eq!(raw["features"]["observation.state"]["names"][0], "s0");
-    assert_eq!(raw["features"]["observation.images.main"]["names"], serde_json::json!(["height", "width", "channels"]));
+    assert_eq!(
+        raw["features"]["observation.images.main"]["names"],
+        serde_json::json!(["height", "width", "channels"])
+    );
     assert_eq!(raw["video_path"], serde_json::Value::Null);
-    assert_eq!(raw["data_path"], "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet");
+    assert_eq!(
+        raw["data_path"],
+        "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+    );
 }
 
 #[test]
@@ -193,7 +254,8 @@ fn staged_append_is_invisible_until_meta_refresh() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
     let e0 = episode("a", 1, &opts(6, "task a"));
-    let mut ds = Dataset::create(&root, "local/s", &DatasetSpec::for_episode(&e0).unwrap()).unwrap();
+    let mut ds =
+        Dataset::create(&root, "local/s", &DatasetSpec::for_episode(&e0).unwrap()).unwrap();
     ds.append(std::slice::from_ref(&e0)).unwrap();
     let e1 = episode("b", 2, &opts(4, "task b"));
     let staged = ds.write_files(std::slice::from_ref(&e1)).unwrap();
@@ -228,19 +290,76 @@ fn large_appends_split_into_several_data_files() {
     let spec = DatasetSpec::for_episode(&eps[0]).unwrap();
     let mut ds = Dataset::create(&root, "local/big", &spec).unwrap();
     // Lower the file size limit through info.json, as LeRobot's update_chunk_settings does.
-    let mut info: serde_json::Value = serde_json::from_slice(&std::fs::read(root.join("meta/info.json")).unwrap()).unwrap();
+    let mut info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("meta/info.json")).unwrap()).unwrap();
     info["data_files_size_in_mb"] = serde_json::json!(1);
-    std::fs::write(root.join("meta/info.json"), serde_json::to_vec(&info).unwrap()).unwrap();
+    std::fs::write(
+        root.join("meta/info.json"),
+        serde_json::to_vec(&info).unwrap(),
+    )
+    .unwrap();
     drop(ds);
     ds = Dataset::open(&root).unwrap();
     let per_episode: usize = eps[0].cameras["main"].frames.iter().map(Vec::len).sum();
     let rep = ds.append(&eps).unwrap();
     let per_file = (1024 * 1024) / per_episode;
     assert!(per_file >= 1);
-    assert_eq!(rep.data_files.len(), 3usize.div_ceil(per_file), "{} bytes per episode", per_episode);
+    assert_eq!(
+        rep.data_files.len(),
+        3usize.div_ceil(per_file),
+        "{} bytes per episode",
+        per_episode
+    );
     assert!(validate(&root).is_empty(), "{:#?}", validate(&root));
     let r = DatasetReader::open(&root).unwrap();
     for (i, e) in eps.iter().enumerate() {
         assert_eq!(r.frames(i as i64).unwrap().state.unwrap().values, e.states);
     }
+}
+
+#[test]
+fn jpeg_cameras_and_several_cameras() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    let o = EpisodeOpts {
+        steps: 6,
+        cameras: vec![("main".into(), 32, 24), ("wrist".into(), 16, 16)],
+        ..Default::default()
+    };
+    let mut e = episode("j", 5, &o);
+    let wrist = e.cameras.get_mut("wrist").unwrap();
+    wrist.spec.format = collab_ingest::ImageFormat::Jpeg;
+    wrist.frames = (0..6).map(|i| common::jpeg(16, 16, i)).collect();
+    e.meta.cameras[1].format = collab_ingest::ImageFormat::Jpeg;
+    let mut ds = Dataset::create(&root, "local/j", &DatasetSpec::for_episode(&e).unwrap()).unwrap();
+    ds.append(std::slice::from_ref(&e)).unwrap();
+    assert!(validate(&root).is_empty(), "{:#?}", validate(&root));
+    let r = DatasetReader::open(&root).unwrap();
+    let names: Vec<String> = r.cameras().into_iter().map(|c| c.name).collect();
+    assert_eq!(names, vec!["main", "wrist"]);
+    match r.camera_frame(0, 4, "wrist").unwrap() {
+        CameraFrame::Encoded { bytes, format } => {
+            assert_eq!(bytes, e.cameras["wrist"].frames[4]);
+            assert_eq!(format, Some(collab_ingest::ImageFormat::Jpeg));
+        }
+        other => panic!("{other:?}"),
+    }
+    // The PNG of a JPEG frame is a re-encoding of its decoded pixels.
+    let png = r.camera_frame_png(0, 4, "wrist").unwrap();
+    let a = image::load_from_memory(&png).unwrap().to_rgb8();
+    let b = image::load_from_memory(&e.cameras["wrist"].frames[4])
+        .unwrap()
+        .to_rgb8();
+    assert_eq!(a, b);
+    assert!(r.camera_frame(0, 6, "wrist").is_err());
+    assert!(r
+        .camera_frame(0, 0, "nope")
+        .unwrap_err()
+        .to_string()
+        .contains("observation.images.main"));
+    let st = r.stats().unwrap().unwrap();
+    assert_eq!(
+        st.get("observation.images.wrist").unwrap().shape,
+        vec![3, 1, 1]
+    );
 }

@@ -4,14 +4,17 @@
 //! - [`read_recording`] reads and validates a recording into [`Episode`]s.
 //! - [`RecordingWriter`] writes one (the Rust mirror of the Python recorder).
 //! - [`IngestError`] is the one error type; [`IngestError::kind`] is its stable name.
+//! - [`Quarantine`] keeps rejected recordings aside, each with a machine-readable [`Reason`].
 
 pub mod episode;
 pub mod error;
+pub mod quarantine;
 pub mod reader;
 pub mod schema;
 pub mod writer;
 
 pub use episode::{Actor, CameraFrames, CameraSpec, Episode, EpisodeMeta, ImageFormat};
 pub use error::{IngestError, Location};
+pub use quarantine::{Quarantine, QuarantineError, Reason};
 pub use reader::{read_recording, read_recording_bytes, Recording, Truncation};
 pub use writer::{EpisodeWritten, RecordingWriter, StepInput, WriterOptions};

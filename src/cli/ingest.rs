@@ -2,12 +2,14 @@
 //!
 //! Each recording is accepted whole or not at all (a truncated file's complete episodes are
 //! accepted); accepted episodes from every recording go into the dataset in one append, so a
-//! run adds one set of files and a rejected recording changes nothing.
+//! run adds one set of files and a rejected recording changes nothing in the dataset. Rejected
+//! recordings are then moved into the quarantine (see `quarantine.rs`) unless `--no-quarantine`.
 
 use super::output::{print_json, table};
+use super::quarantine::{folder, quarantine_rejected, Quarantined};
 use anyhow::Context;
 use collab_curate::{Dataset, DatasetSpec};
-use collab_ingest::{read_recording, IngestError, Recording};
+use collab_ingest::{read_recording, Episode, IngestError, Recording};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -31,6 +33,12 @@ pub struct Args {
     /// No progress bar (it is hidden anyway when stderr is not a terminal).
     #[arg(long)]
     pub quiet: bool,
+    /// Move rejected recordings here (default: <dataset>/_collab/quarantine).
+    #[arg(long, value_name = "DIR")]
+    pub quarantine: Option<PathBuf>,
+    /// Leave rejected recordings where they are.
+    #[arg(long, conflicts_with = "quarantine")]
+    pub no_quarantine: bool,
 }
 
 #[derive(Debug, Serialize)]
@@ -43,6 +51,12 @@ struct RecordingReport {
     error: Option<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
     error_kind: Option<&'static str>,
+    /// Where a rejected recording went (its path in the quarantine folder).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    quarantined: Option<PathBuf>,
+    /// Why a rejected recording was left in place.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    quarantine_error: Option<String>,
 }
 
 #[derive(Debug, Serialize)]
@@ -53,12 +67,78 @@ struct Report {
     frames_added: usize,
     total_episodes: u64,
     total_frames: u64,
+    /// The quarantine folder (absent with `--no-quarantine`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    quarantine: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let paths = expand(&args.recordings)?;
-    let bar = progress(paths.len() as u64, args.quiet);
-    let results: Vec<(PathBuf, Result<Recording, IngestError>)> = paths
+    let results = read_all(&paths, args.quiet);
+
+    let mut reports = Vec::with_capacity(results.len());
+    let mut episodes = Vec::new();
+    let mut rejected = Vec::new();
+    for (path, result) in results {
+        match result {
+            Ok(rec) => {
+                reports.push(accepted_report(path, &rec));
+                episodes.extend(rec.episodes);
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                reports.push(RecordingReport {
+                    path: path.clone(),
+                    status: "rejected",
+                    episodes: 0,
+                    frames: 0,
+                    error: Some(e.to_string()),
+                    error_kind: Some(e.kind()),
+                    quarantined: None,
+                    quarantine_error: None,
+                });
+                rejected.push((reports.len() - 1, path, e));
+            }
+        }
+    }
+
+    // The append comes first: a new dataset is then created in an empty folder, and a failed
+    // append still lets the rejected recordings be quarantined below.
+    let (episodes_added, frames_added) = (episodes.len(), episodes.iter().map(Episode::len).sum());
+    let appended = append(&args.dataset, args.repo_id.as_deref(), &episodes);
+
+    let quarantine = (!args.no_quarantine).then(|| folder(&args.dataset, args.quarantine.as_deref()));
+    if let Some(q) = &quarantine {
+        let jobs: Vec<(&Path, &IngestError)> = rejected.iter().map(|(_, p, e)| (p.as_path(), e)).collect();
+        for ((i, _, _), outcome) in rejected.iter().zip(quarantine_rejected(q, &jobs)) {
+            match outcome {
+                Quarantined::Moved(to) => reports[*i].quarantined = Some(to),
+                Quarantined::LeftInPlace(why) => reports[*i].quarantine_error = Some(why),
+            }
+        }
+    }
+    let (total_episodes, total_frames) = appended?;
+    let report = Report {
+        dataset: args.dataset.clone(),
+        recordings: reports,
+        episodes_added,
+        frames_added,
+        total_episodes,
+        total_frames,
+        quarantine: quarantine.map(|q| q.dir().to_path_buf()),
+    };
+    if args.json {
+        print_json(&report)?;
+    } else {
+        print_table(&report);
+    }
+    Ok(if rejected.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+/// Reads every recording, in parallel, in input order.
+pub(super) fn read_all(paths: &[PathBuf], quiet: bool) -> Vec<(PathBuf, Result<Recording, IngestError>)> {
+    let bar = progress(paths.len() as u64, quiet);
+    let results = paths
         .par_iter()
         .map(|p| {
             let r = read_recording(p);
@@ -67,85 +147,83 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         })
         .collect();
     bar.finish_and_clear();
-
-    let mut reports = Vec::with_capacity(results.len());
-    let mut episodes = Vec::new();
-    let mut rejected = 0usize;
-    for (path, result) in results {
-        match result {
-            Ok(rec) => {
-                let status = match &rec.truncated {
-                    Some(t) => {
-                        eprintln!("warning: {}", t.to_error(&rec.path));
-                        "truncated"
-                    }
-                    None => "ingested",
-                };
-                reports.push(RecordingReport {
-                    path,
-                    status,
-                    episodes: rec.episodes.len(),
-                    frames: rec.frames(),
-                    error: rec.truncated.as_ref().map(|t| t.to_error(&rec.path).to_string()),
-                    error_kind: rec.truncated.as_ref().map(|_| "truncated"),
-                });
-                episodes.extend(rec.episodes);
-            }
-            Err(e) => {
-                eprintln!("error: {e}");
-                rejected += 1;
-                reports.push(RecordingReport {
-                    path,
-                    status: "rejected",
-                    episodes: 0,
-                    frames: 0,
-                    error: Some(e.to_string()),
-                    error_kind: Some(e.kind()),
-                });
-            }
-        }
-    }
-
-    let (episodes_added, frames_added) = (episodes.len(), episodes.iter().map(|e| e.len()).sum());
-    let (total_episodes, total_frames) = if episodes.is_empty() {
-        match collab_curate::DatasetReader::open(&args.dataset) {
-            Ok(r) => (r.info().total_episodes, r.info().total_frames),
-            Err(_) => (0, 0),
-        }
-    } else {
-        let report = open_or_create(&args, &episodes[0])?
-            .append(&episodes)
-            .with_context(|| format!("appending to {}", args.dataset.display()))?;
-        (report.total_episodes, report.total_frames)
-    };
-    let report = Report {
-        dataset: args.dataset.clone(),
-        recordings: reports,
-        episodes_added,
-        frames_added,
-        total_episodes,
-        total_frames,
-    };
-    if args.json {
-        print_json(&report)?;
-    } else {
-        print_table(&report);
-    }
-    Ok(if rejected > 0 { ExitCode::from(1) } else { ExitCode::SUCCESS })
+    results
 }
 
-/// The dataset at `args.dataset`, created with `first`'s features when it does not exist yet.
-fn open_or_create(args: &Args, first: &collab_ingest::Episode) -> anyhow::Result<Dataset> {
-    let root = &args.dataset;
+/// The report of an accepted recording; a truncated one is reported (and warned about) but
+/// never quarantined: its complete episodes are ingested, and it may be a file a recorder is
+/// still writing.
+fn accepted_report(path: PathBuf, rec: &Recording) -> RecordingReport {
+    let cut = rec.truncated.as_ref().map(|t| t.to_error(&rec.path));
+    if let Some(e) = &cut {
+        eprintln!("warning: {e}");
+    }
+    RecordingReport {
+        path,
+        status: if cut.is_some() { "truncated" } else { "ingested" },
+        episodes: rec.episodes.len(),
+        frames: rec.frames(),
+        error: cut.as_ref().map(|e| e.to_string()),
+        error_kind: cut.as_ref().map(|_| "truncated"),
+        quarantined: None,
+        quarantine_error: None,
+    }
+}
+
+/// Appends `episodes` (creating the dataset with the first one's features if needed) and
+/// returns the dataset's totals; with no episodes, only reads the totals.
+pub(super) fn append(root: &Path, repo_id: Option<&str>, episodes: &[Episode]) -> anyhow::Result<(u64, u64)> {
+    let Some(first) = episodes.first() else {
+        return Ok(match collab_curate::DatasetReader::open(root) {
+            Ok(r) => (r.info().total_episodes, r.info().total_frames),
+            Err(_) => (0, 0),
+        });
+    };
+    let report = open_or_create(root, repo_id, first)?
+        .append(episodes)
+        .with_context(|| format!("appending to {}", root.display()))?;
+    Ok((report.total_episodes, report.total_frames))
+}
+
+/// The dataset at `root`, created with `first`'s features when it does not exist yet.
+fn open_or_create(root: &Path, repo_id: Option<&str>, first: &Episode) -> anyhow::Result<Dataset> {
     if root.join("meta").join("info.json").exists() {
         return Dataset::open(root).with_context(|| format!("opening dataset {}", root.display()));
     }
-    let repo_id = args.repo_id.clone().unwrap_or_else(|| {
+    let repo_id = repo_id.map(str::to_string).unwrap_or_else(|| {
         let name = root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "dataset".into());
         format!("local/{name}")
     });
     let spec = DatasetSpec::for_episode(first)?;
+    if only_collab_folder(root) {
+        return create_beside_collab_folder(root, &repo_id, &spec);
+    }
     Dataset::create(root, &repo_id, &spec).with_context(|| format!("creating dataset {}", root.display()))
+}
+
+/// Whether `root` holds nothing but `_collab/` (a quarantine made before the first accepted
+/// recording), which `Dataset::create` refuses as "not empty".
+fn only_collab_folder(root: &Path) -> bool {
+    std::fs::read_dir(root).is_ok_and(|rd| {
+        let names: Vec<_> = rd.filter_map(|e| e.ok().map(|e| e.file_name())).collect();
+        names.len() == 1 && names[0] == "_collab"
+    })
+}
+
+/// Creates the dataset in a hidden sibling folder and moves what it wrote into `root`, so the
+/// quarantine already in `root/_collab` is never touched.
+fn create_beside_collab_folder(root: &Path, repo_id: &str, spec: &DatasetSpec) -> anyhow::Result<Dataset> {
+    let name = root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = root.with_file_name(format!(".{name}.creating-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    Dataset::create(&tmp, repo_id, spec).with_context(|| format!("creating dataset {}", root.display()))?;
+    for entry in std::fs::read_dir(&tmp)? {
+        let entry = entry?;
+        let to = root.join(entry.file_name());
+        std::fs::rename(entry.path(), &to).with_context(|| format!("moving {} into {}", entry.path().display(), root.display()))?;
+    }
+    std::fs::remove_dir(&tmp)?;
+    Dataset::open(root).with_context(|| format!("opening dataset {}", root.display()))
 }
 
 fn print_table(r: &Report) {
@@ -167,6 +245,14 @@ fn print_table(r: &Report) {
         r.total_episodes,
         r.total_frames
     );
+    let moved = r.recordings.iter().filter(|x| x.quarantined.is_some()).count();
+    if let (Some(q), true) = (&r.quarantine, moved > 0) {
+        println!(
+            "{moved} rejected recording(s) moved to {} (see `collab-data quarantine ls {}`)",
+            q.display(),
+            r.dataset.display()
+        );
+    }
 }
 
 /// Files as given; folders searched recursively for `*.mcap` (sorted, so runs are repeatable).

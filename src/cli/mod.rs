@@ -5,6 +5,7 @@ mod frame;
 mod info;
 mod ingest;
 mod output;
+mod quarantine;
 mod show;
 mod stats;
 mod validate;
@@ -36,7 +37,12 @@ pub enum Command {
     Validate(validate::Args),
     /// Write one camera frame to a PNG file.
     Frame(frame::Args),
+    /// Recordings ingest rejected, kept aside with their reasons: ls, show, retry.
+    Quarantine(quarantine::Args),
 }
+
+/// Who judged a recording, as quarantine reason files record it.
+pub(crate) const TOOL: &str = concat!("collab-data ", env!("CARGO_PKG_VERSION"));
 
 /// The dataset argument every inspection command takes.
 #[derive(Debug, clap::Args)]
@@ -62,6 +68,7 @@ pub fn main() -> ExitCode {
         Command::Stats(a) => stats::run(a),
         Command::Validate(a) => validate::run(a),
         Command::Frame(a) => frame::run(a),
+        Command::Quarantine(a) => quarantine::run(a),
     };
     match result {
         Ok(code) => code,

@@ -32,11 +32,16 @@ pub fn frame_png(w: u32, h: u32, step: usize, seed: u64) -> Vec<u8> {
         if x.abs_diff(bx) < w / 8 && y.abs_diff(by) < h / 8 {
             image::Rgb([200, 40 + noise, 30])
         } else {
-            image::Rgb([(x * 255 / w) as u8 / 2 + noise, (y * 255 / h) as u8 / 2 + 60, 120 + noise])
+            image::Rgb([
+                (x * 255 / w) as u8 / 2 + noise,
+                (y * 255 / h) as u8 / 2 + 60,
+                120 + noise,
+            ])
         }
     });
     let mut out = Vec::new();
-    img.write_to(&mut Cursor::new(&mut out), image::ImageFormat::Png).unwrap();
+    img.write_to(&mut Cursor::new(&mut out), image::ImageFormat::Png)
+        .unwrap();
     out
 }
 
@@ -50,7 +55,15 @@ pub fn episode(index: u64, steps: usize, w: u32, h: u32) -> Episode {
     let (task, instruction) = TASKS[(index % TASKS.len() as u64) as usize];
     let mut rng = Rng::new(index + 17);
     let fps = 80.0;
-    let actors: Vec<Actor> = (0..steps).map(|i| if i % 5 == 4 { Actor::Expert } else { Actor::Policy }).collect();
+    let actors: Vec<Actor> = (0..steps)
+        .map(|i| {
+            if i % 5 == 4 {
+                Actor::Expert
+            } else {
+                Actor::Policy
+            }
+        })
+        .collect();
     let spec = CameraSpec {
         name: "main".into(),
         width: w,
@@ -59,7 +72,13 @@ pub fn episode(index: u64, steps: usize, w: u32, h: u32) -> Episode {
     };
     let frames = (0..steps).map(|i| frame_png(w, h, i, index)).collect();
     let mut cameras = BTreeMap::new();
-    cameras.insert("main".to_string(), CameraFrames { spec: spec.clone(), frames });
+    cameras.insert(
+        "main".to_string(),
+        CameraFrames {
+            spec: spec.clone(),
+            frames,
+        },
+    );
     let uid = format!("sample-ep-{index}");
     Episode {
         recording_uid: format!("sample-rec-{}", index / 4),
@@ -81,15 +100,24 @@ pub fn episode(index: u64, steps: usize, w: u32, h: u32) -> Episode {
             state_names: Vec::new(),
             extra: serde_json::json!({}),
             success: index % 3 != 2,
-            end_reason: if index % 3 != 2 { "success".into() } else { "max_steps".into() },
+            end_reason: if index % 3 != 2 {
+                "success".into()
+            } else {
+                "max_steps".into()
+            },
         },
         timestamps: (0..steps).map(|i| i as f64 / fps).collect(),
         states: (0..steps * 39).map(|_| rng.f32()).collect(),
         actions: (0..steps * 4).map(|_| rng.f32()).collect(),
-        expert_latency_s: actors.iter().map(|a| if *a == Actor::Expert { 0.2 } else { 0.0 }).collect(),
+        expert_latency_s: actors
+            .iter()
+            .map(|a| if *a == Actor::Expert { 0.2 } else { 0.0 })
+            .collect(),
         actors,
         rewards: (0..steps).map(|i| i as f32 / steps as f32).collect(),
-        success: (0..steps).map(|i| index % 3 != 2 && i + 1 == steps).collect(),
+        success: (0..steps)
+            .map(|i| index % 3 != 2 && i + 1 == steps)
+            .collect(),
         cameras,
     }
 }

@@ -30,17 +30,25 @@ pub fn png(w: u32, h: u32, seed: u64) -> Vec<u8> {
     let mut rng = Rng::new(seed);
     let img = image::RgbImage::from_fn(w, h, |x, y| {
         let r = rng.next_u64();
-        image::Rgb([(x * 7 + (r & 31) as u32) as u8, (y * 5 + seed as u32) as u8, (r >> 8) as u8])
+        image::Rgb([
+            (x * 7 + (r & 31) as u32) as u8,
+            (y * 5 + seed as u32) as u8,
+            (r >> 8) as u8,
+        ])
     });
     let mut out = Vec::new();
-    img.write_to(&mut Cursor::new(&mut out), image::ImageFormat::Png).unwrap();
+    img.write_to(&mut Cursor::new(&mut out), image::ImageFormat::Png)
+        .unwrap();
     out
 }
 
 pub fn jpeg(w: u32, h: u32, seed: u64) -> Vec<u8> {
-    let img = image::RgbImage::from_fn(w, h, |x, y| image::Rgb([(x * 3) as u8, (y * 3) as u8, seed as u8]));
+    let img = image::RgbImage::from_fn(w, h, |x, y| {
+        image::Rgb([(x * 3) as u8, (y * 3) as u8, seed as u8])
+    });
     let mut out = Vec::new();
-    img.write_to(&mut Cursor::new(&mut out), image::ImageFormat::Jpeg).unwrap();
+    img.write_to(&mut Cursor::new(&mut out), image::ImageFormat::Jpeg)
+        .unwrap();
     out
 }
 
@@ -75,12 +83,24 @@ pub fn episode(uid: &str, seed: u64, o: &EpisodeOpts) -> Episode {
     let mut rng = Rng::new(seed);
     let n = o.steps;
     let actors: Vec<Actor> = (0..n)
-        .map(|i| if o.expert_every > 0 && i % o.expert_every == o.expert_every - 1 { Actor::Expert } else { Actor::Policy })
+        .map(|i| {
+            if o.expert_every > 0 && i % o.expert_every == o.expert_every - 1 {
+                Actor::Expert
+            } else {
+                Actor::Policy
+            }
+        })
         .collect();
     let latency = actors
         .iter()
         .enumerate()
-        .map(|(i, a)| if *a == Actor::Expert { 0.05 + i as f32 * 0.01 } else { 0.0 })
+        .map(|(i, a)| {
+            if *a == Actor::Expert {
+                0.05 + i as f32 * 0.01
+            } else {
+                0.0
+            }
+        })
         .collect();
     let mut cameras = BTreeMap::new();
     let mut specs = Vec::new();
@@ -92,7 +112,9 @@ pub fn episode(uid: &str, seed: u64, o: &EpisodeOpts) -> Episode {
             format: ImageFormat::Png,
         };
         specs.push(spec.clone());
-        let frames = (0..n).map(|i| png(*w, *h, seed * 1000 + ci as u64 * 100 + i as u64)).collect();
+        let frames = (0..n)
+            .map(|i| png(*w, *h, seed * 1000 + ci as u64 * 100 + i as u64))
+            .collect();
         cameras.insert(name.clone(), CameraFrames { spec, frames });
     }
     let content_hash = *blake3::hash(uid.as_bytes()).as_bytes();
@@ -115,7 +137,7 @@ pub fn episode(uid: &str, seed: u64, o: &EpisodeOpts) -> Episode {
             cameras: specs,
             state_names: (0..o.state_dim).map(|i| format!("s{i}")).collect(),
             extra: serde_json::json!({"seed": seed}),
-            success: seed % 2 == 0,
+            success: seed.is_multiple_of(2),
             end_reason: "success".into(),
         },
         timestamps: (0..n).map(|i| i as f64 / o.fps).collect(),
@@ -138,7 +160,10 @@ pub fn snapshot(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
             if p.is_dir() {
                 walk(&p, root, out);
             } else {
-                out.insert(p.strip_prefix(root).unwrap().to_path_buf(), std::fs::read(&p).unwrap());
+                out.insert(
+                    p.strip_prefix(root).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                );
             }
         }
     }

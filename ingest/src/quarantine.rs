@@ -113,6 +113,13 @@ fn io_err(path: &Path, op: &'static str) -> impl FnOnce(io::Error) -> Quarantine
     move |source| QuarantineError::Io { path, op, source }
 }
 
+/// Size and BLAKE3 (hex) of a file's bytes, as a reason file records them (so a quarantined
+/// file can be checked against its reason).
+pub fn file_digest(path: &Path) -> io::Result<(u64, String)> {
+    let (size, hash) = fsmove::hash_file(path)?;
+    Ok((size, hash.to_hex().to_string()))
+}
+
 /// A quarantine folder.
 #[derive(Debug, Clone)]
 pub struct Quarantine {

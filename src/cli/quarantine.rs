@@ -6,7 +6,7 @@ use super::output::{print_json, table};
 use super::{DatasetArg, TOOL};
 use anyhow::Context;
 use clap::Subcommand;
-use collab_ingest::quarantine::Entry;
+use collab_ingest::quarantine::{file_digest, Entry};
 use collab_ingest::{IngestError, Quarantine, Reason};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -140,6 +140,9 @@ struct EntryJson<'a> {
     reason: Option<&'a Reason>,
     #[serde(skip_serializing_if = "Option::is_none")]
     problem: Option<&'a str>,
+    /// `show` only: whether the file still has the size and BLAKE3 its reason records.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    intact: Option<bool>,
 }
 
 fn entry_json<'a>(q: &Quarantine, e: &'a Entry) -> EntryJson<'a> {
@@ -149,7 +152,15 @@ fn entry_json<'a>(q: &Quarantine, e: &'a Entry) -> EntryJson<'a> {
         present: e.present,
         reason: e.reason.as_ref().ok(),
         problem: e.reason.as_ref().err().map(String::as_str),
+        intact: None,
     }
+}
+
+/// Whether the entry's file still matches its reason (`None`: a folder, or nothing to compare).
+fn intact(q: &Quarantine, e: &Entry) -> Option<bool> {
+    let r = e.reason.as_ref().ok()?;
+    let want = r.blake3.as_ref()?;
+    Some(file_digest(&q.path_of(&e.name)).is_ok_and(|(size, hash)| Some(size) == r.size && &hash == want))
 }
 
 fn ls(a: LsArgs) -> anyhow::Result<ExitCode> {
@@ -178,8 +189,9 @@ fn ls(a: LsArgs) -> anyhow::Result<ExitCode> {
 fn show(a: ShowArgs) -> anyhow::Result<ExitCode> {
     let q = a.at.folder();
     let e = q.entry(&a.name)?;
+    let intact = intact(&q, &e);
     if a.at.ds.json {
-        print_json(&entry_json(&q, &e))?;
+        print_json(&EntryJson { intact, ..entry_json(&q, &e) })?;
         return Ok(ExitCode::SUCCESS);
     }
     println!("{}{}", q.path_of(&e.name).display(), if e.present { "" } else { " (missing)" });
@@ -195,6 +207,7 @@ fn show(a: ShowArgs) -> anyhow::Result<ExitCode> {
                 ("original path", r.original_path.display().to_string()),
                 ("size", opt(r.size.map(|s| format!("{s} bytes")))),
                 ("blake3", opt(r.blake3.clone())),
+                ("intact", opt(intact.map(|ok| if ok { "yes".into() } else { "NO: the file changed since".into() }))),
                 ("quarantined at", r.quarantined_at.clone()),
                 ("last checked", format!("{} ({} check(s), {})", r.checked_at, r.checks, r.tool)),
             ];

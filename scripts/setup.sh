@@ -38,7 +38,7 @@ WANT=$(sha256sum python/requirements-dev.txt | cut -d' ' -f1)
 if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then
   echo "setup: installing Python packages (first time: torch with its CUDA wheels, ~3 GB)"
   "$VENV/bin/python" -m pip install --upgrade pip >/dev/null
-  "$VENV/bin/python" -m pip install -r python/requirements-dev.txt
+  "$VENV/bin/python" -m pip install --progress-bar off -r python/requirements-dev.txt | grep -v "^Requirement already satisfied"
   echo "$WANT" > "$STAMP"
 fi
 

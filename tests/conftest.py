@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import subprocess
 from pathlib import Path
@@ -16,6 +17,8 @@ COLLAB_DATA = Path(os.environ.get("COLLAB_DATA_BIN", ROOT / "target" / "release"
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
+# Without system FFmpeg, LeRobot logs a long torchcodec traceback and falls back to PyAV.
+logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
 
 
 def collab_data(*args: str | os.PathLike, check: bool = True) -> subprocess.CompletedProcess:

@@ -176,6 +176,18 @@ fn end_event(uid: &str, steps: u32) -> EpisodeEvent {
     }
 }
 
+/// Writes an episode event at a fresh log_time.
+fn event(w: &mut RecordingWriter<Cursor<Vec<u8>>>, ev: &EpisodeEvent) {
+    let t = w.next_log_time();
+    w.write_event(ev, t).unwrap();
+}
+
+/// Writes a step message (no frames) at a fresh log_time.
+fn step_msg(w: &mut RecordingWriter<Cursor<Vec<u8>>>, st: &Step) {
+    let t = w.next_log_time();
+    w.write_step_message(st, t).unwrap();
+}
+
 fn raw_step(uid: &str, k: u32) -> Step {
     Step {
         episode_uid: uid.into(),
@@ -358,7 +370,7 @@ fn catalogue() -> Vec<Case> {
         case(
             "step-does-not-decode",
             raw(|w| {
-                w.write_event(&start_event("ep-decode", &meta()), w.next_log_time()).unwrap();
+                event(w, &start_event("ep-decode", &meta()));
                 raw_step_with_frame(w, "ep-decode", 0);
                 let t = w.next_log_time();
                 w.write_raw(STEP, t, &[0x0a, 0xff, 0x01]).unwrap();
@@ -367,7 +379,9 @@ fn catalogue() -> Vec<Case> {
             "Step does not decode",
         )
         .at(STEP, "ep-decode", Some(1)),
-        case("state-length", bad_step("ep-state", 2, |s| s.state.pop().map(drop).unwrap()), "wrong_length", "observation_state has length 3, expected 4")
+        case("state-length", bad_step("ep-state", 2, |s| {
+            s.state.pop();
+        }), "wrong_length", "observation_state has length 3, expected 4")
             .at(STEP, "ep-state", Some(2)),
         case("action-length", bad_step("ep-action", 1, |s| s.action.push(1.0)), "wrong_length", "action has length 3, expected 2")
             .at(STEP, "ep-action", Some(1)),
@@ -385,7 +399,7 @@ fn catalogue() -> Vec<Case> {
         case(
             "step-index-gap",
             raw(|w| {
-                w.write_event(&start_event("ep-gap", &meta()), w.next_log_time()).unwrap();
+                event(w, &start_event("ep-gap", &meta()));
                 raw_step_with_frame(w, "ep-gap", 0);
                 raw_step_with_frame(w, "ep-gap", 2);
             }),
@@ -396,7 +410,7 @@ fn catalogue() -> Vec<Case> {
         case(
             "unknown-actor",
             raw(|w| {
-                w.write_event(&start_event("ep-actor", &meta()), w.next_log_time()).unwrap();
+                event(w, &start_event("ep-actor", &meta()));
                 let t = w.next_log_time();
                 w.write_image_message("main", &image_msg("main", PNG), t).unwrap();
                 w.write_step_message(&Step { actor: 7, ..raw_step("ep-actor", 0) }, t).unwrap();
@@ -408,7 +422,7 @@ fn catalogue() -> Vec<Case> {
         // -- episodes
         case(
             "step-outside-episode",
-            raw(|w| w.write_step_message(&raw_step("ep-ghost", 0), w.next_log_time()).unwrap()),
+            raw(|w| step_msg(w, &raw_step("ep-ghost", 0))),
             "outside_episode",
             "step outside an episode",
         )
@@ -416,8 +430,8 @@ fn catalogue() -> Vec<Case> {
         case(
             "episode-mismatch",
             raw(|w| {
-                w.write_event(&start_event("ep-one", &meta()), w.next_log_time()).unwrap();
-                w.write_step_message(&raw_step("ep-other", 0), w.next_log_time()).unwrap();
+                event(w, &start_event("ep-one", &meta()));
+                step_msg(w, &raw_step("ep-other", 0));
             }),
             "episode_mismatch",
             "message names episode \"ep-other\", but episode \"ep-one\" is open",
@@ -425,7 +439,7 @@ fn catalogue() -> Vec<Case> {
         .at(STEP, "ep-one", Some(0)),
         case(
             "missing-episode-start",
-            raw(|w| w.write_event(&end_event("ep-nostart", 0), w.next_log_time()).unwrap()),
+            raw(|w| event(w, &end_event("ep-nostart", 0))),
             "missing_episode_start",
             "episode end without a start",
         )
@@ -478,7 +492,7 @@ fn catalogue() -> Vec<Case> {
             raw(|w| {
                 let mut m = meta();
                 m.cameras[0].name = "../x".into();
-                w.write_event(&start_event("ep-cam", &m), w.next_log_time()).unwrap();
+                event(w, &start_event("ep-cam", &m));
             }),
             "bad_episode_start",
             "camera name \"../x\" has characters other than A-Z a-z 0-9 _ -",
@@ -486,7 +500,7 @@ fn catalogue() -> Vec<Case> {
         .at(EPISODE, "ep-cam", None),
         case(
             "episode-uid-not-printable",
-            raw(|w| w.write_event(&start_event("ep bad\u{1b}", &meta()), w.next_log_time()).unwrap()),
+            raw(|w| event(w, &start_event("ep bad\u{1b}", &meta()))),
             "invalid_field",
             "episode_uid: \"ep bad\\u{1b}\" has characters other than printable ASCII",
         )
@@ -497,7 +511,7 @@ fn catalogue() -> Vec<Case> {
                 let mut start = collab_ingest::writer::start_message(&meta());
                 start.cameras[0].format = "bmp".into();
                 let ev = EpisodeEvent { episode_uid: "ep-bmp".into(), event: Some(Event::Start(start)) };
-                w.write_event(&ev, w.next_log_time()).unwrap();
+                event(w, &ev);
             }),
             "unsupported_image_format",
             "unsupported image format \"bmp\"",
@@ -521,10 +535,10 @@ fn catalogue() -> Vec<Case> {
         case(
             "missing-camera-frame",
             raw(|w| {
-                w.write_event(&start_event("ep-frame", &meta()), w.next_log_time()).unwrap();
+                event(w, &start_event("ep-frame", &meta()));
                 raw_step_with_frame(w, "ep-frame", 0);
-                w.write_step_message(&raw_step("ep-frame", 1), w.next_log_time()).unwrap();
-                w.write_event(&end_event("ep-frame", 2), w.next_log_time()).unwrap();
+                step_msg(w, &raw_step("ep-frame", 1));
+                event(w, &end_event("ep-frame", 2));
             }),
             "missing_camera_frame",
             "no frame from camera \"main\" for this step",
@@ -533,8 +547,9 @@ fn catalogue() -> Vec<Case> {
         case(
             "undeclared-camera",
             raw(|w| {
-                w.write_event(&start_event("ep-side", &meta()), w.next_log_time()).unwrap();
-                w.write_image_message("side", &image_msg("side", PNG), w.next_log_time()).unwrap();
+                event(w, &start_event("ep-side", &meta()));
+                let t = w.next_log_time();
+                w.write_image_message("side", &image_msg("side", PNG), t).unwrap();
             }),
             "image_without_step",
             "camera \"side\" is not in the episode's start event",
@@ -551,7 +566,8 @@ fn bad_channel(schema_name: &str, schema_encoding: &str, data: &[u8], message_en
         step(w, 0, |_| {});
         step(w, 1, |_| {});
         let id = w.add_channel(STEP, schema_name, schema_encoding, data, message_encoding).unwrap();
-        w.write_to_channel(id, w.next_log_time(), b"").unwrap();
+        let t = w.next_log_time();
+        w.write_to_channel(id, t, b"").unwrap();
     })
 }
 
@@ -581,7 +597,7 @@ fn every_malformed_input_is_rejected_quarantined_and_leaves_the_dataset_byte_ide
     let listed = listed.as_array().unwrap();
     assert_eq!(listed.len(), cases.len());
     for c in &cases {
-        let e = listed.iter().find(|e| e["reason"]["file_name"].as_str().unwrap().contains(c.name)).unwrap();
+        let e = listed.iter().find(|e| e["name"].as_str().unwrap().ends_with(&format!("-{}.mcap", c.name))).unwrap();
         assert_eq!(e["reason"]["kind"], c.kind);
         assert_eq!(e["present"], true);
     }
@@ -716,10 +732,10 @@ fn retry_ingests_a_fixed_recording_and_records_a_new_reason_for_a_still_bad_one(
     let dir = tempfile::tempdir().unwrap();
     let ds = dataset(dir.path());
     let nan = dir.path().join("nan.mcap");
-    let gap = dir.path().join("gap.mcap");
+    let late = dir.path().join("late.mcap");
     std::fs::write(&nan, bad_step("ep-nan", 1, |s| s.state[0] = f32::NAN)).unwrap();
-    std::fs::write(&gap, bad_step("ep-gap", 1, |s| s.timestamp_s = 0.0)).unwrap();
-    let out = collab_data(&[&"ingest", &nan, &gap, &"--dataset", &ds, &"--quiet"]);
+    std::fs::write(&late, bad_step("ep-late", 1, |s| s.timestamp_s = 0.0)).unwrap();
+    let out = collab_data(&[&"ingest", &nan, &late, &"--dataset", &ds, &"--quiet"]);
     assert_eq!(out.status.code(), Some(1));
     let q = ds.join(QUARANTINE);
 
@@ -736,26 +752,26 @@ fn retry_ingests_a_fixed_recording_and_records_a_new_reason_for_a_still_bad_one(
     let rows = report["recordings"].as_array().unwrap();
     let row = |n: &str| rows.iter().find(|r| r["name"] == n).unwrap().clone();
     assert_eq!(row("nan.mcap")["status"], "ingested");
-    assert_eq!(row("gap.mcap")["status"], "rejected");
-    assert_eq!(row("gap.mcap")["error_kind"], "timestamp_not_increasing");
+    assert_eq!(row("late.mcap")["status"], "rejected");
+    assert_eq!(row("late.mcap")["error_kind"], "timestamp_not_increasing");
     assert_eq!(report["episodes_added"], 1);
     assert_eq!(report["total_episodes"], 3);
     assert!(!q.join("nan.mcap").exists() && !q.join("nan.mcap.reason.json").exists());
 
     let episodes = stdout_json(&collab_data(&[&"episodes", &ds, &"--json"]));
     assert_eq!(episodes.as_array().unwrap().last().unwrap()["episode_uid"], "ep-fixed");
-    let gap_reason = stdout_json(&collab_data(&[&"quarantine", &"show", &ds, &"gap.mcap", &"--json"]));
-    assert_eq!(gap_reason["reason"]["checks"], 2);
-    assert_eq!(gap_reason["intact"], true);
-    assert_eq!(gap_reason["reason"]["original_path"], gap.to_str().unwrap());
-    assert!(gap_reason["reason"]["message"].as_str().unwrap().starts_with(q.join("gap.mcap").to_str().unwrap()));
+    let late_reason = stdout_json(&collab_data(&[&"quarantine", &"show", &ds, &"late.mcap", &"--json"]));
+    assert_eq!(late_reason["reason"]["checks"], 2);
+    assert_eq!(late_reason["intact"], true);
+    assert_eq!(late_reason["reason"]["original_path"], late.to_str().unwrap());
+    assert!(late_reason["reason"]["message"].as_str().unwrap().starts_with(q.join("late.mcap").to_str().unwrap()));
 
     // Names that are not entries (or try to leave the folder) are refused before anything runs.
     for bad in ["nope.mcap", "../ds", "gap.mcap.reason.json"] {
         let out = collab_data(&[&"quarantine", &"retry", &ds, &bad]);
         assert_eq!(out.status.code(), Some(2), "{bad}");
     }
-    assert!(q.join("gap.mcap").exists());
+    assert!(q.join("late.mcap").exists());
     let validate = collab_data(&[&"validate", &ds]);
     assert!(validate.status.success(), "{}", String::from_utf8_lossy(&validate.stdout));
 }

@@ -36,11 +36,12 @@ def collab_data_json(*args: str | os.PathLike):
 
 
 def tree_digest(root: Path) -> dict[str, str]:
-    """sha256 of every file under root, by relative path: a byte-level snapshot of a dataset."""
+    """sha256 of every file under root, by relative path: a byte-level snapshot of a dataset.
+    The quarantine folder is left out: a rejected recording is meant to land there."""
     return {
         str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
         for p in sorted(root.rglob("*"))
-        if p.is_file()
+        if p.is_file() and not p.relative_to(root).as_posix().startswith("_collab/quarantine/")
     }
 
 

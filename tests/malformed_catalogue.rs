@@ -625,9 +625,11 @@ fn check_case(ds: &Path, incoming: &Path, i: usize, c: &Case) -> Result<(), Stri
     let report = stdout_json(&out);
     let rec = &report["recordings"][0];
     let message = rec["error"].as_str().unwrap_or_default();
+    eprintln!("{:02} {:<26} {message}", i + 1, c.name); // the catalogue, with --nocapture
     let mut want = vec![format!("{}: ", path.display()), c.text.to_string()];
     want.extend(c.channel.map(|x| format!("channel {x}")));
-    want.extend(c.episode.map(|x| format!("episode {x}")));
+    // A uid with control characters is shown quoted and escaped (never raw on a terminal).
+    want.extend(c.episode.map(|x| if x.contains(char::is_control) { format!("episode {x:?}") } else { format!("episode {x}") }));
     want.extend(c.step.map(|x| format!("step {x}")));
     for w in &want {
         if !message.contains(w.as_str()) {
@@ -803,7 +805,7 @@ fn no_quarantine_leaves_the_file_and_quarantine_dir_chooses_the_folder() {
     std::fs::write(&bad, b"not mcap").unwrap();
     let out = collab_data(&[&"ingest", &bad, &"--dataset", &ds, &"--no-quarantine", &"--json"]);
     assert_eq!(out.status.code(), Some(1));
-    assert!(bad.exists() && !ds.join("_collab").exists());
+    assert!(bad.exists() && !ds.join(QUARANTINE).exists());
     assert!(stdout_json(&out)["quarantine"].is_null());
 
     // Elsewhere, on another file system where there is one (/dev/shm): copied, then removed.
@@ -814,7 +816,7 @@ fn no_quarantine_leaves_the_file_and_quarantine_dir_chooses_the_folder() {
     assert!(!bad.exists());
     assert_eq!(std::fs::read(elsewhere.path().join("bad.mcap")).unwrap(), b"not mcap");
     assert!(elsewhere.path().join("bad.mcap.reason.json").exists());
-    assert!(!ds.join("_collab").exists());
+    assert!(!ds.join(QUARANTINE).exists());
     let ls = stdout_json(&collab_data(&[&"quarantine", &"ls", &ds, &"--quarantine", &elsewhere.path(), &"--json"]));
     assert_eq!(ls[0]["reason"]["kind"], "not_mcap");
 }
@@ -837,4 +839,50 @@ fn a_quarantine_made_before_the_dataset_does_not_stop_its_creation() {
     assert_eq!(stdout_json(&out)["total_episodes"], 1);
     assert!(ds.join(QUARANTINE).join("bad.mcap.reason.json").exists());
     assert!(collab_data(&[&"validate", &ds]).status.success());
+}
+
+#[test]
+fn quarantine_edges_devices_repeats_hand_ingest_and_folder_walks() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dataset(dir.path());
+    let q = ds.join(QUARANTINE);
+    let bad = dir.path().join("bad.mcap");
+    std::fs::write(&bad, bad_step("ep-nan", 0, |s| s.state[0] = f32::NAN)).unwrap();
+
+    // Given twice: moved once, the second is reported; a device is never moved.
+    let out = collab_data(&[&"ingest", &bad, &bad, &"/dev/null", &"--dataset", &ds, &"--json", &"--quiet"]);
+    assert_eq!(out.status.code(), Some(1));
+    let report = stdout_json(&out);
+    let recs = report["recordings"].as_array().unwrap();
+    assert_eq!(recs[0]["quarantined"], q.join("bad.mcap").to_str().unwrap());
+    assert!(recs[1]["quarantine_error"].as_str().unwrap().contains("given twice"), "{}", recs[1]);
+    assert_eq!(recs[2]["error_kind"], "not_a_file");
+    assert!(recs[2]["quarantine_error"].as_str().unwrap().contains("left in place"), "{}", recs[2]);
+    assert!(Path::new("/dev/null").exists());
+    assert_eq!(stdout_json(&collab_data(&[&"quarantine", &"ls", &ds, &"--json"])).as_array().unwrap().len(), 1);
+
+    // A folder holding the dataset: its _collab/ is not searched for recordings.
+    let mut w = writer();
+    episode(&mut w, "ep-walk", 2);
+    std::fs::write(dir.path().join("walk.mcap"), done(w)).unwrap();
+    let out = collab_data(&[&"ingest", &dir.path(), &"--dataset", &ds, &"--json", &"--quiet"]);
+    let report = stdout_json(&out);
+    let read: Vec<&str> = report["recordings"].as_array().unwrap().iter().map(|r| r["path"].as_str().unwrap()).collect();
+    assert!(read.iter().all(|p| !p.contains("_collab")), "{read:?}");
+    let shown = stdout_json(&collab_data(&[&"quarantine", &"show", &ds, &"bad.mcap", &"--json"]));
+    assert_eq!(shown["reason"]["checks"], 1);
+
+    // Fixed in place and ingested by hand: it leaves the quarantine (a retry would double it).
+    let mut w = writer();
+    episode(&mut w, "ep-by-hand", 2);
+    std::fs::write(q.join("bad.mcap"), done(w)).unwrap();
+    let out = collab_data(&[&"ingest", &q.join("bad.mcap"), &"--dataset", &ds, &"--quiet"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(!q.join("bad.mcap").exists() && !q.join("bad.mcap.reason.json").exists());
+    // ... and a still-bad one ingested by hand only gets its reason updated, in place.
+    std::fs::write(q.join("again.mcap"), b"junk").unwrap();
+    let out = collab_data(&[&"ingest", &q.join("again.mcap"), &"--dataset", &ds, &"--quiet"]);
+    assert_eq!(out.status.code(), Some(1));
+    let shown = stdout_json(&collab_data(&[&"quarantine", &"show", &ds, &"again.mcap", &"--json"]));
+    assert_eq!((shown["reason"]["kind"].as_str(), shown["present"].as_bool()), (Some("not_mcap"), Some(true)));
 }

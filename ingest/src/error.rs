@@ -43,16 +43,31 @@ impl Location {
     }
 }
 
+/// Shows `s` as it is, or quoted with escapes where it has control characters: file names,
+/// topics and uids come from outside, and an error message must not carry terminal escapes
+/// or line breaks of a file's choosing.
+struct Clean<'a>(&'a str);
+
+impl fmt::Display for Clean<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.0.chars().any(char::is_control) {
+            write!(f, "{:?}", self.0)
+        } else {
+            f.write_str(self.0)
+        }
+    }
+}
+
 impl fmt::Display for Location {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}", self.file.display())?;
+        write!(f, "{}", Clean(&self.file.to_string_lossy()))?;
         let mut sep = ": ";
         if let Some(c) = &self.channel {
-            write!(f, "{sep}channel {c}")?;
+            write!(f, "{sep}channel {}", Clean(c))?;
             sep = ", ";
         }
         if let Some(e) = &self.episode {
-            write!(f, "{sep}episode {e}")?;
+            write!(f, "{sep}episode {}", Clean(e))?;
             sep = ", ";
         }
         if let Some(s) = &self.step {
@@ -345,5 +360,24 @@ impl IngestError {
             at: Box::new(Location::file(file)),
             source,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn control_characters_from_the_file_are_escaped_in_messages() {
+        let at = Location::file("rec\n.mcap")
+            .with_channel("/camera/x\u{1b}[2J")
+            .with_episode("e1")
+            .with_step(2);
+        assert_eq!(
+            at.to_string(),
+            r#""rec\n.mcap": channel "/camera/x\u{1b}[2J", episode e1, step 2"#
+        );
+        let plain = Location::file("recordings/a.mcap").with_episode("3f2a");
+        assert_eq!(plain.to_string(), "recordings/a.mcap: episode 3f2a");
     }
 }

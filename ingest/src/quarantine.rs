@@ -188,7 +188,7 @@ impl Quarantine {
             });
         }
         fs::create_dir_all(&self.dir).map_err(io_err(&self.dir, "create folder"))?;
-        if let Some(name) = self.name_inside(path)? {
+        if let Some(name) = self.name_of(path) {
             return self.recheck(&name, err, tool);
         }
         let original = std::path::absolute(path).map_err(io_err(path, "resolve"))?;
@@ -368,15 +368,11 @@ impl Quarantine {
     }
 
     /// The entry name of `path` when `path` is directly in this quarantine folder.
-    fn name_inside(&self, path: &Path) -> Result<Option<String>, QuarantineError> {
-        let (Ok(dir), Ok(parent)) = (self.dir.canonicalize(), fsmove::parent(path).canonicalize())
-        else {
-            return Ok(None);
-        };
-        Ok(match path.file_name() {
-            Some(n) if parent == dir => Some(n.to_string_lossy().into_owned()),
-            _ => None,
-        })
+    pub fn name_of(&self, path: &Path) -> Option<String> {
+        let dir = self.dir.canonicalize().ok()?;
+        let parent = fsmove::parent(path).canonicalize().ok()?;
+        let name = path.file_name()?.to_string_lossy().into_owned();
+        (parent == dir && check_name(&name).is_ok()).then_some(name)
     }
 
     /// Whether the quarantine folder lies inside `path` (a folder can't be moved into itself).

@@ -9,7 +9,7 @@ use super::output::{print_json, table};
 use super::quarantine::{folder, quarantine_rejected, Quarantined};
 use anyhow::Context;
 use collab_curate::{Dataset, DatasetSpec};
-use collab_ingest::{read_recording, Episode, IngestError, Recording};
+use collab_ingest::{read_recording, Episode, IngestError, Quarantine, Recording};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -109,15 +109,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 
     let quarantine = (!args.no_quarantine).then(|| folder(&args.dataset, args.quarantine.as_deref()));
     if let Some(q) = &quarantine {
-        let jobs: Vec<(&Path, &IngestError)> = rejected.iter().map(|(_, p, e)| (p.as_path(), e)).collect();
-        for ((i, _, _), outcome) in rejected.iter().zip(quarantine_rejected(q, &jobs)) {
-            match outcome {
-                Quarantined::Moved(to) => reports[*i].quarantined = Some(to),
-                Quarantined::LeftInPlace(why) => reports[*i].quarantine_error = Some(why),
-            }
-        }
+        move_rejected(q, &rejected, &mut reports);
     }
     let (total_episodes, total_frames) = appended?;
+    if let Some(q) = &quarantine {
+        release_accepted(q, &reports);
+    }
     let report = Report {
         dataset: args.dataset.clone(),
         recordings: reports,
@@ -133,6 +130,32 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         print_table(&report);
     }
     Ok(if rejected.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+/// Quarantines the rejected recordings (`(report index, path, error)`), noting in each report
+/// where it went or why it stayed.
+fn move_rejected(q: &Quarantine, rejected: &[(usize, PathBuf, IngestError)], reports: &mut [RecordingReport]) {
+    let jobs: Vec<(&Path, &IngestError)> = rejected.iter().map(|(_, p, e)| (p.as_path(), e)).collect();
+    for ((i, _, _), outcome) in rejected.iter().zip(quarantine_rejected(q, &jobs)) {
+        match outcome {
+            Quarantined::Moved(to) => reports[*i].quarantined = Some(to),
+            Quarantined::LeftInPlace(why) => reports[*i].quarantine_error = Some(why),
+        }
+    }
+}
+
+/// An accepted recording that was given from inside the quarantine folder (a fixed file
+/// ingested by hand) leaves it, as `quarantine retry` would do: else a later retry would
+/// ingest it a second time.
+fn release_accepted(q: &Quarantine, reports: &[RecordingReport]) {
+    for r in reports.iter().filter(|r| r.status != "rejected") {
+        if let Some(name) = q.name_of(&r.path) {
+            match q.release(&name) {
+                Ok(()) => eprintln!("released from quarantine: {}", r.path.display()),
+                Err(e) => eprintln!("warning: {e}"),
+            }
+        }
+    }
 }
 
 /// Reads every recording, in parallel, in input order.
@@ -194,36 +217,10 @@ fn open_or_create(root: &Path, repo_id: Option<&str>, first: &Episode) -> anyhow
         let name = root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "dataset".into());
         format!("local/{name}")
     });
+    // A root holding only `_collab/` (a quarantine made before the first accepted recording)
+    // counts as empty for `Dataset::create`.
     let spec = DatasetSpec::for_episode(first)?;
-    if only_collab_folder(root) {
-        return create_beside_collab_folder(root, &repo_id, &spec);
-    }
     Dataset::create(root, &repo_id, &spec).with_context(|| format!("creating dataset {}", root.display()))
-}
-
-/// Whether `root` holds nothing but `_collab/` (a quarantine made before the first accepted
-/// recording), which `Dataset::create` refuses as "not empty".
-fn only_collab_folder(root: &Path) -> bool {
-    std::fs::read_dir(root).is_ok_and(|rd| {
-        let names: Vec<_> = rd.filter_map(|e| e.ok().map(|e| e.file_name())).collect();
-        names.len() == 1 && names[0] == "_collab"
-    })
-}
-
-/// Creates the dataset in a hidden sibling folder and moves what it wrote into `root`, so the
-/// quarantine already in `root/_collab` is never touched.
-fn create_beside_collab_folder(root: &Path, repo_id: &str, spec: &DatasetSpec) -> anyhow::Result<Dataset> {
-    let name = root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = root.with_file_name(format!(".{name}.creating-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    Dataset::create(&tmp, repo_id, spec).with_context(|| format!("creating dataset {}", root.display()))?;
-    for entry in std::fs::read_dir(&tmp)? {
-        let entry = entry?;
-        let to = root.join(entry.file_name());
-        std::fs::rename(entry.path(), &to).with_context(|| format!("moving {} into {}", entry.path().display(), root.display()))?;
-    }
-    std::fs::remove_dir(&tmp)?;
-    Dataset::open(root).with_context(|| format!("opening dataset {}", root.display()))
 }
 
 fn print_table(r: &Report) {
@@ -275,12 +272,14 @@ fn expand(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
     Ok(out)
 }
 
+/// Folder expansion skips `_collab/` folders: a dataset's own bookkeeping (its quarantine,
+/// its log) is never a recording to ingest, even when a dataset sits among the recordings.
 fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
     for entry in std::fs::read_dir(dir)? {
         let path = entry?.path();
         if is_mcap_name(&path) {
             out.push(path);
-        } else if path.is_dir() {
+        } else if path.is_dir() && !matches!(path.file_name(), Some(n) if n == "_collab") {
             walk(&path, out)?;
         }
     }

@@ -1,14 +1,19 @@
 //! The `collab-data` command line: one module per command, each `run(args) -> ExitCode`.
 
+mod checkout;
+mod diff;
 mod episodes;
 mod frame;
+mod gc;
 mod info;
 mod ingest;
+mod log;
 mod output;
 mod quarantine;
 mod show;
 mod stats;
 mod validate;
+mod verify;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -39,6 +44,16 @@ pub enum Command {
     Frame(frame::Args),
     /// Recordings ingest rejected, kept aside with their reasons: ls, show, retry.
     Quarantine(quarantine::Args),
+    /// The dataset's versions (its commit log), newest first.
+    Log(log::Args),
+    /// What version B holds that version A does not: episodes, frames, tasks, actor shares.
+    Diff(diff::Args),
+    /// Write one version (DATASET@VERSION) as a plain LeRobot root: hard links, meta/ rebuilt.
+    Checkout(checkout::Args),
+    /// Check every version: commits, file checksums, invariants; exit 1 on any problem.
+    Verify(verify::Args),
+    /// Remove files no commit names (older than a grace period).
+    Gc(gc::Args),
 }
 
 /// Who judged a recording, as quarantine reason files record it.
@@ -69,6 +84,11 @@ pub fn main() -> ExitCode {
         Command::Validate(a) => validate::run(a),
         Command::Frame(a) => frame::run(a),
         Command::Quarantine(a) => quarantine::run(a),
+        Command::Log(a) => log::run(a),
+        Command::Diff(a) => diff::run(a),
+        Command::Checkout(a) => checkout::run(a),
+        Command::Verify(a) => verify::run(a),
+        Command::Gc(a) => gc::run(a),
     };
     match result {
         Ok(code) => code,

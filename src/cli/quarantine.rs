@@ -173,7 +173,7 @@ fn ls(a: LsArgs) -> anyhow::Result<ExitCode> {
     let mut t = table(["name", "kind", "reason", "when"]);
     for e in &entries {
         let (kind, mut summary, when) = match &e.reason {
-            Ok(r) => (r.kind.clone(), r.detail.clone(), r.checked_at.clone()),
+            Ok(r) => (r.kind.clone(), r.detail.clone(), r.quarantined_at.clone()),
             Err(problem) => ("?".into(), problem.clone(), String::new()),
         };
         if !e.present {
@@ -280,7 +280,8 @@ fn retry(a: RetryArgs) -> anyhow::Result<ExitCode> {
         }
     }
     // Released only once their episodes are in the dataset: a crash in between leaves them in
-    // quarantine (to be retried), never lost.
+    // quarantine, never lost (a second retry would append them again until the commit log's
+    // idempotency key turns re-sent recordings away).
     let (total_episodes, total_frames) = append(&a.at.ds.dataset, a.repo_id.as_deref(), &episodes)?;
     for name in &accepted {
         q.release(name).with_context(|| format!("removing {name} from {}", q.dir().display()))?;
@@ -297,12 +298,16 @@ fn retry(a: RetryArgs) -> anyhow::Result<ExitCode> {
             "total_frames": total_frames,
         }))?;
     } else {
-        let mut t = table(["name", "status", "episodes", "frames", "kind"]);
-        for r in &rows {
-            t.add_row(vec![r.name.clone(), r.status.into(), r.episodes.to_string(), r.frames.to_string(), r.error_kind.clone().unwrap_or_default()]);
-        }
-        println!("{t}");
-        println!("{} ingested and removed from quarantine, {still} still quarantined", accepted.len());
+        print_retry_table(&rows, accepted.len(), still);
     }
     Ok(if still == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+fn print_retry_table(rows: &[RetryRow], released: usize, still: usize) {
+    let mut t = table(["name", "status", "episodes", "frames", "kind"]);
+    for r in rows {
+        t.add_row(vec![r.name.clone(), r.status.into(), r.episodes.to_string(), r.frames.to_string(), r.error_kind.clone().unwrap_or_default()]);
+    }
+    println!("{t}");
+    println!("{released} ingested and removed from quarantine, {still} still quarantined");
 }

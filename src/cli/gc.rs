@@ -1,0 +1,63 @@
+//! `collab-data gc`: removes files no commit names (uncommitted staging, strays, temporary
+//! files) once older than the grace period.
+
+use super::output::{print_json, table};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Dataset root.
+    pub dataset: PathBuf,
+    /// Keep unnamed files younger than this (an append may still be writing them):
+    /// e.g. 90s, 30m, 1h, 2d.
+    #[arg(long, default_value = "1h", value_parser = parse_duration)]
+    pub grace_period: Duration,
+    /// Only say what would be removed.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `90`, `90s`, `30m`, `1h`, `2d`.
+pub fn parse_duration(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    let (num, unit) = s.find(|c: char| !c.is_ascii_digit()).map_or((s, ""), |i| s.split_at(i));
+    let n: u64 = num.parse().map_err(|_| format!("{s:?} is not a duration (e.g. 90s, 30m, 1h, 2d)"))?;
+    let secs = match unit.trim() {
+        "" | "s" => n,
+        "m" | "min" => n * 60,
+        "h" => n * 3600,
+        "d" => n * 86_400,
+        u => return Err(format!("unknown unit {u:?} (s, m, h or d)")),
+    };
+    Ok(Duration::from_secs(secs))
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let r = collab_curate::gc(&args.dataset, args.grace_period, args.dry_run)?;
+    if args.json {
+        print_json(&r)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let verb = if r.dry_run { "would remove" } else { "removed" };
+    if !r.removed.is_empty() {
+        let mut t = table([verb, "bytes", "age", "why"]);
+        for i in &r.removed {
+            t.add_row(vec![i.path.clone(), i.bytes.to_string(), format!("{}s", i.age_s), i.why.to_string()]);
+        }
+        println!("{t}");
+    }
+    println!(
+        "{}: {verb} {} item(s), {} bytes freed; kept {} younger than {}s",
+        args.dataset.display(),
+        r.removed.len(),
+        r.bytes_freed,
+        r.kept.len(),
+        r.grace_period_s
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -32,15 +32,43 @@ os.environ.setdefault("HF_DATASETS_DISABLE_PROGRESS_BARS", "1")
 from conftest import synthetic_frames  # noqa: E402  (one frame generator for tests and bench)
 
 
-def make_episodes(n_episodes: int, n_frames: int, seed: int = 0):
+def metaworld_frames(n: int) -> list[np.ndarray]:
+    """n real 64x64 frames from the paper's camera: scripted reach/push/pick-place episodes.
+    Real scenes matter here: PNG size and encode/decode cost depend on the content."""
+    from collab.envs import MetaWorldEnv, suite_for
+    from collab.experts import ScriptedExpert
+
+    suite, expert, frames = suite_for("train-v1", "MT10"), ScriptedExpert(), []
+    tasks = ["reach-v3", "push-v3", "pick-place-v3", "door-open-v3"]
+    for i in range(len(tasks) * 50):
+        task = tasks[i % len(tasks)]
+        with MetaWorldEnv(task, image_size=64) as env:
+            obs = env.reset(suite.variant(task, i // len(tasks)))
+            for _ in range(100):
+                frames.append(obs.images["main"])
+                obs = env.step(expert.act(obs).action).observation
+                if len(frames) == n:
+                    return frames
+    return frames
+
+
+def make_episodes(n_episodes: int, n_frames: int, images: str, seed: int = 0):
     rng = np.random.default_rng(seed)
+    pool = metaworld_frames(min(n_frames * 4, 800)) if images == "metaworld" else None
+    episodes = []
     for e in range(n_episodes):
-        yield (
+        if pool is None:
+            frames = synthetic_frames(rng, n_frames)
+        else:  # each episode a different window of the pool, so frames differ between episodes
+            start = int(rng.integers(0, len(pool)))
+            frames = [pool[(start + k) % len(pool)] for k in range(n_frames)]
+        episodes.append((
             f"task {e % 10}",
             rng.standard_normal((n_frames, 39)).astype(np.float32),
             rng.uniform(-1, 1, (n_frames, 4)).astype(np.float32),
-            synthetic_frames(rng, n_frames),
-        )
+            frames,
+        ))
+    return episodes
 
 
 def write_recording(path: Path, episodes) -> float:
@@ -84,6 +112,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--images", choices=["metaworld", "synthetic"], default="metaworld",
+                    help="camera frames: real MetaWorld renders (default) or a synthetic pattern")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "ingest")
     ap.add_argument("--collab-data", type=Path, default=ROOT / "target" / "release" / "collab-data")
     args = ap.parse_args()
@@ -93,7 +123,7 @@ def main() -> None:
     total = args.episodes * args.frames
 
     print(f"generating {args.episodes} episodes x {args.frames} frames ...", flush=True)
-    episodes = list(make_episodes(args.episodes, args.frames))
+    episodes = make_episodes(args.episodes, args.frames, args.images)
     rec = args.out / "bench.mcap"
     t_rec = write_recording(rec, episodes)
 
@@ -119,8 +149,9 @@ def main() -> None:
     print(f"\n{'writer':<28}{'seconds':>10}{'frames/s':>12}")
     for name, t in rows:
         print(f"{name:<28}{t:>10.2f}{total / t:>12.0f}")
+    png_kb = rec.stat().st_size / total / 1024
     print(f"\ncollab-data ingest vs LeRobot writer: {t_lerobot / t_collab:.1f}x faster "
-          f"({total} frames, 39-d state, 64x64 PNG)")
+          f"({total} frames, 39-d state, 64x64 PNG from {args.images} images, ~{png_kb:.1f} KiB/frame recorded)")
 
 
 if __name__ == "__main__":

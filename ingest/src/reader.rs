@@ -188,7 +188,9 @@ fn read_from(path: &Path, mut source: impl Read, len: u64) -> Result<Recording, 
             },
         }
     };
-    state.finish(end)
+    let recording = state.finish(end)?;
+    check_images_decode(&recording)?;
+    Ok(recording)
 }
 
 fn keep_tail(tail: &mut Vec<u8>, data: &[u8]) {
@@ -287,7 +289,6 @@ struct State<'p> {
     // reused decode buffers
     step: Step,
     image: CompressedImage,
-    pixels: Vec<u8>,
 }
 
 impl<'p> State<'p> {
@@ -306,7 +307,6 @@ impl<'p> State<'p> {
             last_step_log_time: None,
             step: Step::default(),
             image: CompressedImage::default(),
-            pixels: Vec::new(),
         }
     }
 
@@ -974,12 +974,7 @@ impl<'p> State<'p> {
                 })
             }
         }
-        match check_image(
-            spec.format,
-            &self.image.data,
-            (spec.width, spec.height),
-            &mut self.pixels,
-        ) {
+        match image_size(spec.format, &self.image.data) {
             Ok((w, h)) if (w, h) == (spec.width, spec.height) => {}
             Ok((w, h)) => {
                 return Err(IngestError::ImageSize {
@@ -1228,42 +1223,87 @@ fn episode_meta(s: schema::EpisodeStart) -> Result<EpisodeMeta, StartProblem> {
     })
 }
 
-/// Reads an image's size; where it is `expected`, decodes the whole image (into `pixels`,
-/// reused) to prove it decodes. Returns the size.
-fn check_image(
-    format: ImageFormat,
-    bytes: &[u8],
-    expected: (u32, u32),
-    pixels: &mut Vec<u8>,
-) -> Result<(u32, u32), String> {
+/// Reads an image's size from its header (cheap; the sequential pass does this for every
+/// frame). Whether the whole image decodes is checked afterwards, in parallel:
+/// [`check_images_decode`].
+fn image_size(format: ImageFormat, bytes: &[u8]) -> Result<(u32, u32), String> {
     match format {
         ImageFormat::Png => {
-            let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
-            let mut reader = decoder.read_info().map_err(|e| e.to_string())?;
-            let size = reader.info().size();
-            if size != expected {
-                return Ok(size);
-            }
-            let Some(len) = reader.output_buffer_size() else {
-                return Err(format!("{}x{} does not fit in memory", size.0, size.1));
-            };
-            pixels.resize(len, 0);
-            reader.next_frame(pixels).map_err(|e| e.to_string())?;
-            reader.finish().map_err(|e| e.to_string())?;
-            Ok(size)
+            let reader = png::Decoder::new(std::io::Cursor::new(bytes))
+                .read_info()
+                .map_err(|e| e.to_string())?;
+            Ok(reader.info().size())
         }
         ImageFormat::Jpeg => {
             use image::ImageDecoder;
             let decoder = image::codecs::jpeg::JpegDecoder::new(std::io::Cursor::new(bytes))
                 .map_err(|e| e.to_string())?;
-            let size = decoder.dimensions();
-            if size != expected {
-                return Ok(size);
-            }
+            Ok(decoder.dimensions())
+        }
+    }
+}
+
+/// Decodes the whole image into `pixels` (reused between calls) to prove it decodes.
+fn decode_fully(format: ImageFormat, bytes: &[u8], pixels: &mut Vec<u8>) -> Result<(), String> {
+    match format {
+        ImageFormat::Png => {
+            let mut reader = png::Decoder::new(std::io::Cursor::new(bytes))
+                .read_info()
+                .map_err(|e| e.to_string())?;
+            let Some(len) = reader.output_buffer_size() else {
+                let (w, h) = reader.info().size();
+                return Err(format!("{w}x{h} does not fit in memory"));
+            };
+            pixels.resize(len, 0);
+            reader.next_frame(pixels).map_err(|e| e.to_string())?;
+            reader.finish().map_err(|e| e.to_string())
+        }
+        ImageFormat::Jpeg => {
+            use image::ImageDecoder;
+            let decoder = image::codecs::jpeg::JpegDecoder::new(std::io::Cursor::new(bytes))
+                .map_err(|e| e.to_string())?;
             let len = usize::try_from(decoder.total_bytes()).map_err(|e| e.to_string())?;
             pixels.resize(len, 0);
-            decoder.read_image(pixels).map_err(|e| e.to_string())?;
-            Ok(size)
+            decoder.read_image(pixels).map_err(|e| e.to_string())
         }
+    }
+}
+
+/// Proves every camera frame of the accepted episodes decodes. PNG decoding is most of a
+/// read's cost, so it runs on all cores; the error reported is the first in file order, so
+/// the result does not depend on scheduling.
+fn check_images_decode(rec: &Recording) -> Result<(), IngestError> {
+    use rayon::prelude::*;
+    let jobs: Vec<(usize, &str, ImageFormat, usize, &[u8])> = rec
+        .episodes
+        .iter()
+        .enumerate()
+        .flat_map(|(e, ep)| {
+            ep.cameras.values().flat_map(move |cam| {
+                cam.frames
+                    .iter()
+                    .enumerate()
+                    .map(move |(k, bytes)| (e, cam.spec.name.as_str(), cam.spec.format, k, bytes.as_slice()))
+            })
+        })
+        .collect();
+    let first_failure = jobs
+        .par_iter()
+        .map_init(Vec::new, |pixels, &(e, cam, format, k, bytes)| {
+            decode_fully(format, bytes, pixels).err().map(|reason| (e, k, cam, reason))
+        })
+        .flatten()
+        .min_by(|a, b| (a.0, a.1, a.2).cmp(&(b.0, b.1, b.2)));
+    match first_failure {
+        None => Ok(()),
+        Some((e, k, cam, reason)) => Err(IngestError::ImageDecode {
+            at: Box::new(
+                Location::file(&rec.path)
+                    .with_channel(schema::camera_topic(cam))
+                    .with_episode(rec.episodes[e].uid.clone())
+                    .with_step(k as u64),
+            ),
+            reason,
+        }),
     }
 }

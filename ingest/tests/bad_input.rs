@@ -748,6 +748,10 @@ fn image_does_not_decode() {
     let n = broken.len();
     broken.truncate(n - 20); // cut the IDAT/IEND
     w.write_image_message("main", &png_msg(broken), 3).unwrap();
+    // A complete episode: whole-image decoding runs after the sequential pass, so a
+    // recording's structural errors (like a missing end) are reported before it.
+    w.write_step_message(&raw_step("e1", 1), 3).unwrap();
+    w.write_event(&end_event("e1", 2), 4).unwrap();
     expect(
         &finish(w),
         "image_decode",
@@ -782,7 +786,9 @@ fn image_does_not_decode() {
         2,
     )
     .unwrap();
-    expect(&finish(w), "image_decode", &["channel /camera/main"]);
+    w.write_step_message(&raw_step("e1", 0), 2).unwrap();
+    w.write_event(&end_event("e1", 1), 3).unwrap();
+    expect(&finish(w), "image_decode", &["channel /camera/main", "episode e1", "step 0"]);
 }
 
 #[test]

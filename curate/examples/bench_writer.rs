@@ -111,14 +111,15 @@ fn main() {
         let t1 = Instant::now();
         let staged = ds.write_files(b).unwrap();
         let t2 = Instant::now();
-        ds.refresh_meta(&staged).unwrap();
+        ds.commit(&staged).unwrap();
+        ds.refresh_meta().unwrap();
         files_s += (t2 - t1).as_secs_f64();
         meta_s += t2.elapsed().as_secs_f64();
     }
     let s = t.elapsed().as_secs_f64();
     let cpu = cpu_seconds() - cpu0;
     println!(
-        "write_files {:.1} ms per append, refresh_meta {:.1} ms per append; CPU {:.1} us per frame (all threads)",
+        "write_files {:.1} ms per append, commit + refresh_meta {:.1} ms per append; CPU {:.1} us per frame (all threads)",
         files_s * 1e3 / appends as f64,
         meta_s * 1e3 / appends as f64,
         cpu * 1e6 / frames as f64

@@ -526,14 +526,7 @@ fn batch_records(batch: &RecordBatch, rel: &str, out: &mut Vec<EpisodeRecord>) -
 
 /// The non-stats columns of one episodes file.
 pub fn load_episodes_file(root: &Path, rel: &str) -> Result<Vec<EpisodeRecord>> {
-    let (_, schema) = parquet_io::read_metadata(root, rel)?;
-    let cols: Vec<&str> = schema
-        .fields()
-        .iter()
-        .map(|f| f.name().as_str())
-        .filter(|n| !n.starts_with("stats/"))
-        .collect();
-    let batches = parquet_io::read_columns(root, rel, Some(&cols), None)?;
+    let batches = parquet_io::read_columns_where(root, rel, |name| !name.starts_with("stats/"))?;
     let mut out = Vec::new();
     for b in &batches {
         batch_records(b, rel, &mut out)?;

@@ -79,9 +79,69 @@ pub enum CurateError {
         #[source]
         source: image::ImageError,
     },
+
+    /// The object store (the commit log's storage) failed.
+    #[error("{path}: {op}: {source}")]
+    Store {
+        path: String,
+        op: &'static str,
+        #[source]
+        source: object_store::Error,
+    },
+
+    /// A commit, checkpoint or the log as a whole is not what it must be.
+    #[error("{path}: {reason}")]
+    Log { path: String, reason: String },
+
+    /// Another writer committed this version first; the staged append must be rebased.
+    #[error("version {version} was committed by another writer first")]
+    VersionConflict { version: u64 },
+
+    /// Rebasing never caught up with other writers.
+    #[error("gave up after {attempts} attempts to commit: other writers kept committing first")]
+    TooManyRetries { attempts: u32 },
+
+    /// A re-sent episode whose content differs from the committed one with the same identity.
+    #[error(
+        "episode `{episode_uid}` of recording `{recording_uid}` {committed} with content hash \
+         {committed_hash}, this one has {new_hash}: same uid, different content"
+    )]
+    EpisodeConflict {
+        recording_uid: String,
+        episode_uid: String,
+        /// Where the other one is ("was committed in version 3", "appears earlier in this append").
+        committed: String,
+        committed_hash: String,
+        new_hash: String,
+    },
+
+    /// A version the log does not have.
+    #[error("{path}: no version {version} (the newest is {head})")]
+    NoSuchVersion {
+        path: PathBuf,
+        version: u64,
+        head: String,
+    },
+
+    /// A fault injected for tests (see `versions::fault`): the operation stopped here as if
+    /// the process had died, leaving whatever it had written.
+    #[error("injected fault at `{point}`")]
+    InjectedFault { point: &'static str },
 }
 
 impl CurateError {
+    /// Whether this is an injected fault (a simulated crash: callers must not clean up).
+    pub fn is_injected_fault(&self) -> bool {
+        matches!(self, CurateError::InjectedFault { .. })
+    }
+
+    pub(crate) fn log(path: impl Into<String>, reason: impl Into<String>) -> Self {
+        CurateError::Log {
+            path: path.into(),
+            reason: reason.into(),
+        }
+    }
+
     pub(crate) fn io(path: impl Into<PathBuf>, op: &'static str, source: std::io::Error) -> Self {
         CurateError::Io {
             path: path.into(),

@@ -333,3 +333,30 @@ pub(crate) fn episode_stats(
     }
     Ok(Stats(out))
 }
+
+/// The stats of the features whose values depend on where an episode lands
+/// (`episode_index`, `index`, `task_index`): what changes when a staged append is rebased.
+pub(crate) fn placement_stats(
+    features: &Features,
+    ep: &Episode,
+    at: Placement,
+) -> Result<Vec<(String, stats::FeatureStats)>> {
+    let n = ep.len();
+    let episode_index = vec![at.episode_index; n];
+    let index: Vec<i64> = (at.start_index..at.start_index + n as i64).collect();
+    let task_index = vec![at.task_index; n];
+    let mut out = Vec::new();
+    for (key, data) in [
+        (features::EPISODE_INDEX, &episode_index),
+        (features::INDEX, &index),
+        (features::TASK_INDEX, &task_index),
+    ] {
+        if features.get(key).is_some_and(|f| f.has_stats()) {
+            out.push((
+                key.to_string(),
+                stats::feature_stats(ColumnData::I64(data), &format!("episode `{}` {key}", ep.uid))?,
+            ));
+        }
+    }
+    Ok(out)
+}

@@ -124,6 +124,21 @@ pub(crate) fn write_atomic(root: &Path, rel: &str, bytes: &[u8]) -> Result<()> {
     t.publish_replace()
 }
 
+/// Replaces `root/rel` with `bytes` atomically, without waiting for the disk: for files that
+/// can be rebuilt (meta/ is derived from the log, and checked against the version marker's
+/// hash on open), so a power cut costs a rebuild, never a wrong answer.
+pub(crate) fn write_atomic_unsynced(root: &Path, rel: &str, bytes: &[u8]) -> Result<()> {
+    let (t, mut f) = TempFile::new(root, rel)?;
+    f.write_all(bytes)
+        .map_err(|e| CurateError::io(&t.temp, "write", e))?;
+    drop(f);
+    std::fs::rename(&t.temp, &t.final_path)
+        .map_err(|e| CurateError::io(&t.final_path, "rename", e))?;
+    let mut t = t;
+    t.done = true;
+    Ok(())
+}
+
 /// Writes `root/rel` only if it does not exist yet (put-if-absent).
 pub(crate) fn write_new(root: &Path, rel: &str, bytes: &[u8]) -> Result<()> {
     let (t, mut f) = TempFile::new(root, rel)?;

@@ -5,6 +5,7 @@
 //! - [`DatasetReader`] reads any LeRobot v3.0 dataset (ours or LeRobot's own).
 //! - [`validate()`] checks one against LeRobot's invariants and ours.
 //! - [`stats`] computes and aggregates stats as LeRobot does.
+//! - [`versions`]: the commit log (Delta Lake style), checkout, diff, verify, gc.
 //!
 //! The format is documented in docs/dataset-format.md.
 
@@ -16,9 +17,11 @@ mod fsio;
 pub mod info;
 mod parquet_io;
 pub mod reader;
+pub mod stage;
 pub mod stats;
 pub mod tasks;
 pub mod validate;
+pub mod versions;
 pub mod writer;
 
 pub use episodes::{CollabEpisode, EpisodeRecord, VideoSpan};
@@ -30,4 +33,6 @@ pub use reader::{
 };
 pub use stats::{FeatureStats, Stats};
 pub use validate::{validate, Violation};
-pub use writer::{AppendReport, AppendedEpisode, Dataset, DatasetSpec, StagedAppend};
+pub use stage::{SkippedEpisode, StagedAppend};
+pub use versions::{checkout, diff, gc, verify, Commit, Log, Snapshot, VerifyReport, VersionDiff};
+pub use writer::{AppendReport, AppendedEpisode, Dataset, DatasetSpec};

@@ -139,6 +139,40 @@ pub(crate) fn read_columns(
     Ok(out)
 }
 
+/// Reads the top-level columns whose names pass `keep` (one open of the file).
+pub(crate) fn read_columns_where(
+    root: &Path,
+    rel: &str,
+    keep: impl Fn(&str) -> bool,
+) -> Result<Vec<RecordBatch>> {
+    let b = open_builder(root, rel)?;
+    let idx: Vec<usize> = b
+        .schema()
+        .fields()
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| keep(f.name()))
+        .map(|(i, _)| i)
+        .collect();
+    let mask = ProjectionMask::roots(b.parquet_schema(), idx);
+    let reader = b
+        .with_projection(mask)
+        .with_batch_size(64 * 1024)
+        .build()
+        .map_err(|source| CurateError::Parquet {
+            path: rel.into(),
+            source,
+        })?;
+    reader
+        .map(|batch| {
+            batch.map_err(|source| CurateError::Arrow {
+                path: rel.into(),
+                source,
+            })
+        })
+        .collect()
+}
+
 /// Concatenates batches of one schema.
 pub(crate) fn concat(schema: SchemaRef, batches: &[RecordBatch], rel: &str) -> Result<RecordBatch> {
     if batches.is_empty() {

@@ -14,6 +14,7 @@ use crate::info::{DatasetInfo, INFO_PATH, STATS_PATH, TASKS_PATH};
 use crate::parquet_io;
 use crate::stats::Stats;
 use crate::tasks;
+use crate::versions::{self, FileKind, Snapshot};
 
 /// How a camera is stored.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -105,13 +106,17 @@ pub fn sniff_format(bytes: &[u8]) -> Option<ImageFormat> {
 /// A batch read from a data file and the rows of it that belong to one episode.
 type RowsOf = (RecordBatch, Vec<usize>);
 
-/// A read-only view of a LeRobot v3.0 dataset.
+/// A read-only view of a LeRobot v3.0 dataset, at one version when it has a log.
 #[derive(Debug, Clone)]
 pub struct DatasetReader {
     root: PathBuf,
     info: DatasetInfo,
     tasks: Vec<String>,
     episodes: Vec<EpisodeRecord>,
+    /// The version read (None: a root without a log, read from its meta/ as it is).
+    version: Option<u64>,
+    /// stats.json of that version, from the log (None: read meta/stats.json).
+    logged_stats: Option<Option<Stats>>,
 }
 
 /// Numbers of a (fixed-size) list column, as f32, with the list length.
@@ -219,8 +224,15 @@ pub(crate) fn image_cell(
 }
 
 impl DatasetReader {
+    /// Opens the newest version. A dataset with a log is read as the log says (and a crash
+    /// that left `meta/` behind the log is repaired first); one without is read from its
+    /// `meta/` as it is (LeRobot's own datasets, for instance).
     pub fn open(root: impl AsRef<Path>) -> Result<Self> {
         let root = root.as_ref().to_path_buf();
+        if versions::has_log(&root) {
+            let rf = versions::roll_forward(&root)?;
+            return Self::from_snapshot(root, &rf.snapshot);
+        }
         let info = DatasetInfo::load(&root)?;
         let tasks = if root.join(TASKS_PATH).exists() {
             tasks::load(&root)?.by_position()
@@ -233,7 +245,49 @@ impl DatasetReader {
             info,
             tasks,
             episodes,
+            version: None,
+            logged_stats: None,
         })
+    }
+
+    /// Opens one version of a dataset with a log (its files are all still there: data files
+    /// are only ever added).
+    pub fn open_version(root: impl AsRef<Path>, version: u64) -> Result<Self> {
+        let root = root.as_ref().to_path_buf();
+        let rf = versions::roll_forward(&root)?;
+        if version == rf.snapshot.version {
+            return Self::from_snapshot(root, &rf.snapshot);
+        }
+        if version > rf.snapshot.version {
+            return Err(CurateError::NoSuchVersion {
+                path: root,
+                version,
+                head: rf.snapshot.version.to_string(),
+            });
+        }
+        let snap = versions::open_log(&root)?.snapshot(version)?;
+        Self::from_snapshot(root, &snap)
+    }
+
+    /// The reader of a snapshot: meta from the log, episode rows from its episodes files.
+    pub fn from_snapshot(root: PathBuf, snap: &Snapshot) -> Result<Self> {
+        let mut episodes = Vec::with_capacity(snap.episodes.len());
+        for f in snap.files_of(FileKind::Episodes) {
+            episodes.extend(episodes::load_episodes_file(&root, &f.path)?);
+        }
+        Ok(DatasetReader {
+            root,
+            info: snap.info.clone(),
+            tasks: snap.tasks.clone(),
+            episodes,
+            version: Some(snap.version),
+            logged_stats: Some(snap.stats.clone()),
+        })
+    }
+
+    /// The version read (None for a root without a log).
+    pub fn version(&self) -> Option<u64> {
+        self.version
     }
 
     pub fn root(&self) -> &Path {
@@ -270,8 +324,11 @@ impl DatasetReader {
             })
     }
 
-    /// meta/stats.json, if present.
+    /// meta/stats.json (of the version read), if present.
     pub fn stats(&self) -> Result<Option<Stats>> {
+        if let Some(s) = &self.logged_stats {
+            return Ok(s.clone());
+        }
         match std::fs::read(self.root.join(STATS_PATH)) {
             Ok(b) => {
                 let v: serde_json::Value =

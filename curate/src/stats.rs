@@ -177,6 +177,39 @@ impl Stats {
     }
 }
 
+/// Stats serialize as stats.json does, features in order (the log stores them so).
+impl serde::Serialize for Stats {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        OrderedStats(self).serialize(s)
+    }
+}
+
+/// Reads a stats.json object keeping its feature order (serde_json's `Map` would sort it).
+impl<'de> serde::Deserialize<'de> for Stats {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Stats;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a stats.json object")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut m: A,
+            ) -> std::result::Result<Stats, A::Error> {
+                let mut out = Vec::new();
+                while let Some((k, v)) = m.next_entry::<String, Value>()? {
+                    let fs = FeatureStats::from_json(&v, "stats", &k)
+                        .map_err(serde::de::Error::custom)?;
+                    out.push((k, fs));
+                }
+                Ok(Stats(out))
+            }
+        }
+        d.deserialize_map(V)
+    }
+}
+
 struct OrderedStats<'a>(&'a Stats);
 
 impl serde::Serialize for OrderedStats<'_> {

@@ -41,8 +41,8 @@ fn schema() -> Schema {
     ])
 }
 
-/// Replaces meta/tasks.parquet atomically; `tasks[i]` has task_index `i`.
-pub fn store(root: &Path, tasks: &[String]) -> Result<()> {
+/// meta/tasks.parquet's bytes; `tasks[i]` has task_index `i`.
+pub fn to_bytes(tasks: &[String]) -> Result<Vec<u8>> {
     let kv = [("pandas", pandas_metadata())];
     let schema = parquet_io::with_metadata(&schema(), &kv);
     let batch = RecordBatch::try_new(
@@ -57,8 +57,18 @@ pub fn store(root: &Path, tasks: &[String]) -> Result<()> {
         source,
     })?;
     let props = parquet_io::writer_properties(&kv, &[]);
-    let temp = parquet_io::write_row_groups(root, TASKS_PATH, schema, props, [Ok(batch)])?;
-    temp.publish_replace()
+    let perr = |source| CurateError::Parquet {
+        path: TASKS_PATH.into(),
+        source,
+    };
+    let mut w = parquet::arrow::ArrowWriter::try_new(Vec::new(), schema, Some(props)).map_err(perr)?;
+    w.write(&batch).map_err(perr)?;
+    w.into_inner().map_err(perr)
+}
+
+/// Replaces meta/tasks.parquet atomically; `tasks[i]` has task_index `i`.
+pub fn store(root: &Path, tasks: &[String]) -> Result<()> {
+    crate::fsio::write_atomic(root, TASKS_PATH, &to_bytes(tasks)?)
 }
 
 /// The rows of a tasks.parquet as stored: (task_index, task), in file order.

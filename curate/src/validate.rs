@@ -20,7 +20,7 @@ use crate::tasks;
 pub const TIMESTAMP_TOLERANCE_S: f64 = 1e-4;
 
 /// One broken invariant.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
 pub struct Violation {
     /// The file, relative to the dataset root.
     pub file: String,

@@ -1,31 +1,43 @@
-//! Creating, opening and appending to a dataset.
+//! Creating, opening and appending to a versioned dataset.
 //!
-//! An append has two phases, kept apart so a commit log can slot in between them:
-//! 1. [`Dataset::write_files`] writes the new immutable files (data files, one episodes
-//!    file), each under a temporary name and then published put-if-absent; nothing in
-//!    `meta/` changes, so readers do not see them yet (but see the note on orphans there).
-//! 2. [`Dataset::refresh_meta`] replaces `meta/tasks.parquet`, `meta/stats.json` and
-//!    `meta/info.json` atomically (temp file + rename), info.json last.
+//! An append ([`Dataset::append`]) is:
+//! 1. [`Dataset::write_files`]: the new immutable files, staged under
+//!    `_collab/staging/<txn>/` (invisible: LeRobot only globs `data/` and `meta/episodes/`);
+//!    episodes already committed are skipped.
+//! 2. [`Dataset::commit`]: version N+1 created put-if-absent in `_collab/log/`. Losing the
+//!    race to another writer gives [`CurateError::VersionConflict`]; `append` then throws its
+//!    staging away, re-reads the log and stages again on the new HEAD.
+//! 3. [`Dataset::refresh_meta`]: the committed files are moved (hard links) into `data/` and
+//!    `meta/episodes/`, then `meta/` is rewritten from the log (`versions::repair`).
+//!
+//! A crash before 2 leaves only staging (removed by `gc`); after 2, the next open finishes 3.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
 
-use arrow_schema::SchemaRef;
 use collab_ingest::Episode;
-use parquet::schema::types::ColumnPath;
-use serde::{Deserialize, Serialize};
 
-use crate::episodes::{self, CollabEpisode, EpisodeRecord};
 use crate::error::{CurateError, Result};
 use crate::features::{self, Features};
-use crate::frames::{self, Placement};
-use crate::info::{self, DatasetInfo, DATA_DIR, EPISODES_DIR, INFO_PATH, STATS_PATH, TASKS_PATH};
-use crate::parquet_io::{self, ColumnOptions};
-use crate::stats::{self, Stats};
+use crate::frames;
+use crate::info::{self, DatasetInfo, INFO_PATH, STATS_PATH, TASKS_PATH};
+use crate::stage::{self, SkippedEpisode, StagedAppend, StatsCache};
+use crate::stats::Stats;
+use crate::versions::adopt;
+use crate::versions::commit::{Commit, Operation};
+use crate::versions::fault;
+use crate::versions::log::Log;
+use crate::versions::meta::CollabMeta;
+use crate::versions::repair;
+use crate::versions::snapshot::Snapshot;
+use crate::versions::store::{Put, Store};
 use crate::{fsio, tasks};
 
-/// Our small sidecar in `meta/` (LeRobot ignores it): the dataset's repo id.
-pub const COLLAB_META_PATH: &str = "meta/collab.json";
+pub use crate::versions::meta::COLLAB_META_PATH;
+
+/// How often an append re-stages after losing the race for a version before giving up.
+const MAX_ATTEMPTS: u32 = 64;
 
 /// What a new dataset is: its features, fps and robot type.
 #[derive(Debug, Clone, PartialEq)]
@@ -44,39 +56,17 @@ impl DatasetSpec {
             features: Features::for_episode(&ep.meta),
         })
     }
-}
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct CollabMeta {
-    repo_id: String,
-}
-
-/// The new immutable files of an append, written but not yet visible in `meta/`.
-#[derive(Debug, Clone)]
-pub struct StagedAppend {
-    /// New `data/` files, relative to the root, in order.
-    pub data_files: Vec<String>,
-    /// The new `meta/episodes/` file.
-    pub episodes_file: String,
-    /// The new episode rows (what `episodes_file` holds, minus stats).
-    pub episodes: Vec<EpisodeRecord>,
-    /// Each new episode's stats, in order.
-    pub episode_stats: Vec<Stats>,
-    /// The whole task table after this append (`tasks[i]` has task_index `i`).
-    pub tasks: Vec<String>,
-    /// The tasks this append adds.
-    pub new_tasks: Vec<String>,
-    /// Frames added.
-    pub frames: u64,
-    /// The dataset totals this was staged on; `refresh_meta` refuses another base.
-    pub base_total_episodes: u64,
-    pub base_total_frames: u64,
+    fn matches(&self, info: &DatasetInfo) -> bool {
+        self.fps == info.fps && self.robot_type == info.robot_type && self.features == info.features
+    }
 }
 
 /// One appended episode.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AppendedEpisode {
     pub episode_index: i64,
+    pub recording_uid: String,
     pub uid: String,
     pub frames: u64,
     pub data_file: String,
@@ -87,131 +77,66 @@ pub struct AppendedEpisode {
 /// What an append did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AppendReport {
+    /// The version committed (None when every episode was already there).
+    pub version: Option<u64>,
     pub episodes: Vec<AppendedEpisode>,
+    /// Episodes not added: already committed (same uid and content), or given twice.
+    pub skipped: Vec<SkippedEpisode>,
     pub data_files: Vec<String>,
     pub episodes_file: String,
     pub new_tasks: Vec<String>,
     pub frames: u64,
+    /// Commit attempts (more than 1: other writers committed first and this one rebased).
+    pub attempts: u32,
+    /// The dataset's totals after the append (HEAD, which may include other writers' work).
     pub total_episodes: u64,
     pub total_frames: u64,
 }
 
-/// A LeRobot v3.0 dataset on the local file system, open for appending.
+/// A versioned LeRobot v3.0 dataset on the local file system, open for appending.
 #[derive(Debug)]
 pub struct Dataset {
     root: PathBuf,
-    repo_id: String,
-    info: DatasetInfo,
-    tasks: Vec<String>,
+    log: Log,
+    /// The newest version this handle knows (before the log exists: the version 0 it will
+    /// commit, `pending_first`).
+    snap: Snapshot,
+    pending_first: Option<Commit>,
+    /// stats.json at `snap`, as this process computed it (fresh episode stats keep their
+    /// float32 flags, as in LeRobot's writer) or as read from the log.
     stats: Option<Stats>,
-    /// The next free (chunk, file) of `data/` and of `meta/episodes/`.
-    next_data: (u64, u64),
-    next_meta: (u64, u64),
+    stats_cache: StatsCache,
 }
 
-/// `chunk-XXX/file-YYY.parquet` -> (XXX, YYY).
-fn parse_chunk_file(rel: &str) -> Option<(u64, u64)> {
-    let mut parts = rel.rsplit('/');
-    let file = parts
-        .next()?
-        .strip_prefix("file-")?
-        .strip_suffix(".parquet")?
-        .parse()
-        .ok()?;
-    let chunk = parts.next()?.strip_prefix("chunk-")?.parse().ok()?;
-    Some((chunk, file))
-}
-
-/// The (chunk, file) after the last file present under `dir` (counting orphans too, so a
-/// new file never collides with one a crashed writer left).
-fn next_free(root: &Path, dir: &str, chunks_size: u64) -> Result<(u64, u64)> {
-    let last = episodes::nested_parquet_files(root, dir)?
-        .iter()
-        .filter_map(|f| parse_chunk_file(f))
-        .max();
-    Ok(match last {
-        Some((c, f)) => info::next_chunk_file(c, f, chunks_size),
-        None => (0, 0),
-    })
-}
-
-fn data_column_options(features: &Features) -> Vec<(ColumnPath, ColumnOptions)> {
-    let mut out = Vec::new();
-    let off = ColumnOptions {
-        no_dictionary: true,
-        no_statistics: true,
-    };
-    for (k, f) in features.iter() {
-        if f.is_image() {
-            out.push((
-                ColumnPath::new(vec![k.to_string(), "bytes".into()]),
-                off.clone(),
-            ));
-            out.push((
-                ColumnPath::new(vec![k.to_string(), "path".into()]),
-                off.clone(),
-            ));
-        } else if f.shape.len() == 1 && f.shape[0] > 1 && f.dtype.starts_with("float") {
-            out.push((
-                ColumnPath::new(vec![k.to_string(), "list".into(), "element".into()]),
-                ColumnOptions {
-                    no_dictionary: true,
-                    no_statistics: false,
-                },
-            ));
-        } else if f.dtype.starts_with("float") {
-            out.push((
-                ColumnPath::new(vec![k.to_string()]),
-                ColumnOptions {
-                    no_dictionary: true,
-                    no_statistics: false,
-                },
-            ));
-        }
-    }
-    out
-}
-
-fn estimated_bytes(ep: &Episode) -> u64 {
-    let images: usize = ep
-        .cameras
-        .values()
-        .flat_map(|c| c.frames.iter().map(Vec::len))
-        .sum();
-    (images + 4 * (ep.states.len() + ep.actions.len()) + 64 * ep.len()) as u64
-}
-
-/// Removes published files when a later step of the same phase fails.
-struct Published<'a> {
-    root: &'a Path,
-    files: Vec<String>,
-    keep: bool,
-}
-
-impl Drop for Published<'_> {
-    fn drop(&mut self) {
-        if !self.keep {
-            for f in &self.files {
-                let _ = std::fs::remove_file(self.root.join(f));
-            }
-        }
+fn dir_entries(root: &Path) -> Result<Vec<String>> {
+    match std::fs::read_dir(root) {
+        Ok(rd) => Ok(rd
+            .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+            .collect()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
+        Err(e) => Err(CurateError::io(root, "list", e)),
     }
 }
 
 impl Dataset {
-    /// Creates an empty dataset at `root` (which must not exist or be an empty directory):
-    /// writes `meta/info.json` as LeRobot's `LeRobotDatasetMetadata.create` does, and our
-    /// `meta/collab.json`.
+    /// Creates an empty dataset at `root`: `meta/info.json` as LeRobot's
+    /// `LeRobotDatasetMetadata.create` writes it, and `meta/collab.json`. `root` must not
+    /// exist, be empty, or hold only `_collab/` (a quarantine). Its log starts with the first
+    /// append (so the folder can still be moved, as `collab-data ingest` does).
+    ///
+    /// Two processes creating the same dataset at once both succeed when their specs agree
+    /// (the second opens what the first created); otherwise the second gets AlreadyExists.
     pub fn create(root: impl AsRef<Path>, repo_id: &str, spec: &DatasetSpec) -> Result<Dataset> {
         let root = root.as_ref().to_path_buf();
-        if root.exists() {
-            let mut rd = std::fs::read_dir(&root).map_err(|e| CurateError::io(&root, "list", e))?;
-            if rd.next().is_some() {
-                return Err(CurateError::AlreadyExists {
-                    path: root,
-                    reason: "the directory is not empty".into(),
-                });
-            }
+        let entries = dir_entries(&root)?;
+        if entries.iter().any(|e| e == "meta") {
+            return Self::join_creation(&root, repo_id, spec);
+        }
+        if entries.iter().any(|e| e != "_collab") {
+            return Err(CurateError::AlreadyExists {
+                path: root,
+                reason: "the directory is not empty".into(),
+            });
         }
         if spec.fps == 0 {
             return Err(CurateError::format(INFO_PATH, "fps", "must be positive"));
@@ -236,26 +161,56 @@ impl Dataset {
         std::fs::create_dir_all(root.join("meta"))
             .map_err(|e| CurateError::io(&root, "create directory", e))?;
         let info = DatasetInfo::new(spec.fps, spec.features.clone(), spec.robot_type.clone());
-        fsio::write_new(
-            &root,
-            COLLAB_META_PATH,
-            &fsio::to_json_pretty(&CollabMeta {
-                repo_id: repo_id.to_string(),
-            }),
-        )?;
-        info.store(&root)?;
-        Ok(Dataset {
-            root,
+        let marker = CollabMeta {
             repo_id: repo_id.to_string(),
-            info,
-            tasks: Vec::new(),
+            ..Default::default()
+        };
+        // Both put-if-absent: a concurrent creator's files are never replaced.
+        for (rel, bytes) in [
+            (COLLAB_META_PATH, marker.to_json()),
+            (INFO_PATH, info.to_json()),
+        ] {
+            match fsio::write_new(&root, rel, &bytes) {
+                Ok(()) => {}
+                Err(CurateError::AlreadyExists { .. }) => {
+                    return Self::join_creation(&root, repo_id, spec)
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        let first = adopt::create_commit(repo_id, &info);
+        Ok(Dataset {
+            log: Log::new(Store::open(&root)?),
+            snap: Snapshot::from_first(&first)?,
+            pending_first: Some(first),
+            root,
             stats: None,
-            next_data: (0, 0),
-            next_meta: (0, 0),
+            stats_cache: HashMap::new(),
         })
     }
 
-    /// Opens an existing LeRobot v3.0 dataset for appending.
+    /// `create` found a dataset being (or already) created here: open it if it is the same.
+    fn join_creation(root: &Path, repo_id: &str, spec: &DatasetSpec) -> Result<Dataset> {
+        // The other creator writes collab.json, then info.json: give it a moment.
+        for _ in 0..200 {
+            if root.join(INFO_PATH).exists() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let ds = Dataset::open(root)?;
+        if !spec.matches(ds.info()) || ds.repo_id() != repo_id {
+            return Err(CurateError::AlreadyExists {
+                path: root.to_path_buf(),
+                reason: "a different dataset is already here".into(),
+            });
+        }
+        Ok(ds)
+    }
+
+    /// Opens an existing LeRobot v3.0 dataset for appending. A dataset without a log is
+    /// adopted by its first append (version 0 = what it held); a crash that left `meta/`
+    /// behind the log is repaired.
     pub fn open(root: impl AsRef<Path>) -> Result<Dataset> {
         let root = root.as_ref().to_path_buf();
         let info = DatasetInfo::load(&root)?;
@@ -270,16 +225,36 @@ impl Dataset {
                 ),
             ));
         }
-        let repo_id = match std::fs::read(root.join(COLLAB_META_PATH)) {
-            Ok(b) => {
-                serde_json::from_slice::<CollabMeta>(&b)
-                    .map_err(|source| CurateError::Json {
-                        path: COLLAB_META_PATH.into(),
-                        source,
-                    })?
-                    .repo_id
-            }
-            Err(_) => format!(
+        let log = Log::new(Store::open(&root)?);
+        if !log.exists()? {
+            // Adopted with the first append, not now: opening (or an append that is refused)
+            // leaves such a dataset byte-identical.
+            let first = Self::first_commit_from_meta(&root, info)?;
+            return Ok(Dataset {
+                root,
+                log,
+                stats: first.meta.stats.clone(),
+                snap: Snapshot::from_first(&first)?,
+                pending_first: Some(first),
+                stats_cache: HashMap::new(),
+            });
+        }
+        let rf = repair::roll_forward(&log, None)?;
+        Ok(Dataset {
+            root,
+            log,
+            stats: rf.snapshot.stats.clone(),
+            snap: rf.snapshot,
+            pending_first: None,
+            stats_cache: HashMap::new(),
+        })
+    }
+
+    /// Version 0 for a dataset that has no log yet, from its meta/.
+    fn first_commit_from_meta(root: &Path, info: DatasetInfo) -> Result<Commit> {
+        let repo_id = match CollabMeta::load(root)? {
+            Some(m) => m.repo_id,
+            None => format!(
                 "local/{}",
                 root.file_name()
                     .map(|n| n.to_string_lossy().into_owned())
@@ -287,7 +262,7 @@ impl Dataset {
             ),
         };
         let tasks = if root.join(TASKS_PATH).exists() {
-            let t = tasks::load(&root)?;
+            let t = tasks::load(root)?;
             for (pos, (idx, _)) in t.rows.iter().enumerate() {
                 if *idx != pos as i64 {
                     return Err(CurateError::format(
@@ -313,17 +288,7 @@ impl Dataset {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
             Err(e) => return Err(CurateError::io(root.join(STATS_PATH), "read", e)),
         };
-        let next_data = next_free(&root, DATA_DIR, info.chunks_size)?;
-        let next_meta = next_free(&root, EPISODES_DIR, info.chunks_size)?;
-        Ok(Dataset {
-            root,
-            repo_id,
-            info,
-            tasks,
-            stats,
-            next_data,
-            next_meta,
-        })
+        adopt::first_commit(root, &repo_id, &info, &tasks, stats)
     }
 
     pub fn root(&self) -> &Path {
@@ -331,20 +296,21 @@ impl Dataset {
     }
 
     pub fn repo_id(&self) -> &str {
-        &self.repo_id
+        &self.snap.repo_id
     }
 
+    /// meta/info.json of the newest version this handle knows.
     pub fn info(&self) -> &DatasetInfo {
-        &self.info
+        &self.snap.info
     }
 
     pub fn features(&self) -> &Features {
-        &self.info.features
+        &self.snap.info.features
     }
 
     /// Task strings by task_index.
     pub fn tasks(&self) -> &[String] {
-        &self.tasks
+        &self.snap.tasks
     }
 
     /// The dataset's stats (meta/stats.json); None before the first append.
@@ -352,35 +318,134 @@ impl Dataset {
         self.stats.as_ref()
     }
 
-    /// Appends episodes: [`write_files`](Self::write_files), then
-    /// [`refresh_meta`](Self::refresh_meta). On error nothing visible changes (an error in
-    /// the middle of refreshing meta/ can leave tasks.parquet/stats.json ahead of info.json,
-    /// which only adds unused tasks/stats; the new files are then orphans).
+    /// The newest version this handle knows (None before the first append of a new dataset).
+    pub fn version(&self) -> Option<u64> {
+        self.pending_first.is_none().then_some(self.snap.version)
+    }
+
+    /// The dataset at [`version`](Self::version).
+    pub fn snapshot(&self) -> &Snapshot {
+        &self.snap
+    }
+
+    /// The commit log.
+    pub fn log(&self) -> &Log {
+        &self.log
+    }
+
+    /// Takes a snapshot (from the log) as this handle's state.
+    fn take(&mut self, s: Snapshot) {
+        if s.version != self.snap.version {
+            self.stats = s.stats.clone();
+        }
+        self.snap = s;
+    }
+
+    /// Commits version 0 if this handle created the dataset and nothing is committed yet;
+    /// if another process committed a version 0 first, takes the log's.
+    fn ensure_first(&mut self) -> Result<()> {
+        let Some(first) = self.pending_first.take() else {
+            return Ok(());
+        };
+        match self.log.try_commit(&first) {
+            Ok(Put::Created) => Ok(()),
+            Ok(Put::AlreadyExists) => {
+                let s = self.log.snapshot(0)?;
+                self.stats = s.stats.clone();
+                self.snap = s;
+                Ok(())
+            }
+            Err(e) => {
+                self.pending_first = Some(first);
+                Err(e)
+            }
+        }
+    }
+
+    /// Moves this handle to HEAD (other writers' commits).
+    fn catch_up(&mut self) -> Result<()> {
+        let head = self
+            .log
+            .head()?
+            .ok_or_else(|| CurateError::log(crate::versions::log::LOG_DIR, "missing version 0"))?;
+        if head > self.snap.version {
+            let mut s = self.snap.clone();
+            self.log.advance(&mut s, head)?;
+            self.take(s);
+        }
+        Ok(())
+    }
+
+    /// Appends episodes as one new version: stage, commit (re-staging on the new HEAD while
+    /// other writers win), move into place, refresh meta/. Episodes already committed (same
+    /// recording uid, episode uid and content hash) are skipped and reported; one with a
+    /// committed uid but other content refuses the whole append. On error nothing visible
+    /// changes.
     pub fn append(&mut self, episodes: &[Episode]) -> Result<AppendReport> {
-        let staged = self.write_files(episodes)?;
-        self.refresh_meta(&staged)?;
+        self.check(episodes)?;
+        let mut attempts = 0u32;
+        let staged = loop {
+            attempts += 1;
+            self.ensure_first()?;
+            self.catch_up()?;
+            // Against HEAD: a concurrent first commit may have other features.
+            self.check_features(episodes)?;
+            let staged = stage::stage(
+                &self.root,
+                &self.snap,
+                self.stats.as_ref(),
+                episodes,
+                &mut self.stats_cache,
+            )?;
+            if staged.is_empty() {
+                break staged;
+            }
+            match self.commit(&staged) {
+                Ok(_) => break staged,
+                Err(CurateError::VersionConflict { .. }) if attempts < MAX_ATTEMPTS => {
+                    stage::discard(&self.root, &staged);
+                    // Back off a little, more with each loss, so writers spread out.
+                    let jitter = (std::process::id() as u64 * 7 + attempts as u64 * 13) % 5;
+                    std::thread::sleep(Duration::from_millis(
+                        (attempts as u64).min(20) * 2 + jitter,
+                    ));
+                }
+                Err(CurateError::VersionConflict { .. }) => {
+                    stage::discard(&self.root, &staged);
+                    return Err(CurateError::TooManyRetries { attempts });
+                }
+                Err(e) if e.is_injected_fault() => return Err(e),
+                Err(e) => {
+                    stage::discard(&self.root, &staged);
+                    return Err(e);
+                }
+            }
+        };
+        let version = (!staged.is_empty()).then_some(self.snap.version);
+        self.refresh_meta()?;
         Ok(AppendReport {
+            version,
             episodes: staged
-                .episodes
+                .entries
                 .iter()
-                .zip(episodes)
-                .map(|(r, e)| AppendedEpisode {
-                    episode_index: r.episode_index,
-                    uid: e.uid.clone(),
-                    frames: r.length as u64,
-                    data_file: self
-                        .info
-                        .data_file(r.data_chunk_index as u64, r.data_file_index as u64),
-                    dataset_from_index: r.dataset_from_index,
-                    dataset_to_index: r.dataset_to_index,
+                .map(|e| AppendedEpisode {
+                    episode_index: e.episode_index,
+                    recording_uid: e.recording_uid.clone(),
+                    uid: e.episode_uid.clone(),
+                    frames: e.length as u64,
+                    data_file: e.data_file.clone(),
+                    dataset_from_index: e.dataset_from_index,
+                    dataset_to_index: e.dataset_to_index,
                 })
                 .collect(),
+            skipped: staged.skipped.clone(),
             data_files: staged.data_files.clone(),
             episodes_file: staged.episodes_file.clone(),
             new_tasks: staged.new_tasks.clone(),
             frames: staged.frames,
-            total_episodes: self.info.total_episodes,
-            total_frames: self.info.total_frames,
+            attempts,
+            total_episodes: self.snap.info.total_episodes,
+            total_frames: self.snap.info.total_frames,
         })
     }
 
@@ -394,15 +459,22 @@ impl Dataset {
                 "nothing to append",
             ));
         }
+        self.check_features(episodes)?;
+        for ep in episodes {
+            frames::check_episode(ep)?;
+        }
+        Ok(())
+    }
+
+    /// The episodes' features and fps against the dataset's.
+    fn check_features(&self, episodes: &[Episode]) -> Result<()> {
+        let info = self.info();
         for ep in episodes {
             let f = Features::for_episode(&ep.meta);
-            let mut diffs = self.info.features.differences(&f);
+            let mut diffs = info.features.differences(&f);
             let fps = frames::episode_fps(ep)?;
-            if fps != self.info.fps {
-                diffs.push(format!(
-                    "fps {} (dataset) vs {fps} (episode)",
-                    self.info.fps
-                ));
+            if fps != info.fps {
+                diffs.push(format!("fps {} (dataset) vs {fps} (episode)", info.fps));
             }
             if !diffs.is_empty() {
                 return Err(CurateError::FeatureMismatch {
@@ -411,259 +483,78 @@ impl Dataset {
                     differences: diffs,
                 });
             }
-            frames::check_episode(ep)?;
         }
         Ok(())
     }
 
-    /// Phase 1 of an append: writes the new immutable files (data files and one episodes
-    /// file) and returns what `refresh_meta` needs. `meta/` is not touched. On error, the
-    /// files this call published are removed again.
-    pub fn write_files(&self, episodes: &[Episode]) -> Result<StagedAppend> {
+    /// Phase 1: checks the episodes, skips those already committed, and stages the rest on
+    /// this handle's version under `_collab/staging/<txn>/`. Nothing visible changes.
+    pub fn write_files(&mut self, episodes: &[Episode]) -> Result<StagedAppend> {
         self.check(episodes)?;
-        let features = &self.info.features;
-        let fps = self.info.fps;
-
-        // Tasks: existing ones keep their index; new ones are added in order of appearance.
-        let mut tasks = self.tasks.clone();
-        let mut new_tasks = Vec::new();
-        let mut placements = Vec::with_capacity(episodes.len());
-        let mut start = self.info.total_frames as i64;
-        for (i, ep) in episodes.iter().enumerate() {
-            let task = frames::episode_task(ep);
-            let task_index = match tasks.iter().position(|t| *t == task) {
-                Some(p) => p,
-                None => {
-                    tasks.push(task.clone());
-                    new_tasks.push(task);
-                    tasks.len() - 1
-                }
-            };
-            placements.push(Placement {
-                episode_index: (self.info.total_episodes + i as u64) as i64,
-                start_index: start,
-                task_index: task_index as i64,
-                fps,
-            });
-            start += ep.len() as i64;
-        }
-
-        // Group episodes into data files of at most data_files_size_in_mb (never splitting
-        // an episode).
-        let limit = self.info.data_files_size_in_mb.saturating_mul(1024 * 1024);
-        let mut groups: Vec<Vec<usize>> = Vec::new();
-        let mut cur_bytes = 0u64;
-        for (i, ep) in episodes.iter().enumerate() {
-            let b = estimated_bytes(ep);
-            match groups.last_mut() {
-                Some(g) if cur_bytes + b <= limit => {
-                    g.push(i);
-                    cur_bytes += b;
-                }
-                _ => {
-                    groups.push(vec![i]);
-                    cur_bytes = b;
-                }
-            }
-        }
-
-        let schema = features.data_schema()?;
-        let kv = [("huggingface", features.hf_metadata_json())];
-        let schema: SchemaRef = parquet_io::with_metadata(&schema, &kv);
-        let col_opts = data_column_options(features);
-
-        let mut published = Published {
-            root: &self.root,
-            files: Vec::new(),
-            keep: false,
-        };
-        let mut records = Vec::with_capacity(episodes.len());
-        let mut file_of = vec![(0u64, 0u64); episodes.len()];
-
-        // Stats (mostly image decoding) run on worker threads, one episode at a time each,
-        // while this thread encodes the data files. With fewer episodes than workers, each
-        // episode's frames are decoded on several threads.
-        let workers = std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
-            .max(1);
-        let ep_workers = workers.min(episodes.len()).max(1);
-        let decode_threads = (workers / ep_workers).max(1);
-        let next = AtomicUsize::new(0);
-        let episode_stats: Vec<Stats> = std::thread::scope(|s| -> Result<Vec<Stats>> {
-            let jobs: Vec<_> = (0..ep_workers)
-                .map(|_| {
-                    s.spawn(|| {
-                        let mut done = Vec::new();
-                        loop {
-                            let i = next.fetch_add(1, Ordering::Relaxed);
-                            if i >= episodes.len() {
-                                return done;
-                            }
-                            done.push((
-                                i,
-                                frames::episode_stats(
-                                    features,
-                                    &episodes[i],
-                                    placements[i],
-                                    decode_threads,
-                                ),
-                            ));
-                        }
-                    })
-                })
-                .collect();
-            let stats_job = move || -> Result<Vec<Stats>> {
-                let mut all: Vec<(usize, Result<Stats>)> = Vec::with_capacity(episodes.len());
-                for j in jobs {
-                    all.extend(j.join().expect("stats thread panicked"));
-                }
-                all.sort_by_key(|(i, _)| *i);
-                all.into_iter().map(|(_, r)| r).collect()
-            };
-            let mut cursor = self.next_data;
-            for g in &groups {
-                let rel = self.info.data_file(cursor.0, cursor.1);
-                let props = parquet_io::writer_properties(&kv, &col_opts);
-                let batches = g.iter().map(|&i| {
-                    frames::data_batch(features, schema.clone(), &episodes[i], placements[i])
-                });
-                let temp =
-                    parquet_io::write_row_groups(&self.root, &rel, schema.clone(), props, batches)?;
-                temp.publish_new()?;
-                published.files.push(rel);
-                for &i in g {
-                    file_of[i] = cursor;
-                }
-                cursor = info::next_chunk_file(cursor.0, cursor.1, self.info.chunks_size);
-            }
-            stats_job()
-        })?;
-
-        let meta_rel = info::episodes_file(self.next_meta.0, self.next_meta.1);
-        for (i, ep) in episodes.iter().enumerate() {
-            let at = placements[i];
-            records.push(EpisodeRecord {
-                episode_index: at.episode_index,
-                tasks: vec![tasks[at.task_index as usize].clone()],
-                length: ep.len() as i64,
-                data_chunk_index: file_of[i].0 as i64,
-                data_file_index: file_of[i].1 as i64,
-                dataset_from_index: at.start_index,
-                dataset_to_index: at.start_index + ep.len() as i64,
-                meta_chunk_index: self.next_meta.0 as i64,
-                meta_file_index: self.next_meta.1 as i64,
-                videos: Vec::new(),
-                collab: Some(collab_of(ep)),
-                file: meta_rel.clone(),
-            });
-        }
-        let rows: Vec<(EpisodeRecord, Stats)> = records
-            .iter()
-            .cloned()
-            .zip(episode_stats.iter().cloned())
-            .collect();
-        let batch = episodes::episodes_batch(features, &rows, &meta_rel)?;
-        let props = parquet_io::writer_properties(&[], &[]);
-        let temp = parquet_io::write_row_groups(
+        let snap = &self.snap;
+        stage::stage(
             &self.root,
-            &meta_rel,
-            batch.schema(),
-            props,
-            [Ok(batch)],
-        )?;
-        temp.publish_new()?;
-        published.files.push(meta_rel.clone());
-
-        published.keep = true;
-        let data_files: Vec<String> = published.files[..published.files.len() - 1].to_vec();
-        Ok(StagedAppend {
-            data_files,
-            episodes_file: meta_rel,
-            episodes: records,
-            episode_stats,
-            tasks,
-            new_tasks,
-            frames: (start - self.info.total_frames as i64) as u64,
-            base_total_episodes: self.info.total_episodes,
-            base_total_frames: self.info.total_frames,
-        })
+            snap,
+            self.stats.as_ref(),
+            episodes,
+            &mut self.stats_cache,
+        )
     }
 
-    /// Phase 2 of an append: makes staged files visible by replacing `meta/tasks.parquet`
-    /// (when tasks were added or it is missing), `meta/stats.json` (previous stats
-    /// with each new episode's folded in, as LeRobot's `aggregate_stats`) and, last,
-    /// `meta/info.json` (totals, splits), each atomically.
-    pub fn refresh_meta(&mut self, staged: &StagedAppend) -> Result<()> {
-        if staged.base_total_episodes != self.info.total_episodes
-            || staged.base_total_frames != self.info.total_frames
-        {
-            return Err(CurateError::format(
-                INFO_PATH,
-                "total_episodes",
-                format!(
-                    "the append was staged on {} episodes / {} frames, the dataset now has {} / {}",
-                    staged.base_total_episodes,
-                    staged.base_total_frames,
-                    self.info.total_episodes,
-                    self.info.total_frames
-                ),
+    /// Phase 2: commits staged files as version `base_version + 1`, put-if-absent. Fails
+    /// with [`CurateError::VersionConflict`] if another writer has that version (the staged
+    /// files are then stale: [`discard`](Self::discard) them and stage again). The files
+    /// become visible with [`refresh_meta`](Self::refresh_meta).
+    pub fn commit(&mut self, staged: &StagedAppend) -> Result<u64> {
+        if staged.is_empty() {
+            return Err(CurateError::episode(
+                "<none>",
+                "episodes",
+                "nothing staged to commit",
             ));
         }
-        if !staged.new_tasks.is_empty() || !self.root.join(TASKS_PATH).exists() {
-            tasks::store(&self.root, &staged.tasks)?;
-        }
-        // LeRobot folds each saved episode into the running stats
-        // (`aggregate_stats([self.stats, episode_stats])`); folding in the same order gives
-        // the same floating-point result.
-        let mut new_stats = self.stats.clone();
-        for ep in &staged.episode_stats {
-            new_stats = Some(match new_stats {
-                None => ep.clone(),
-                Some(prev) => stats::aggregate(&[&prev, ep]),
+        self.ensure_first()?;
+        if staged.base_version != self.snap.version {
+            return Err(CurateError::VersionConflict {
+                version: staged.base_version + 1,
             });
         }
-        let new_stats = new_stats.unwrap_or_default();
-        fsio::write_atomic(&self.root, STATS_PATH, &new_stats.to_json_bytes())?;
-
-        let mut info = self.info.clone();
-        info.total_episodes += staged.episodes.len() as u64;
-        info.total_frames += staged.frames;
-        info.total_tasks = staged.tasks.len() as u64;
-        info.splits = [("train".to_string(), format!("0:{}", info.total_episodes))]
-            .into_iter()
+        let version = staged.base_version + 1;
+        let mut c = adopt::header(version, Operation::Append, staged.txn.clone());
+        c.staging = Some(staged.staging.clone());
+        c.files_added = staged.files.clone();
+        c.episodes_added = staged.entries.clone();
+        c.idempotency_keys = staged
+            .entries
+            .iter()
+            .filter_map(|e| e.key().map(|k| format!("{k}@{}", e.content_hash)))
             .collect();
-        info.store(&self.root)?;
-
-        self.info = info;
-        self.tasks = staged.tasks.clone();
-        self.stats = Some(new_stats);
-        if let Some(last) = staged.data_files.last().and_then(|f| parse_chunk_file(f)) {
-            self.next_data = info::next_chunk_file(last.0, last.1, self.info.chunks_size);
+        c.meta.total_episodes = self.snap.info.total_episodes + staged.entries.len() as u64;
+        c.meta.total_frames = self.snap.info.total_frames + staged.frames;
+        c.meta.total_tasks = staged.tasks.len() as u64;
+        c.meta.tasks_added = staged.new_tasks.clone();
+        c.meta.stats = staged.stats_after.clone();
+        fault::point("before-commit")?;
+        if self.log.try_commit(&c)? == Put::AlreadyExists {
+            return Err(CurateError::VersionConflict { version });
         }
-        if let Some(last) = parse_chunk_file(&staged.episodes_file) {
-            self.next_meta = info::next_chunk_file(last.0, last.1, self.info.chunks_size);
-        }
-        Ok(())
+        fault::point("after-commit")?;
+        self.snap.apply(&c)?;
+        self.stats = staged.stats_after.clone();
+        Ok(version)
     }
-}
 
-fn collab_of(ep: &Episode) -> CollabEpisode {
-    let m = &ep.meta;
-    CollabEpisode {
-        recording_uid: ep.recording_uid.clone(),
-        episode_uid: ep.uid.clone(),
-        content_hash: ep.content_hash_hex(),
-        task_name: m.task.clone(),
-        source: m.source.clone(),
-        robot_type: m.robot_type.clone(),
-        policy: m.policy.clone(),
-        expert_kind: m.expert_kind.clone(),
-        operator_id: m.operator_id.clone(),
-        schedule: m.schedule.clone(),
-        success: m.success,
-        expert_steps: ep.expert_steps() as i64,
-        end_reason: m.end_reason.clone(),
-        extra_json: m.extra.to_string(),
+    /// Throws away staged files that will not be committed.
+    pub fn discard(&self, staged: &StagedAppend) {
+        stage::discard(&self.root, staged);
+    }
+
+    /// Phase 3: makes every committed version visible (moves its files into place) and
+    /// rewrites `meta/` for HEAD, which may be newer than this handle's last commit.
+    pub fn refresh_meta(&mut self) -> Result<()> {
+        self.ensure_first()?;
+        let rf = repair::roll_forward(&self.log, Some(self.snap.clone()))?;
+        self.take(rf.snapshot);
+        Ok(())
     }
 }

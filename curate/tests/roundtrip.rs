@@ -116,7 +116,7 @@ fn create_append_twice_reopen_read_back() {
     let second = snapshot(&root);
     for (path, bytes) in &first {
         let p = path.to_string_lossy();
-        if p.starts_with("data/") || p.starts_with("meta/episodes/") || p == "meta/collab.json" {
+        if p.starts_with("data/") || p.starts_with("meta/episodes/") || p.starts_with("_collab/log/0") {
             assert_eq!(second.get(path), Some(bytes), "{p} changed");
         }
     }
@@ -250,7 +250,7 @@ fn create_append_twice_reopen_read_back() {
 }
 
 #[test]
-fn staged_append_is_invisible_until_meta_refresh() {
+fn staged_append_is_invisible_until_committed_and_refreshed() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
     let e0 = episode("a", 1, &opts(6, "task a"));
@@ -260,19 +260,34 @@ fn staged_append_is_invisible_until_meta_refresh() {
     let e1 = episode("b", 2, &opts(4, "task b"));
     let staged = ds.write_files(std::slice::from_ref(&e1)).unwrap();
     assert_eq!(staged.data_files, vec!["data/chunk-000/file-001.parquet"]);
-    assert!(root.join(&staged.data_files[0]).is_file());
-    assert!(root.join(&staged.episodes_file).is_file());
-    // meta/ still shows one episode.
+    // Staged under _collab/staging, never where LeRobot looks.
+    assert!(!root.join(&staged.data_files[0]).exists());
+    assert!(!root.join(&staged.episodes_file).exists());
+    assert!(root
+        .join(&staged.staging)
+        .join(&staged.data_files[0])
+        .is_file());
     let r = DatasetReader::open(&root).unwrap();
     assert_eq!(r.info().total_episodes, 1);
     assert_eq!(r.tasks(), &["task a"]);
-    // A second staging on the same base would reuse the same file names: refused.
-    assert!(ds.write_files(std::slice::from_ref(&e1)).is_err());
-    ds.refresh_meta(&staged).unwrap();
-    // Refreshing twice is refused (the base moved on).
-    assert!(ds.refresh_meta(&staged).is_err());
+    // A second staging on the same base is allowed (its own folder) but only one commits.
+    let other = ds.write_files(std::slice::from_ref(&e1)).unwrap();
+    assert_ne!(other.staging, staged.staging);
+    assert_eq!(ds.commit(&staged).unwrap(), 2);
+    assert!(matches!(
+        ds.commit(&other),
+        Err(collab_curate::CurateError::VersionConflict { version: 2 })
+    ));
+    ds.discard(&other);
+    assert!(!root.join(&other.staging).exists());
+    // Committed, not yet moved into place: readers roll the root forward.
+    assert!(!root.join(&staged.data_files[0]).exists());
+    ds.refresh_meta().unwrap();
+    assert!(root.join(&staged.data_files[0]).is_file());
+    assert!(!root.join(&staged.staging).exists());
     let r = DatasetReader::open(&root).unwrap();
     assert_eq!(r.info().total_episodes, 2);
+    assert_eq!(r.version(), Some(2));
     assert_eq!(r.tasks(), &["task a", "task b"]);
     assert!(validate(&root).is_empty(), "{:#?}", validate(&root));
 }

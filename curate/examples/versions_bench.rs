@@ -1,0 +1,164 @@
+//! Versions while they accumulate: commit latency and ingest throughput at 1, 100 and 1000
+//! commits, and the time to open a dataset / resolve HEAD (flat thanks to checkpoints; the
+//! same snapshot replayed from version 0, what opening would cost without them, for contrast).
+//!
+//! ```text
+//! cargo run --release -p collab-curate --example versions_bench -- [--commits 1000] [--episodes 2] [--steps 20] [--size 32] [--json OUT]
+//! ```
+
+#[path = "support/sample.rs"]
+mod sample;
+
+use std::time::Instant;
+
+use collab_curate::versions::{self, Snapshot};
+use collab_curate::{Dataset, DatasetReader, DatasetSpec};
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[v.len() / 2]
+}
+
+/// Median seconds of `f` over `n` runs.
+fn time<T>(n: usize, mut f: impl FnMut() -> T) -> f64 {
+    median(
+        (0..n)
+            .map(|_| {
+                let t = Instant::now();
+                std::hint::black_box(f());
+                t.elapsed().as_secs_f64()
+            })
+            .collect(),
+    )
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let arg = |name: &str, default: usize| -> usize {
+        args.iter()
+            .position(|a| a == name)
+            .map(|i| args[i + 1].parse().unwrap())
+            .unwrap_or(default)
+    };
+    let commits = arg("--commits", 1000);
+    let per = arg("--episodes", 2);
+    let steps = arg("--steps", 20);
+    let size = arg("--size", 32) as u32;
+    let json_out = args
+        .iter()
+        .position(|a| a == "--json")
+        .map(|i| args[i + 1].clone());
+    let marks: Vec<usize> = [1, 10, 100, 1000, 10_000]
+        .into_iter()
+        .filter(|m| *m <= commits)
+        .collect();
+
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    let mut seed = 0u64;
+    let mut batch = || {
+        let b: Vec<_> = (0..per)
+            .map(|_| {
+                seed += 1;
+                sample::episode(seed, steps, size, size)
+            })
+            .collect();
+        b
+    };
+    let first = batch();
+    let mut ds = Dataset::create(
+        &root,
+        "local/bench",
+        &DatasetSpec::for_episode(&first[0]).unwrap(),
+    )
+    .unwrap();
+    println!(
+        "appending {commits} commits of {per} episodes x {steps} steps ({size}x{size} PNG camera, 39-d state)"
+    );
+    println!(
+        "{:>8} {:>11} {:>9} {:>9} {:>10} {:>10} {:>11} {:>11} {:>11} {:>12}",
+        "commits",
+        "commit ms",
+        "stage ms",
+        "put ms",
+        "refresh ms",
+        "frames/s",
+        "HEAD ms",
+        "open ms",
+        "reader ms",
+        "replay-0 ms"
+    );
+    let mut rows = Vec::new();
+    let mut pending = Some(first);
+    let (mut stage_s, mut put_s, mut refresh_s, mut frames) =
+        (Vec::new(), Vec::new(), Vec::new(), 0usize);
+    for n in 1..=commits {
+        let b = pending.take().unwrap_or_else(&mut batch);
+        frames += b.iter().map(|e| e.len()).sum::<usize>();
+        let t0 = Instant::now();
+        let staged = ds.write_files(&b).unwrap();
+        let t1 = Instant::now();
+        ds.commit(&staged).unwrap();
+        let t2 = Instant::now();
+        ds.refresh_meta().unwrap();
+        let t3 = Instant::now();
+        stage_s.push((t1 - t0).as_secs_f64());
+        put_s.push((t2 - t1).as_secs_f64());
+        refresh_s.push((t3 - t2).as_secs_f64());
+        if !marks.contains(&n) {
+            continue;
+        }
+        // Latency and throughput over the last commits before this mark (up to 10).
+        let k = stage_s.len().min(10);
+        let tail = |v: &Vec<f64>| v[v.len() - k..].to_vec();
+        let (st, pt, rt) = (
+            median(tail(&stage_s)),
+            median(tail(&put_s)),
+            median(tail(&refresh_s)),
+        );
+        let fps = frames as f64 / stage_s.iter().chain(&put_s).chain(&refresh_s).sum::<f64>();
+        let log = versions::open_log(&root).unwrap();
+        let head_s = time(20, || log.head().unwrap());
+        let open_s = time(5, || Dataset::open(&root).unwrap());
+        let reader_s = time(5, || DatasetReader::open(&root).unwrap());
+        let replay_s = time(3, || {
+            let mut s = Snapshot::from_first(&log.get(0).unwrap()).unwrap();
+            log.advance(&mut s, n as u64).unwrap();
+            s
+        });
+        println!(
+            "{n:>8} {:>11.2} {:>9.2} {:>9.2} {:>10.2} {:>10.0} {:>11.3} {:>11.2} {:>11.2} {:>12.2}",
+            (st + pt + rt) * 1e3,
+            st * 1e3,
+            pt * 1e3,
+            rt * 1e3,
+            fps,
+            head_s * 1e3,
+            open_s * 1e3,
+            reader_s * 1e3,
+            replay_s * 1e3
+        );
+        rows.push(serde_json::json!({
+            "commits": n, "commit_ms": (st + pt + rt) * 1e3, "stage_ms": st * 1e3, "put_ms": pt * 1e3,
+            "refresh_ms": rt * 1e3, "frames_per_s": fps, "resolve_head_ms": head_s * 1e3,
+            "open_ms": open_s * 1e3, "reader_open_ms": reader_s * 1e3, "replay_from_0_ms": replay_s * 1e3,
+        }));
+        frames = 0;
+        stage_s.clear();
+        put_s.clear();
+        refresh_s.clear();
+    }
+    let log_bytes: u64 = std::fs::read_dir(root.join("_collab/log"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.metadata().unwrap().len())
+        .sum();
+    println!(
+        "log: {} files, {:.1} MB (commits carry their stats.json); frames/s is over the commits since the previous mark",
+        std::fs::read_dir(root.join("_collab/log")).unwrap().count(),
+        log_bytes as f64 / 1e6
+    );
+    if let Some(p) = json_out {
+        std::fs::write(p, serde_json::to_vec_pretty(&rows).unwrap()).unwrap();
+    }
+}

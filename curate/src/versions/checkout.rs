@@ -1,0 +1,106 @@
+//! `checkout`: one version as a plain LeRobot root. Its files are hard links to the
+//! dataset's (copies where the file system cannot link), so a checkout costs no data; `meta/`
+//! is rebuilt for that version from the log. LeRobot loads every `data/*/*.parquet` it finds:
+//! the checkout holds exactly that version's files, so it sees exactly that version's frames.
+
+use std::path::{Path, PathBuf};
+
+use super::meta;
+use super::snapshot::Snapshot;
+use crate::error::{CurateError, Result};
+use crate::fsio;
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CheckoutReport {
+    pub version: u64,
+    pub out: PathBuf,
+    pub episodes: u64,
+    pub frames: u64,
+    /// Files hard-linked, and copied (where linking failed, e.g. across file systems).
+    pub linked: usize,
+    pub copied: usize,
+    pub bytes: u64,
+}
+
+fn link_or_copy(from: &Path, to: &Path) -> Result<bool> {
+    fsio::create_parent(to)?;
+    match std::fs::hard_link(from, to) {
+        Ok(()) => Ok(true),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(CurateError::io(from, "link", e)),
+        Err(_) => {
+            std::fs::copy(from, to).map_err(|e| CurateError::io(from, "copy", e))?;
+            Ok(false)
+        }
+    }
+}
+
+/// Writes `version` of the dataset at `root` to `out` (which must not exist, or be empty).
+/// The root is first rolled forward, so a version a crashed writer committed is there too.
+pub fn checkout(
+    root: impl AsRef<Path>,
+    version: u64,
+    out: impl AsRef<Path>,
+) -> Result<CheckoutReport> {
+    let root = root.as_ref();
+    let out = out.as_ref().to_path_buf();
+    let rf = super::roll_forward(root)?;
+    let snap: Snapshot = if version == rf.snapshot.version {
+        rf.snapshot
+    } else if version < rf.snapshot.version {
+        super::open_log(root)?.snapshot(version)?
+    } else {
+        return Err(CurateError::NoSuchVersion {
+            path: root.to_path_buf(),
+            version,
+            head: rf.snapshot.version.to_string(),
+        });
+    };
+    if out.exists() {
+        let mut rd = std::fs::read_dir(&out).map_err(|e| CurateError::io(&out, "list", e))?;
+        if rd.next().is_some() {
+            return Err(CurateError::AlreadyExists {
+                path: out,
+                reason: "the checkout folder is not empty".into(),
+            });
+        }
+    }
+    // Built beside its final place and renamed into it: a failed checkout leaves nothing
+    // that looks like a dataset.
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "checkout".into());
+    let tmp = out.with_file_name(format!(".{name}.checkout-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let mut report = CheckoutReport {
+        version,
+        out: out.clone(),
+        episodes: snap.info.total_episodes,
+        frames: snap.info.total_frames,
+        linked: 0,
+        copied: 0,
+        bytes: 0,
+    };
+    let mut build = || -> Result<()> {
+        std::fs::create_dir_all(tmp.join("meta"))
+            .map_err(|e| CurateError::io(&tmp, "create directory", e))?;
+        for f in &snap.files {
+            if link_or_copy(&root.join(&f.path), &tmp.join(&f.path))? {
+                report.linked += 1;
+            } else {
+                report.copied += 1;
+            }
+            report.bytes += f.size;
+        }
+        meta::write_meta(&tmp, &snap, Some(root.display().to_string()), false)
+    };
+    if let Err(e) = build() {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
+    if out.exists() {
+        std::fs::remove_dir(&out).map_err(|e| CurateError::io(&out, "remove empty folder", e))?;
+    }
+    std::fs::rename(&tmp, &out).map_err(|e| CurateError::io(&out, "rename", e))?;
+    Ok(report)
+}

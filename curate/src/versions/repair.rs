@@ -1,0 +1,155 @@
+//! Rolling forward: making the root show HEAD.
+//!
+//! After a commit, its files are moved from `_collab/staging/<txn>/` into `data/` and
+//! `meta/episodes/` (hard links, put-if-absent), then `meta/` is rewritten from the log. The
+//! same routine finishes the job after a crash anywhere after the commit: the log is the
+//! truth, everything else is derived from it. It runs under the meta lock, so two writers
+//! never interleave their meta/ rewrites and meta/ never moves backwards.
+
+use super::commit::Commit;
+use super::fault;
+use super::log::{checkpoint_path, Log};
+use super::meta::{self, MetaLock};
+use super::snapshot::Snapshot;
+use super::store::Put;
+use crate::error::{CurateError, Result};
+
+/// Moves a commit's files into place, from its staging folder; files already in place (with
+/// the committed size) are left alone, so running it twice, or in two processes, is fine.
+pub(crate) fn publish(log: &Log, c: &Commit, faults: bool) -> Result<()> {
+    let store = log.store();
+    let mut moved = 0usize;
+    for f in &c.files_added {
+        match store.size(&f.path)? {
+            Some(s) if s == f.size => continue,
+            Some(s) => {
+                return Err(CurateError::log(
+                    &f.path,
+                    format!(
+                    "version {} names this file with {} bytes, but a {s}-byte file is in its place",
+                    c.version, f.size
+                ),
+                ))
+            }
+            None => {}
+        }
+        let Some(staging) = &c.staging else {
+            return Err(CurateError::log(
+                &f.path,
+                format!("committed in version {} but missing", c.version),
+            ));
+        };
+        let from = format!("{staging}/{}", f.path);
+        match store.copy_if_absent(&from, &f.path) {
+            Ok(Put::Created) => {}
+            Ok(Put::AlreadyExists) => {}
+            // Another process published it and removed the staging folder meanwhile.
+            Err(_) if store.size(&f.path)? == Some(f.size) => {}
+            Err(e) => {
+                return Err(CurateError::log(
+                    &f.path,
+                    format!(
+                        "committed in version {} but neither in place nor staged ({e})",
+                        c.version
+                    ),
+                ))
+            }
+        }
+        if store.size(&f.path)? != Some(f.size) {
+            return Err(CurateError::log(
+                &f.path,
+                format!(
+                    "not the {}-byte file version {} committed",
+                    f.size, c.version
+                ),
+            ));
+        }
+        moved += 1;
+        if faults && moved == 1 {
+            fault::point("mid-publish")?;
+        }
+    }
+    if let Some(staging) = &c.staging {
+        // Every file is in place: the staged names are only extra links now.
+        let dir = store.root().join(staging);
+        if dir.exists() {
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+    }
+    Ok(())
+}
+
+/// What rolling forward found.
+#[derive(Debug)]
+pub struct RollForward {
+    /// The dataset at HEAD.
+    pub snapshot: Snapshot,
+    /// Whether meta/ was behind the log (a writer had not finished, or crashed).
+    pub repaired: bool,
+}
+
+/// Brings the root to HEAD: publishes the files of every version `meta/` does not show yet,
+/// rewrites `meta/`, writes a checkpoint that is due. `known` is a snapshot the caller
+/// already has (at or below HEAD), to avoid reading the log again.
+pub fn roll_forward(log: &Log, known: Option<Snapshot>) -> Result<RollForward> {
+    let root = log.store().root().to_path_buf();
+    let head = log
+        .head()?
+        .ok_or_else(|| CurateError::log(super::log::LOG_DIR, "the dataset has no log"))?;
+    let load = |known: Option<Snapshot>, to: u64| -> Result<Snapshot> {
+        match known {
+            Some(mut s) if s.version <= to => {
+                log.advance(&mut s, to)?;
+                Ok(s)
+            }
+            _ => log.snapshot(to),
+        }
+    };
+    if meta::shown_version(&root) == Some(head) {
+        return Ok(RollForward {
+            snapshot: load(known, head)?,
+            repaired: false,
+        });
+    }
+    let _lock = MetaLock::acquire(&root)?;
+    // Under the lock: what is HEAD now, and what does meta/ show?
+    let head = log.head()?.unwrap_or(head);
+    let shown = meta::shown_version(&root);
+    if shown.is_some_and(|s| s >= head) {
+        return Ok(RollForward {
+            snapshot: load(known, head)?,
+            repaired: false,
+        });
+    }
+    let first = shown.map_or(0, |s| s + 1);
+    for v in first..=head {
+        publish(log, &log.get(v)?, true)?;
+    }
+    fault::point("after-publish")?;
+    let snap = load(known, head)?;
+    meta::write_meta(&root, &snap, None, true)?;
+    drop(_lock);
+    ensure_checkpoint(log, &snap)?;
+    Ok(RollForward {
+        snapshot: snap,
+        repaired: true,
+    })
+}
+
+/// Writes the newest due checkpoint at or below HEAD if it is missing.
+pub(crate) fn ensure_checkpoint(log: &Log, head: &Snapshot) -> Result<()> {
+    let k = log.checkpoint_interval();
+    if k == 0 || head.version < k {
+        return Ok(());
+    }
+    let due = head.version - head.version % k;
+    if log.store().exists(&checkpoint_path(due))? {
+        return Ok(());
+    }
+    fault::point("before-checkpoint")?;
+    if due == head.version {
+        log.write_checkpoint(head)
+    } else {
+        log.write_checkpoint(&log.snapshot(due)?)
+    }
+}

@@ -1,0 +1,175 @@
+//! The state of a dataset at one version: what replaying the log up to it gives, and what a
+//! checkpoint stores.
+
+use std::collections::HashMap;
+
+use serde::{Deserialize, Serialize};
+
+use super::commit::{Commit, EpisodeEntry, FileEntry, FileKind, Operation};
+use crate::error::{CurateError, Result};
+use crate::info::DatasetInfo;
+use crate::stats::Stats;
+
+/// A dataset at one version: its meta/ (info, tasks, stats), every file and every episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Snapshot {
+    pub version: u64,
+    /// When this version was committed (RFC 3339 UTC).
+    pub timestamp: String,
+    pub repo_id: String,
+    /// meta/info.json at this version (totals and splits included).
+    pub info: DatasetInfo,
+    /// meta/tasks.parquet: `tasks[i]` has task_index `i`.
+    pub tasks: Vec<String>,
+    /// meta/stats.json (None while there are no episodes).
+    pub stats: Option<Stats>,
+    /// Every file, in the order committed.
+    pub files: Vec<FileEntry>,
+    /// Every episode, in episode_index order.
+    pub episodes: Vec<EpisodeEntry>,
+    /// The version that added each episode (parallel to `episodes`).
+    pub added_in: Vec<u64>,
+    /// Identity key -> position in `episodes` (rebuilt on load, not stored).
+    #[serde(skip)]
+    keys: HashMap<String, usize>,
+}
+
+impl Snapshot {
+    /// Version 0 from its commit (create or adopt).
+    pub fn from_first(c: &Commit) -> Result<Snapshot> {
+        let here = super::log::commit_path(c.version);
+        if c.version != 0 || c.parent.is_some() || c.operation == Operation::Append {
+            return Err(CurateError::log(
+                here,
+                "version 0 must be a create or adopt commit without parent",
+            ));
+        }
+        let (Some(info), Some(repo_id)) = (&c.meta.info, &c.meta.repo_id) else {
+            return Err(CurateError::log(
+                here,
+                "version 0 lacks meta.info / meta.repo_id",
+            ));
+        };
+        let mut s = Snapshot {
+            version: 0,
+            timestamp: c.timestamp.clone(),
+            repo_id: repo_id.clone(),
+            info: info.clone(),
+            tasks: c.meta.tasks_added.clone(),
+            stats: c.meta.stats.clone(),
+            files: c.files_added.clone(),
+            episodes: c.episodes_added.clone(),
+            added_in: vec![0; c.episodes_added.len()],
+            keys: HashMap::new(),
+        };
+        s.rebuild_keys();
+        // An adopted dataset keeps its splits as they were.
+        s.set_totals(c, false)?;
+        Ok(s)
+    }
+
+    /// Rebuilds the key index (after deserializing a checkpoint).
+    pub(crate) fn rebuild_keys(&mut self) {
+        self.keys = self
+            .episodes
+            .iter()
+            .enumerate()
+            .filter_map(|(i, e)| e.key().map(|k| (k, i)))
+            .collect();
+    }
+
+    fn set_totals(&mut self, c: &Commit, set_splits: bool) -> Result<()> {
+        let here = super::log::commit_path(c.version);
+        let frames: u64 = self.episodes.iter().map(|e| e.length as u64).sum();
+        if c.meta.total_episodes != self.episodes.len() as u64
+            || c.meta.total_frames != frames
+            || c.meta.total_tasks != self.tasks.len() as u64
+        {
+            return Err(CurateError::log(
+                here,
+                format!(
+                    "meta totals {} episodes / {} frames / {} tasks, but the log up to it holds {} / {} / {}",
+                    c.meta.total_episodes,
+                    c.meta.total_frames,
+                    c.meta.total_tasks,
+                    self.episodes.len(),
+                    frames,
+                    self.tasks.len()
+                ),
+            ));
+        }
+        self.info.total_episodes = c.meta.total_episodes;
+        self.info.total_frames = c.meta.total_frames;
+        self.info.total_tasks = c.meta.total_tasks;
+        if set_splits {
+            // What LeRobot's writer does: one split holding everything.
+            self.info.splits = [("train".to_string(), format!("0:{}", c.meta.total_episodes))]
+                .into_iter()
+                .collect();
+        }
+        Ok(())
+    }
+
+    /// Applies the next commit (its parent must be this version).
+    pub fn apply(&mut self, c: &Commit) -> Result<()> {
+        let here = super::log::commit_path(c.version);
+        if c.version != self.version + 1 || c.parent != Some(self.version) {
+            return Err(CurateError::log(
+                here,
+                format!(
+                    "version {} with parent {:?} does not follow version {}",
+                    c.version, c.parent, self.version
+                ),
+            ));
+        }
+        if c.operation != Operation::Append {
+            return Err(CurateError::log(here, "only version 0 may create or adopt"));
+        }
+        for e in &c.episodes_added {
+            if let Some(k) = e.key() {
+                if self.keys.contains_key(&k) {
+                    return Err(CurateError::log(
+                        &here,
+                        format!("episode {k} is already in an earlier version"),
+                    ));
+                }
+                self.keys.insert(k, self.episodes.len());
+            }
+            self.episodes.push(e.clone());
+            self.added_in.push(c.version);
+        }
+        self.files.extend(c.files_added.iter().cloned());
+        self.tasks.extend(c.meta.tasks_added.iter().cloned());
+        if c.meta.stats.is_some() {
+            self.stats = c.meta.stats.clone();
+        }
+        self.version = c.version;
+        self.timestamp = c.timestamp.clone();
+        self.set_totals(c, true)
+    }
+
+    /// The committed episode with this identity (and its position), if any.
+    pub fn committed(&self, key: &str) -> Option<(usize, &EpisodeEntry)> {
+        self.keys.get(key).map(|&i| (i, &self.episodes[i]))
+    }
+
+    /// The version that added the episode at this position.
+    pub fn episode_version(&self, pos: usize) -> u64 {
+        self.added_in.get(pos).copied().unwrap_or(0)
+    }
+
+    pub fn total_frames(&self) -> u64 {
+        self.info.total_frames
+    }
+
+    /// The files of one kind, in commit order (= path order, as names are assigned in
+    /// version order).
+    pub fn files_of(&self, kind: FileKind) -> impl Iterator<Item = &FileEntry> {
+        self.files.iter().filter(move |f| f.kind == kind)
+    }
+
+    /// Frames the expert acted on (None if some episode lacks our columns).
+    pub fn expert_frames(&self) -> Option<i64> {
+        self.episodes.iter().map(|e| e.expert_frames).sum()
+    }
+}

@@ -1,0 +1,457 @@
+//! `verify`: every commit replayed and checked, every file's size and BLAKE3, every episodes
+//! file against the log, every checkpoint against the replay, `meta/` against HEAD, LeRobot's
+//! invariants on HEAD (`validate`), and nothing LeRobot would load that no commit names.
+//!
+//! Every version is checked without building each one: version v is the files and episodes
+//! of commits 0..=v, so checking each commit's additions (contiguous indices, tasks, totals,
+//! stats counts) and each file once covers them all.
+
+use std::collections::{HashMap, HashSet};
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::commit::{Commit, FileKind};
+use super::log::{checkpoint_path, commit_path};
+use super::snapshot::Snapshot;
+use crate::episodes;
+use crate::features;
+use crate::info::{DatasetInfo, DATA_DIR, EPISODES_DIR, INFO_PATH, STATS_PATH, TASKS_PATH};
+use crate::parquet_io;
+use crate::stage::{file_digest, STAGING_DIR};
+use crate::stats::Stats;
+use crate::tasks;
+use crate::validate::{validate, Violation};
+
+#[derive(Debug, Clone, Serialize)]
+pub struct VerifyReport {
+    pub root: PathBuf,
+    /// Whether the dataset has a log (without one it is checked as a plain LeRobot root).
+    pub versioned: bool,
+    pub head: Option<u64>,
+    /// `meta/` was behind the log (a writer had not finished, or crashed) and was rolled
+    /// forward first.
+    pub repaired: bool,
+    pub versions_checked: u64,
+    pub checkpoints_checked: u64,
+    pub files_checked: usize,
+    pub bytes_checked: u64,
+    pub problems: Vec<Violation>,
+    /// Not problems: e.g. staging left by an interrupted append (`gc` removes it).
+    pub notes: Vec<String>,
+}
+
+impl VerifyReport {
+    pub fn ok(&self) -> bool {
+        self.problems.is_empty()
+    }
+
+    fn bad(
+        &mut self,
+        file: impl Into<String>,
+        field: impl Into<String>,
+        reason: impl Into<String>,
+    ) {
+        self.problems.push(Violation {
+            file: file.into(),
+            field: field.into(),
+            reason: reason.into(),
+        });
+    }
+}
+
+/// Checks what one commit adds, against the snapshot before it.
+fn check_commit(r: &mut VerifyReport, before: Option<&Snapshot>, c: &Commit) {
+    let here = commit_path(c.version);
+    let (mut episodes, mut frames) = before.map_or((0i64, 0i64), |s| {
+        (s.episodes.len() as i64, s.info.total_frames as i64)
+    });
+    let known: HashSet<&str> = before
+        .map(|s| s.files.iter().map(|f| f.path.as_str()).collect())
+        .unwrap_or_default();
+    let mut tasks: Vec<String> = before.map(|s| s.tasks.clone()).unwrap_or_default();
+    tasks.extend(c.meta.tasks_added.iter().cloned());
+    let data_here: HashSet<&str> = c
+        .files_added
+        .iter()
+        .filter(|f| f.kind == FileKind::Data)
+        .map(|f| f.path.as_str())
+        .collect();
+    for f in &c.files_added {
+        let prefix = match f.kind {
+            FileKind::Data => "data/",
+            FileKind::Episodes => "meta/episodes/",
+            FileKind::Video => "videos/",
+        };
+        if !f.path.starts_with(prefix) || f.path.contains("..") {
+            r.bad(
+                &here,
+                "files_added",
+                format!("{} is not a {prefix} path", f.path),
+            );
+        }
+        if known.contains(f.path.as_str()) {
+            r.bad(
+                &here,
+                "files_added",
+                format!("{} was already added by an earlier version", f.path),
+            );
+        }
+        if f.blake3.len() != 64 || !f.blake3.bytes().all(|b| b.is_ascii_hexdigit()) {
+            r.bad(
+                &here,
+                "files_added",
+                format!("{}: blake3 {:?} is not 64 hex digits", f.path, f.blake3),
+            );
+        }
+    }
+    for e in &c.episodes_added {
+        let field = format!("episodes_added[{}]", e.episode_index);
+        if e.episode_index != episodes {
+            r.bad(
+                &here,
+                &field,
+                format!(
+                    "episode_index {} should be {episodes} (positional)",
+                    e.episode_index
+                ),
+            );
+        }
+        if e.dataset_from_index != frames
+            || e.dataset_to_index - e.dataset_from_index != e.length
+            || e.length <= 0
+        {
+            r.bad(
+                &here,
+                &field,
+                format!(
+                    "frames {}..{} (length {}) do not continue at {frames}",
+                    e.dataset_from_index, e.dataset_to_index, e.length
+                ),
+            );
+        }
+        if tasks.get(e.task_index as usize) != Some(&e.task) {
+            r.bad(
+                &here,
+                &field,
+                format!("task_index {} is not task {:?}", e.task_index, e.task),
+            );
+        }
+        if !data_here.contains(e.data_file.as_str()) {
+            r.bad(
+                &here,
+                &field,
+                format!("data file {} is not added by this commit", e.data_file),
+            );
+        }
+        episodes += 1;
+        frames += e.length;
+    }
+    let keys: Vec<String> = c
+        .episodes_added
+        .iter()
+        .filter_map(|e| e.key().map(|k| format!("{k}@{}", e.content_hash)))
+        .collect();
+    if keys != c.idempotency_keys {
+        r.bad(
+            &here,
+            "idempotency_keys",
+            "differ from the episodes the commit adds",
+        );
+    }
+    if let Some(stats) = &c.meta.stats {
+        if let Some(s) = stats.get(features::INDEX) {
+            if s.count != frames as u64 {
+                r.bad(
+                    &here,
+                    "meta.stats.index.count",
+                    format!("{} frames counted, the version has {frames}", s.count),
+                );
+            }
+        }
+    } else if frames > 0 {
+        r.bad(&here, "meta.stats", "missing, but the version has frames");
+    }
+}
+
+/// Size and BLAKE3 of every file, on a few threads.
+fn check_files(r: &mut VerifyReport, root: &Path, snap: &Snapshot) {
+    let files = &snap.files;
+    let workers = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .clamp(1, 8);
+    type Digest = std::result::Result<(u64, String), String>;
+    let results: Vec<(usize, Digest)> = std::thread::scope(|s| {
+        let jobs: Vec<_> = (0..workers)
+            .map(|w| {
+                s.spawn(move || {
+                    (w..files.len())
+                        .step_by(workers)
+                        .map(|i| {
+                            (
+                                i,
+                                file_digest(&root.join(&files[i].path)).map_err(|e| e.to_string()),
+                            )
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        jobs.into_iter()
+            .flat_map(|j| j.join().expect("hash thread"))
+            .collect()
+    });
+    for (i, res) in results {
+        let f = &files[i];
+        match res {
+            Ok((size, hash)) => {
+                r.files_checked += 1;
+                r.bytes_checked += size;
+                if size != f.size || hash != f.blake3 {
+                    r.bad(
+                        &f.path,
+                        "<file>",
+                        format!(
+                            "is {size} bytes with blake3 {hash}; the log says {} bytes, {}",
+                            f.size, f.blake3
+                        ),
+                    );
+                }
+            }
+            Err(e) => r.bad(&f.path, "<file>", format!("committed but unreadable: {e}")),
+        }
+    }
+}
+
+/// Every episodes file's rows against the log's entries, every data file's row count.
+fn check_contents(r: &mut VerifyReport, root: &Path, snap: &Snapshot) {
+    let by_index: HashMap<i64, usize> = snap
+        .episodes
+        .iter()
+        .enumerate()
+        .map(|(i, e)| (e.episode_index, i))
+        .collect();
+    let mut seen = 0usize;
+    for f in snap.files_of(FileKind::Episodes) {
+        let rows = match episodes::load_episodes_file(root, &f.path) {
+            Ok(rows) => rows,
+            Err(e) => {
+                r.bad(&f.path, "<file>", e.to_string());
+                continue;
+            }
+        };
+        for row in rows {
+            seen += 1;
+            let Some(e) = by_index.get(&row.episode_index).map(|&i| &snap.episodes[i]) else {
+                r.bad(
+                    &f.path,
+                    "episode_index",
+                    format!(
+                        "row for episode {} that the log does not have",
+                        row.episode_index
+                    ),
+                );
+                continue;
+            };
+            let data_file = snap
+                .info
+                .data_file(row.data_chunk_index as u64, row.data_file_index as u64);
+            let c = row.collab.clone().unwrap_or_default();
+            let same = row.length == e.length
+                && row.dataset_from_index == e.dataset_from_index
+                && row.dataset_to_index == e.dataset_to_index
+                && data_file == e.data_file
+                && row.tasks.first() == Some(&e.task)
+                && c.recording_uid == e.recording_uid
+                && c.episode_uid == e.episode_uid
+                && c.content_hash == e.content_hash;
+            if !same {
+                r.bad(
+                    &f.path,
+                    format!("episode {}", row.episode_index),
+                    "its row differs from the log's entry",
+                );
+            }
+        }
+    }
+    if seen != snap.episodes.len() {
+        r.bad(
+            EPISODES_DIR,
+            "<rows>",
+            format!(
+                "{seen} episode rows in the committed files, the log has {}",
+                snap.episodes.len()
+            ),
+        );
+    }
+    let mut rows_of: HashMap<&str, i64> = HashMap::new();
+    for e in &snap.episodes {
+        *rows_of.entry(e.data_file.as_str()).or_default() += e.length;
+    }
+    for f in snap.files_of(FileKind::Data) {
+        match parquet_io::read_metadata(root, &f.path) {
+            Ok((md, _)) => {
+                let n = md.file_metadata().num_rows();
+                let want = rows_of.get(f.path.as_str()).copied().unwrap_or(0);
+                if n != want {
+                    r.bad(
+                        &f.path,
+                        "<rows>",
+                        format!("{n} rows, its episodes have {want} frames"),
+                    );
+                }
+            }
+            Err(e) => r.bad(&f.path, "<file>", e.to_string()),
+        }
+    }
+}
+
+fn sorted(s: &Stats) -> Vec<(String, serde_json::Value)> {
+    let mut v: Vec<_> = s.0.iter().map(|(k, f)| (k.clone(), f.to_json())).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+/// `meta/` must be HEAD's.
+fn check_meta(r: &mut VerifyReport, root: &Path, snap: &Snapshot) {
+    match DatasetInfo::load(root) {
+        Ok(i) if i == snap.info => {}
+        Ok(_) => r.bad(
+            INFO_PATH,
+            "<file>",
+            format!("differs from version {}'s", snap.version),
+        ),
+        Err(e) => r.bad(INFO_PATH, "<file>", e.to_string()),
+    }
+    if !snap.tasks.is_empty() {
+        match tasks::load(root) {
+            Ok(t) if t.by_position() == snap.tasks => {}
+            Ok(_) => r.bad(
+                TASKS_PATH,
+                "<file>",
+                format!("differs from version {}'s", snap.version),
+            ),
+            Err(e) => r.bad(TASKS_PATH, "<file>", e.to_string()),
+        }
+    }
+    if let Some(want) = &snap.stats {
+        let got = std::fs::read(root.join(STATS_PATH))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .and_then(|v| Stats::from_json(&v, STATS_PATH).ok());
+        if got.as_ref().map(sorted) != Some(sorted(want)) {
+            r.bad(
+                STATS_PATH,
+                "<file>",
+                format!("differs from version {}'s", snap.version),
+            );
+        }
+    }
+    if super::meta::shown_version(root) != Some(snap.version) {
+        r.bad(
+            super::meta::COLLAB_META_PATH,
+            "version",
+            format!("does not say {}", snap.version),
+        );
+    }
+}
+
+/// Files LeRobot would load that no commit names; staging left behind.
+fn check_strays(r: &mut VerifyReport, root: &Path, snap: &Snapshot) {
+    let named: HashSet<&str> = snap.files.iter().map(|f| f.path.as_str()).collect();
+    for dir in [DATA_DIR, EPISODES_DIR] {
+        for f in episodes::nested_parquet_files(root, dir).unwrap_or_default() {
+            if !named.contains(f.as_str()) {
+                r.bad(
+                    &f,
+                    "<file>",
+                    "no commit names this file, but LeRobot would load it (`gc` removes it)",
+                );
+            }
+        }
+    }
+    if let Ok(rd) = std::fs::read_dir(root.join(STAGING_DIR)) {
+        let n = rd.count();
+        if n > 0 {
+            r.notes.push(format!(
+                "{n} uncommitted staging folder(s) under {STAGING_DIR} (an interrupted append, or one in progress; `gc` removes old ones)"
+            ));
+        }
+    }
+}
+
+/// Verifies the dataset at `root` (rolling it forward to HEAD first).
+pub fn verify(root: impl AsRef<Path>) -> crate::error::Result<VerifyReport> {
+    let root = root.as_ref();
+    let mut r = VerifyReport {
+        root: root.to_path_buf(),
+        versioned: super::has_log(root),
+        head: None,
+        repaired: false,
+        versions_checked: 0,
+        checkpoints_checked: 0,
+        files_checked: 0,
+        bytes_checked: 0,
+        problems: Vec::new(),
+        notes: Vec::new(),
+    };
+    if !r.versioned {
+        r.notes
+            .push("no log: checked as a plain LeRobot root".into());
+        r.problems = validate(root);
+        return Ok(r);
+    }
+    match super::roll_forward(root) {
+        Ok(rf) => r.repaired = rf.repaired,
+        Err(e) => r.bad(super::log::LOG_DIR, "<roll forward>", e.to_string()),
+    }
+    let log = super::open_log(root)?;
+    let head = log.head()?.unwrap_or(0);
+    r.head = Some(head);
+    let mut snap: Option<Snapshot> = None;
+    for v in 0..=head {
+        let c = match log.get(v) {
+            Ok(c) => c,
+            Err(e) => {
+                r.bad(commit_path(v), "<file>", e.to_string());
+                break;
+            }
+        };
+        check_commit(&mut r, snap.as_ref(), &c);
+        let next = match snap.take() {
+            None => Snapshot::from_first(&c),
+            Some(mut s) => s.apply(&c).map(|_| s),
+        };
+        match next {
+            Ok(s) => snap = Some(s),
+            Err(e) => {
+                r.bad(commit_path(v), "<commit>", e.to_string());
+                break;
+            }
+        }
+        r.versions_checked += 1;
+        match log.checkpoint(v) {
+            Ok(Some(cp)) => {
+                r.checkpoints_checked += 1;
+                if Some(&cp) != snap.as_ref() {
+                    r.bad(
+                        checkpoint_path(v),
+                        "<file>",
+                        "differs from replaying the log",
+                    );
+                }
+            }
+            Ok(None) => {}
+            Err(e) => r.bad(checkpoint_path(v), "<file>", e.to_string()),
+        }
+    }
+    let Some(snap) = snap else {
+        return Ok(r);
+    };
+    check_files(&mut r, root, &snap);
+    check_contents(&mut r, root, &snap);
+    check_meta(&mut r, root, &snap);
+    check_strays(&mut r, root, &snap);
+    r.problems.extend(validate(root));
+    Ok(r)
+}

@@ -1,0 +1,182 @@
+//! Shared by the versions_* tests: small recordings written with the Rust recorder, the real
+//! `collab-data` binary, and the checks every crash/concurrency test ends with.
+#![allow(dead_code)]
+
+use collab_curate::versions::{self, FileKind};
+use collab_curate::{validate, DatasetReader};
+use collab_ingest::{Actor, CameraSpec, EpisodeMeta, ImageFormat, RecordingWriter, StepInput, WriterOptions};
+use std::collections::{BTreeSet, HashSet};
+use std::path::Path;
+use std::process::{Command, Output};
+
+pub const BIN: &str = env!("CARGO_BIN_EXE_collab-data");
+const PNG: &[u8] = include_bytes!("../../ingest/tests/fixtures/python-frame-0-0.png"); // 16x12
+
+/// A deterministic generator (xorshift64*), so every "random" test is repeatable.
+pub struct Rng(u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Self {
+        Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+    }
+    pub fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+    pub fn below(&mut self, n: u64) -> u64 {
+        self.next() % n.max(1)
+    }
+}
+
+fn meta(task: &str) -> EpisodeMeta {
+    EpisodeMeta {
+        task: task.into(),
+        instruction: format!("do {task}"),
+        fps: 10.0,
+        robot_type: "sawyer".into(),
+        source: "test/versions".into(),
+        policy: "tiny@1".into(),
+        expert_kind: "scripted".into(),
+        operator_id: String::new(),
+        schedule: "fixed-interval:4".into(),
+        state_dim: 4,
+        action_dim: 2,
+        cameras: vec![CameraSpec { name: "main".into(), width: 16, height: 12, format: ImageFormat::Png }],
+        state_names: vec![],
+        extra: serde_json::json!({}),
+        success: true,
+        end_reason: String::new(),
+    }
+}
+
+/// Writes a recording `recording_uid` with one episode per `(uid, steps)`; returns the
+/// identity keys (`recording_uid/episode_uid`) it holds.
+pub fn write_recording(path: &Path, recording_uid: &str, episodes: &[(&str, usize)]) -> Vec<String> {
+    let opts = WriterOptions { recording_uid: Some(recording_uid.into()), ..Default::default() };
+    let mut w = RecordingWriter::create(path, opts).unwrap();
+    for (n, (uid, steps)) in episodes.iter().enumerate() {
+        w.start_episode_with_uid(uid, &meta(if n % 2 == 0 { "reach-v3" } else { "push-v3" })).unwrap();
+        for k in 0..*steps {
+            let state: Vec<f32> = (0..4).map(|i| (k * 10 + i) as f32).collect();
+            let actor = if k % 4 == 3 { Actor::Expert } else { Actor::Policy };
+            let images: [&[u8]; 1] = [PNG];
+            w.step(&StepInput {
+                timestamp_s: k as f64 / 10.0,
+                observation_state: &state,
+                action: &[0.5, -0.5],
+                actor,
+                expert_kind: if actor == Actor::Expert { "scripted" } else { "" },
+                expert_latency_s: if actor == Actor::Expert { 0.1 } else { 0.0 },
+                reward: k as f32,
+                success: k + 1 == *steps,
+                images: &images,
+                log_time: None,
+            })
+            .unwrap();
+        }
+        w.end_episode(true, "success").unwrap();
+    }
+    w.finish().unwrap();
+    episodes.iter().map(|(uid, _)| format!("{recording_uid}/{uid}")).collect()
+}
+
+pub fn ingest_cmd(dataset: &Path, recordings: &[&Path]) -> Command {
+    let mut c = Command::new(BIN);
+    c.arg("ingest").args(recordings).arg("--dataset").arg(dataset).args(["--quiet", "--no-quarantine", "--json"]);
+    c.env_remove("COLLAB_FAULT").env_remove("COLLAB_CHECKPOINT_INTERVAL");
+    c
+}
+
+pub fn run(mut c: Command) -> Output {
+    c.output().unwrap()
+}
+
+pub fn ok(out: Output) -> Output {
+    assert!(
+        out.status.success(),
+        "exit {:?}\nstdout: {}\nstderr: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// What a dataset holds, after it has been checked.
+#[derive(Debug)]
+pub struct Checked {
+    pub head: u64,
+    /// Identity keys at HEAD, in episode_index order.
+    pub keys: Vec<String>,
+}
+
+/// The files LeRobot would load: `data/*/*.parquet` and `meta/episodes/*/*.parquet`.
+pub fn lerobot_visible(root: &Path) -> BTreeSet<String> {
+    let mut out = BTreeSet::new();
+    for dir in ["data", "meta/episodes"] {
+        let Ok(chunks) = std::fs::read_dir(root.join(dir)) else { continue };
+        for c in chunks.flatten() {
+            for f in std::fs::read_dir(c.path()).unwrap().flatten() {
+                let name = f.file_name().to_string_lossy().into_owned();
+                if name.ends_with(".parquet") {
+                    out.insert(format!("{dir}/{}/{name}", c.file_name().to_string_lossy()));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Checks the dataset end to end: it opens (rolling forward whatever a crash left), every
+/// version opens and is a prefix of the next with every episode whole and once, HEAD passes
+/// `validate` and `verify`, and LeRobot would see exactly HEAD's files.
+pub fn check(root: &Path) -> Checked {
+    let head_reader = DatasetReader::open(root).unwrap();
+    let head = head_reader.version().expect("a versioned dataset");
+    let log = versions::open_log(root).unwrap();
+    let mut prev: Vec<String> = Vec::new();
+    for v in 0..=head {
+        let r = DatasetReader::open_version(root, v).unwrap();
+        let keys: Vec<String> = r
+            .episodes()
+            .iter()
+            .map(|e| {
+                let c = e.collab.as_ref().unwrap();
+                format!("{}/{}", c.recording_uid, c.episode_uid)
+            })
+            .collect();
+        assert_eq!(keys.iter().collect::<HashSet<_>>().len(), keys.len(), "version {v}: an episode twice: {keys:?}");
+        assert_eq!(&keys[..prev.len()], &prev[..], "version {v} is not an extension of version {}", v.saturating_sub(1));
+        let mut frames = 0i64;
+        for (i, e) in r.episodes().iter().enumerate() {
+            assert_eq!(e.episode_index, i as i64, "version {v}: episode_index is positional");
+            assert_eq!(e.dataset_from_index, frames);
+            let f = r.frames(e.episode_index).unwrap();
+            assert_eq!(f.len() as i64, e.length, "version {v}: episode {i} is partial");
+            assert_eq!(f.index, (frames..frames + e.length).collect::<Vec<_>>());
+            frames += e.length;
+        }
+        assert_eq!(frames as u64, r.info().total_frames, "version {v}");
+        assert_eq!(r.episodes().len() as u64, r.info().total_episodes, "version {v}");
+        let c = log.get(v).unwrap();
+        if v > 0 {
+            assert_eq!(c.parent, Some(v - 1), "linear history");
+        }
+        prev = keys;
+    }
+    let violations = validate(root);
+    assert!(violations.is_empty(), "{violations:#?}");
+    let report = collab_curate::verify(root).unwrap();
+    assert!(report.ok(), "{:#?}", report.problems);
+    let snap = log.snapshot(head).unwrap();
+    let committed: BTreeSet<String> = snap
+        .files
+        .iter()
+        .filter(|f| f.kind != FileKind::Video)
+        .map(|f| f.path.clone())
+        .collect();
+    assert_eq!(lerobot_visible(root), committed, "LeRobot would load exactly HEAD's files");
+    Checked { head, keys: prev }
+}

@@ -137,3 +137,14 @@ def test_episode_metadata_and_cli_views(tmp_path, rng):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     stats = collab_data_json("stats", root)
     assert stats["actor"]["max"] == [1] and stats["observation.state"]["count"] == [20]
+
+
+def test_a_resent_recording_is_ingested_once(tmp_path, rng):
+    recorded = record_session(tmp_path / "s.mcap", rng, [5, 6], TASKS[:2])
+    root = tmp_path / "ds"
+    first = collab_data_json("ingest", tmp_path / "s.mcap", "--dataset", root)
+    again = collab_data_json("ingest", tmp_path / "s.mcap", "--dataset", root)
+    assert first["episodes_added"] == 2 and first["version"] is not None
+    assert again["episodes_added"] == 0 and again["version"] is None and len(again["skipped"]) == 2
+    assert again["total_frames"] == 11
+    assert_dataset_matches(load_lerobot(root), recorded)

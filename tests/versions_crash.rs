@@ -80,17 +80,24 @@ fn sigkill_at_random_moments_never_loses_or_doubles_an_episode() {
         all_keys.extend(write_recording(&p, &format!("rec-{t}"), &eps_ref));
         recordings.push(p);
     }
-    // How long an unkilled ingest takes here, so kills land anywhere in it.
-    let t0 = Instant::now();
     ok(run(ingest_cmd(&ds, &[&recordings[0]])));
-    let span = t0.elapsed().as_micros() as u64;
+    // How long an unkilled ingest takes here (the fastest of three into scratch datasets, so a
+    // cold start does not stretch it), so kills land anywhere inside one.
+    let span = (0..3)
+        .map(|i| {
+            let t0 = Instant::now();
+            ok(run(ingest_cmd(&dir.path().join(format!("scratch-{i}")), &[&recordings[1], &recordings[0]])));
+            t0.elapsed().as_micros() as u64
+        })
+        .min()
+        .unwrap();
 
     let mut killed = 0;
     for t in 1..trials {
         // Each trial ingests a new recording and re-sends an earlier one.
         let again = &recordings[rng.below(t as u64) as usize];
         let mut child = ingest_cmd(&ds, &[&recordings[t], again]).spawn().unwrap();
-        std::thread::sleep(Duration::from_micros(rng.below(span * 3 / 2)));
+        std::thread::sleep(Duration::from_micros(rng.below(span)));
         if child.try_wait().unwrap().is_none() {
             child.kill().unwrap();
             killed += 1;

@@ -63,10 +63,8 @@ struct RecordingReport {
 struct Report {
     dataset: PathBuf,
     recordings: Vec<RecordingReport>,
-    episodes_added: usize,
-    frames_added: usize,
-    total_episodes: u64,
-    total_frames: u64,
+    #[serde(flatten)]
+    appended: Appended,
     /// The quarantine folder (absent with `--no-quarantine`).
     #[serde(skip_serializing_if = "Option::is_none")]
     quarantine: Option<PathBuf>,
@@ -104,24 +102,30 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 
     // The append comes first: a new dataset is then created in an empty folder, and a failed
     // append still lets the rejected recordings be quarantined below.
-    let (episodes_added, frames_added) = (episodes.len(), episodes.iter().map(Episode::len).sum());
     let appended = append(&args.dataset, args.repo_id.as_deref(), &episodes);
 
     let quarantine = (!args.no_quarantine).then(|| folder(&args.dataset, args.quarantine.as_deref()));
     if let Some(q) = &quarantine {
         move_rejected(q, &rejected, &mut reports);
     }
-    let (total_episodes, total_frames) = appended?;
+    let appended = appended?;
+    for s in &appended.skipped {
+        eprintln!(
+            "note: episode {} of recording {} is already in the dataset (episode {}, version {}): {}",
+            s.episode_uid,
+            s.recording_uid,
+            s.episode_index.map_or("-".into(), |i| i.to_string()),
+            s.version.map_or("-".into(), |v| v.to_string()),
+            s.reason
+        );
+    }
     if let Some(q) = &quarantine {
         release_accepted(q, &reports);
     }
     let report = Report {
         dataset: args.dataset.clone(),
         recordings: reports,
-        episodes_added,
-        frames_added,
-        total_episodes,
-        total_frames,
+        appended,
         quarantine: quarantine.map(|q| q.dir().to_path_buf()),
     };
     if args.json {
@@ -193,19 +197,59 @@ fn accepted_report(path: PathBuf, rec: &Recording) -> RecordingReport {
     }
 }
 
-/// Appends `episodes` (creating the dataset with the first one's features if needed) and
-/// returns the dataset's totals; with no episodes, only reads the totals.
-pub(super) fn append(root: &Path, repo_id: Option<&str>, episodes: &[Episode]) -> anyhow::Result<(u64, u64)> {
+/// What an append did, as the CLI reports it.
+#[derive(Debug, Default, Serialize)]
+pub(super) struct Appended {
+    /// The version committed; None when nothing new was added.
+    pub version: Option<u64>,
+    pub episodes_added: usize,
+    pub frames_added: u64,
+    /// Episodes already in the dataset (same recording, uid and content): not added again.
+    pub skipped: Vec<Skipped>,
+    pub total_episodes: u64,
+    pub total_frames: u64,
+}
+
+#[derive(Debug, Serialize)]
+pub(super) struct Skipped {
+    pub recording_uid: String,
+    pub episode_uid: String,
+    pub episode_index: Option<i64>,
+    pub version: Option<u64>,
+    pub reason: &'static str,
+}
+
+/// Appends `episodes` (creating the dataset with the first one's features if needed); with
+/// no episodes, only reads the totals.
+pub(super) fn append(root: &Path, repo_id: Option<&str>, episodes: &[Episode]) -> anyhow::Result<Appended> {
     let Some(first) = episodes.first() else {
-        return Ok(match collab_curate::DatasetReader::open(root) {
+        let (total_episodes, total_frames) = match collab_curate::DatasetReader::open(root) {
             Ok(r) => (r.info().total_episodes, r.info().total_frames),
             Err(_) => (0, 0),
-        });
+        };
+        return Ok(Appended { total_episodes, total_frames, ..Appended::default() });
     };
     let report = open_or_create(root, repo_id, first)?
         .append(episodes)
         .with_context(|| format!("appending to {}", root.display()))?;
-    Ok((report.total_episodes, report.total_frames))
+    Ok(Appended {
+        version: report.version,
+        episodes_added: report.episodes.len(),
+        frames_added: report.frames,
+        skipped: report
+            .skipped
+            .into_iter()
+            .map(|s| Skipped {
+                recording_uid: s.recording_uid,
+                episode_uid: s.episode_uid,
+                episode_index: s.episode_index,
+                version: s.version,
+                reason: s.reason,
+            })
+            .collect(),
+        total_episodes: report.total_episodes,
+        total_frames: report.total_frames,
+    })
 }
 
 /// The dataset at `root`, created with `first`'s features when it does not exist yet.
@@ -234,13 +278,16 @@ fn print_table(r: &Report) {
         ]);
     }
     println!("{t}");
+    let a = &r.appended;
     println!(
-        "{}: +{} episodes, +{} frames (now {} episodes, {} frames)",
+        "{}: +{} episodes, +{} frames{}{} (now {} episodes, {} frames)",
         r.dataset.display(),
-        r.episodes_added,
-        r.frames_added,
-        r.total_episodes,
-        r.total_frames
+        a.episodes_added,
+        a.frames_added,
+        a.version.map_or(String::new(), |v| format!(" as version {v}")),
+        if a.skipped.is_empty() { String::new() } else { format!(", {} already present", a.skipped.len()) },
+        a.total_episodes,
+        a.total_frames
     );
     let moved = r.recordings.iter().filter(|x| x.quarantined.is_some()).count();
     if let (Some(q), true) = (&r.quarantine, moved > 0) {

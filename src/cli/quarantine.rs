@@ -282,7 +282,8 @@ fn retry(a: RetryArgs) -> anyhow::Result<ExitCode> {
     // Released only once their episodes are in the dataset: a crash in between leaves them in
     // quarantine, never lost (a second retry would append them again until the commit log's
     // idempotency key turns re-sent recordings away).
-    let (total_episodes, total_frames) = append(&a.at.ds.dataset, a.repo_id.as_deref(), &episodes)?;
+    let appended = append(&a.at.ds.dataset, a.repo_id.as_deref(), &episodes)?;
+    let (total_episodes, total_frames) = (appended.total_episodes, appended.total_frames);
     for name in &accepted {
         q.release(name).with_context(|| format!("removing {name} from {}", q.dir().display()))?;
     }

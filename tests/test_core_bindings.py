@@ -43,7 +43,13 @@ def test_dataset_info_and_validate(tmp_path, rng):
     info = _core.dataset_info(tmp_path / "ds")
     assert info["codebase_version"] == "v3.0" and info["total_frames"] == 6
     assert _core.validate_dataset(tmp_path / "ds") == []
+    # A torn info.json in a versioned dataset is rebuilt from the commit log on open...
     (tmp_path / "ds" / "meta" / "info.json").write_text("{")
+    assert _core.dataset_info(tmp_path / "ds")["total_frames"] == 6
+    # ...but a folder with no log and a broken info.json is an error naming the file.
+    plain = tmp_path / "plain" / "meta"
+    plain.mkdir(parents=True)
+    (plain / "info.json").write_text("{")
     with pytest.raises(_core.DatasetError, match="info.json"):
-        _core.dataset_info(tmp_path / "ds")
-    assert _core.validate_dataset(tmp_path / "ds")  # the broken info.json is reported
+        _core.dataset_info(tmp_path / "plain")
+    assert _core.validate_dataset(tmp_path / "plain")  # and validate reports it

@@ -6,6 +6,8 @@
 mod versions_support;
 
 use collab_curate::versions::{self, fault};
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
 use std::collections::BTreeSet;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -69,7 +71,8 @@ fn every_kill_point_leaves_a_consistent_dataset_and_a_rerun_adds_each_episode_on
 fn sigkill_at_random_moments_never_loses_or_doubles_an_episode() {
     let dir = tempfile::tempdir().unwrap();
     let ds = dir.path().join("ds");
-    let mut rng = Rng::new(0x5EED_0004);
+    // Seeded: which recording each trial re-sends, and when it kills, repeat run to run.
+    let mut rng = StdRng::seed_from_u64(0x5EED_0004);
     let trials = 12;
     let mut recordings = Vec::new();
     let mut all_keys = Vec::new();
@@ -95,9 +98,9 @@ fn sigkill_at_random_moments_never_loses_or_doubles_an_episode() {
     let mut killed = 0;
     for t in 1..trials {
         // Each trial ingests a new recording and re-sends an earlier one.
-        let again = &recordings[rng.below(t as u64) as usize];
+        let again = &recordings[rng.random_range(0..t)];
         let mut child = ingest_cmd(&ds, &[&recordings[t], again]).spawn().unwrap();
-        std::thread::sleep(Duration::from_micros(rng.below(span)));
+        std::thread::sleep(Duration::from_micros(rng.random_range(0..span.max(1))));
         if child.try_wait().unwrap().is_none() {
             child.kill().unwrap();
             killed += 1;

@@ -109,34 +109,13 @@ pub(crate) fn read_columns(
 ) -> Result<Vec<RecordBatch>> {
     let mut b = open_builder(root, rel)?;
     if let Some(cols) = columns {
-        let schema = b.schema().clone();
-        let mut idx = Vec::new();
-        for c in cols {
-            if let Ok(i) = schema.index_of(c) {
-                idx.push(i);
-            }
-        }
-        let mask = ProjectionMask::roots(b.parquet_schema(), idx);
+        let mask = roots_where(&b, |name| cols.contains(&name));
         b = b.with_projection(mask);
     }
     if let Some(rg) = row_groups {
         b = b.with_row_groups(rg);
     }
-    let reader = b
-        .with_batch_size(64 * 1024)
-        .build()
-        .map_err(|source| CurateError::Parquet {
-            path: rel.into(),
-            source,
-        })?;
-    let mut out = Vec::new();
-    for batch in reader {
-        out.push(batch.map_err(|source| CurateError::Arrow {
-            path: rel.into(),
-            source,
-        })?);
-    }
-    Ok(out)
+    read_batches(b, rel)
 }
 
 /// Reads the top-level columns whose names pass `keep` (one open of the file).
@@ -146,6 +125,15 @@ pub(crate) fn read_columns_where(
     keep: impl Fn(&str) -> bool,
 ) -> Result<Vec<RecordBatch>> {
     let b = open_builder(root, rel)?;
+    let mask = roots_where(&b, keep);
+    read_batches(b.with_projection(mask), rel)
+}
+
+/// The projection onto the top-level columns whose names pass `keep`.
+fn roots_where(
+    b: &ParquetRecordBatchReaderBuilder<File>,
+    keep: impl Fn(&str) -> bool,
+) -> ProjectionMask {
     let idx: Vec<usize> = b
         .schema()
         .fields()
@@ -154,9 +142,12 @@ pub(crate) fn read_columns_where(
         .filter(|(_, f)| keep(f.name()))
         .map(|(i, _)| i)
         .collect();
-    let mask = ProjectionMask::roots(b.parquet_schema(), idx);
+    ProjectionMask::roots(b.parquet_schema(), idx)
+}
+
+/// Runs the configured reader to the end, errors naming `rel`.
+fn read_batches(b: ParquetRecordBatchReaderBuilder<File>, rel: &str) -> Result<Vec<RecordBatch>> {
     let reader = b
-        .with_projection(mask)
         .with_batch_size(64 * 1024)
         .build()
         .map_err(|source| CurateError::Parquet {

@@ -10,7 +10,7 @@ use collab_ingest::ImageFormat;
 use crate::episodes::{self, f64_at, int_at, list_at, str_at, EpisodeRecord};
 use crate::error::{CurateError, Result};
 use crate::features::{self, Feature};
-use crate::info::{DatasetInfo, INFO_PATH, STATS_PATH, TASKS_PATH};
+use crate::info::{DatasetInfo, INFO_PATH, TASKS_PATH};
 use crate::parquet_io;
 use crate::stats::Stats;
 use crate::tasks;
@@ -329,18 +329,7 @@ impl DatasetReader {
         if let Some(s) = &self.logged_stats {
             return Ok(s.clone());
         }
-        match std::fs::read(self.root.join(STATS_PATH)) {
-            Ok(b) => {
-                let v: serde_json::Value =
-                    serde_json::from_slice(&b).map_err(|source| CurateError::Json {
-                        path: STATS_PATH.into(),
-                        source,
-                    })?;
-                Ok(Some(Stats::from_json(&v, STATS_PATH)?))
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-            Err(e) => Err(CurateError::io(self.root.join(STATS_PATH), "read", e)),
-        }
+        Stats::load(&self.root)
     }
 
     /// One episode's stats (`stats/*` columns of its episodes file).

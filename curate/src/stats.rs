@@ -14,9 +14,12 @@
 //! in f64 as LeRobot's is. Caveat: JPEG frames are decoded by the `image` crate, whose IDCT
 //! may differ from libjpeg's (PIL) by a level here and there; PNG decoding is exact.
 
+use std::path::Path;
+
 use serde_json::{json, Value};
 
 use crate::error::{CurateError, Result};
+use crate::info::STATS_PATH;
 
 /// LeRobot's `DEFAULT_QUANTILES`, with their key names.
 pub const QUANTILES: [(&str, f64); 5] = [
@@ -174,6 +177,20 @@ impl Stats {
             out.push((k.clone(), FeatureStats::from_json(s, path, k)?));
         }
         Ok(Stats(out))
+    }
+
+    /// `root`'s meta/stats.json; `None` when there is no such file.
+    pub(crate) fn load(root: &Path) -> Result<Option<Self>> {
+        let bytes = match std::fs::read(root.join(STATS_PATH)) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(CurateError::io(root.join(STATS_PATH), "read", e)),
+        };
+        let v: Value = serde_json::from_slice(&bytes).map_err(|source| CurateError::Json {
+            path: STATS_PATH.into(),
+            source,
+        })?;
+        Ok(Some(Stats::from_json(&v, STATS_PATH)?))
     }
 }
 
@@ -437,53 +454,25 @@ fn quantile_from_hist(cumsum: &[f64], edges: &[f64], target: f64, p: Precision) 
     (edges[idx] + fraction * width, false)
 }
 
-/// NumPy's `pairwise_sum` (loops_utils.h), as `np.sum` runs it over a contiguous axis,
-/// starting from the identity 0.
-fn pairwise_f32(a: &[f32]) -> f32 {
-    fn go(a: &[f32]) -> f32 {
-        let n = a.len();
-        if n < 8 {
-            let mut r = 0.0f32;
-            for v in a {
-                r += *v;
-            }
-            r
-        } else if n <= 128 {
-            let mut r = [0.0f32; 8];
-            r.copy_from_slice(&a[..8]);
-            let mut i = 8;
-            while i < n - (n % 8) {
-                for j in 0..8 {
-                    r[j] += a[i + j];
-                }
-                i += 8;
-            }
-            let mut res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
-            while i < n {
-                res += a[i];
-                i += 1;
-            }
-            res
-        } else {
-            let mut n2 = n / 2;
-            n2 -= n2 % 8;
-            go(&a[..n2]) + go(&a[n2..])
-        }
-    }
-    0.0 + go(a)
-}
+/// f32 or f64, for `pairwise` (`Default` is 0.0).
+trait Summand: Copy + Default + std::ops::Add<Output = Self> + std::ops::AddAssign {}
+impl Summand for f32 {}
+impl Summand for f64 {}
 
-fn pairwise_f64(a: &[f64]) -> f64 {
-    fn go(a: &[f64]) -> f64 {
+/// NumPy's `pairwise_sum` (loops_utils.h), as `np.sum` runs it over a contiguous axis,
+/// starting from the identity 0; one body for float32 and float64 (NumPy's is a template too),
+/// each summed in its own precision.
+fn pairwise<T: Summand>(a: &[T]) -> T {
+    fn go<T: Summand>(a: &[T]) -> T {
         let n = a.len();
         if n < 8 {
-            let mut r = 0.0f64;
+            let mut r = T::default();
             for v in a {
                 r += *v;
             }
             r
         } else if n <= 128 {
-            let mut r = [0.0f64; 8];
+            let mut r = [T::default(); 8];
             r.copy_from_slice(&a[..8]);
             let mut i = 8;
             while i < n - (n % 8) {
@@ -504,7 +493,8 @@ fn pairwise_f64(a: &[f64]) -> f64 {
             go(&a[..n2]) + go(&a[n2..])
         }
     }
-    0.0 + go(a)
+    // `0 + sum`: a sum of -0.0 values comes out as 0.0, as in NumPy.
+    T::default() + go(a)
 }
 
 /// `np.mean(batch, axis=0)` and `np.mean(batch**2, axis=0)` of one dimension, in NumPy's
@@ -529,7 +519,7 @@ fn moments_f32(values: &[f32], sequential: bool) -> Moments {
         (s, sq)
     } else {
         let squares: Vec<f32> = values.iter().map(|v| v * v).collect();
-        (pairwise_f32(values), pairwise_f32(&squares))
+        (pairwise(values), pairwise(&squares))
     };
     Moments {
         mean: (s as f64 / n) as f32 as f64,
@@ -545,7 +535,7 @@ fn moments_f64(values: &[f64], sequential: bool) -> Moments {
             .fold((0.0, 0.0), |(s, q), v| (s + v, q + v * v))
     } else {
         let squares: Vec<f64> = values.iter().map(|v| v * v).collect();
-        (pairwise_f64(values), pairwise_f64(&squares))
+        (pairwise(values), pairwise(&squares))
     };
     Moments {
         mean: s / n,
@@ -1064,9 +1054,9 @@ mod tests {
             })
             .collect();
         let seq: f32 = v.iter().sum();
-        let pw = pairwise_f32(&v);
+        let pw = pairwise(&v);
         assert_ne!(pw, seq);
-        let halves = pairwise_f32(&v[..496]) + pairwise_f32(&v[496..]);
+        let halves = pairwise(&v[..496]) + pairwise(&v[496..]);
         assert_eq!(pw, halves);
     }
 

@@ -21,7 +21,7 @@ use collab_ingest::Episode;
 use crate::error::{CurateError, Result};
 use crate::features::{self, Features};
 use crate::frames;
-use crate::info::{self, DatasetInfo, INFO_PATH, STATS_PATH, TASKS_PATH};
+use crate::info::{self, DatasetInfo, INFO_PATH, TASKS_PATH};
 use crate::stage::{self, SkippedEpisode, StagedAppend, StatsCache};
 use crate::stats::Stats;
 use crate::versions::adopt;
@@ -276,18 +276,7 @@ impl Dataset {
         } else {
             Vec::new()
         };
-        let stats = match std::fs::read(root.join(STATS_PATH)) {
-            Ok(b) => {
-                let v: serde_json::Value =
-                    serde_json::from_slice(&b).map_err(|source| CurateError::Json {
-                        path: STATS_PATH.into(),
-                        source,
-                    })?;
-                Some(Stats::from_json(&v, STATS_PATH)?)
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
-            Err(e) => return Err(CurateError::io(root.join(STATS_PATH), "read", e)),
-        };
+        let stats = Stats::load(root)?;
         adopt::first_commit(root, &repo_id, &info, &tasks, stats)
     }
 

@@ -61,6 +61,29 @@ pub struct Reason {
 }
 
 impl Reason {
+    /// A reason quarantined now, not judged yet: no size or hash, no verdict (`set_verdict`
+    /// gives one).
+    fn unjudged(name: String, original_path: PathBuf, file_name: String) -> Reason {
+        Reason {
+            format: REASON_FORMAT.into(),
+            name,
+            original_path,
+            file_name,
+            size: None,
+            blake3: None,
+            kind: String::new(),
+            message: String::new(),
+            detail: String::new(),
+            channel: None,
+            episode: None,
+            step: None,
+            quarantined_at: crate::writer::now_rfc3339(),
+            checked_at: String::new(),
+            checks: 0,
+            tool: String::new(),
+        }
+    }
+
     /// Writes the verdict of `err` (kind, message, location, when, by whom) into `self`.
     fn set_verdict(&mut self, err: &IngestError, tool: &str) {
         let message = err.to_string();
@@ -207,24 +230,11 @@ impl Quarantine {
         } else {
             None
         };
-        let now = crate::writer::now_rfc3339();
         let mut reason = Reason {
-            format: REASON_FORMAT.into(),
-            name: String::new(),
-            original_path: original,
-            file_name: file_name.clone(),
             size: hashed.map(|(s, _)| s),
             blake3: hashed.map(|(_, h)| h.to_hex().to_string()),
-            kind: String::new(),
-            message: String::new(),
-            detail: String::new(),
-            channel: None,
-            episode: None,
-            step: None,
-            quarantined_at: now,
-            checked_at: String::new(),
-            checks: 0,
-            tool: String::new(),
+            // Named once a free name is found below.
+            ..Reason::unjudged(String::new(), original, file_name.clone())
         };
         reason.set_verdict(err, tool);
         for n in 0u32.. {
@@ -267,24 +277,7 @@ impl Quarantine {
         let mut reason = match entry.reason {
             Ok(r) => r,
             // No usable reason file (dropped in by hand, or damaged): start one.
-            Err(_) => Reason {
-                format: REASON_FORMAT.into(),
-                name: name.into(),
-                original_path: path.clone(),
-                file_name: name.into(),
-                size: None,
-                blake3: None,
-                kind: String::new(),
-                message: String::new(),
-                detail: String::new(),
-                channel: None,
-                episode: None,
-                step: None,
-                quarantined_at: crate::writer::now_rfc3339(),
-                checked_at: String::new(),
-                checks: 0,
-                tool: String::new(),
-            },
+            Err(_) => Reason::unjudged(name.into(), path.clone(), name.into()),
         };
         if fs::metadata(&path).is_ok_and(|m| m.is_file()) {
             let (size, hash) = fsmove::hash_file(&path).map_err(io_err(&path, "read"))?;
@@ -301,18 +294,21 @@ impl Quarantine {
     /// ingested after all.
     pub fn release(&self, name: &str) -> Result<(), QuarantineError> {
         check_name(name)?;
-        let path = self.path_of(name);
-        match fsmove::remove_tree(&path) {
+        self.remove_durably(&self.path_of(name), fsmove::remove_tree)?;
+        self.remove_durably(&self.reason_path(name), |p| fs::remove_file(p))
+    }
+
+    /// `remove(path)`, made durable. Already gone is fine: an entry may lack either half (a
+    /// reason without its file, a file dropped in by hand, a release cut short).
+    fn remove_durably(
+        &self,
+        path: &Path,
+        remove: impl FnOnce(&Path) -> io::Result<()>,
+    ) -> Result<(), QuarantineError> {
+        match remove(path) {
             Ok(()) => {}
             Err(e) if e.kind() == io::ErrorKind::NotFound => {}
-            Err(e) => return Err(io_err(&path, "remove")(e)),
-        }
-        fsmove::sync_dir(&self.dir);
-        let reason_path = self.reason_path(name);
-        match fs::remove_file(&reason_path) {
-            Ok(()) => {}
-            Err(e) if e.kind() == io::ErrorKind::NotFound => {}
-            Err(e) => return Err(io_err(&reason_path, "remove")(e)),
+            Err(e) => return Err(io_err(path, "remove")(e)),
         }
         fsmove::sync_dir(&self.dir);
         Ok(())

@@ -322,6 +322,17 @@ impl<'p> State<'p> {
         at
     }
 
+    /// Refuses the open episode (if any) at a point where it should have ended, saying why.
+    fn no_open_episode(&self, reason: impl FnOnce() -> String) -> Result<(), IngestError> {
+        match &self.open {
+            None => Ok(()),
+            Some(_) => Err(IngestError::MissingEpisodeEnd {
+                at: Box::new(self.loc(Some(schema::TOPIC_EPISODE))),
+                reason: reason(),
+            }),
+        }
+    }
+
     fn check_magic(&self, head: &[u8]) -> Result<(), IngestError> {
         let n = head.len().min(mcap::MAGIC.len());
         if head[..n] != mcap::MAGIC[..n] {
@@ -589,16 +600,7 @@ impl<'p> State<'p> {
         data: &[u8],
     ) -> Result<(), IngestError> {
         let topic = schema::TOPIC_EPISODE;
-        if let Some(open) = &self.open {
-            return Err(IngestError::MissingEpisodeEnd {
-                at: Box::new(
-                    Location::file(self.path)
-                        .with_channel(topic)
-                        .with_episode(open.uid.clone()),
-                ),
-                reason: format!("episode {uid:?} starts before this one ended"),
-            });
-        }
+        self.no_open_episode(|| format!("episode {uid:?} starts before this one ended"))?;
         let at = || {
             Box::new(
                 Location::file(self.path)
@@ -1016,16 +1018,9 @@ impl<'p> State<'p> {
     fn finish(mut self, end: End) -> Result<Recording, IngestError> {
         let truncated = match end {
             End::Complete => {
-                if let Some(open) = &self.open {
-                    return Err(IngestError::MissingEpisodeEnd {
-                        at: Box::new(
-                            Location::file(self.path)
-                                .with_channel(schema::TOPIC_EPISODE)
-                                .with_episode(open.uid.clone()),
-                        ),
-                        reason: "the recording is complete but this episode never ended".into(),
-                    });
-                }
+                self.no_open_episode(|| {
+                    "the recording is complete but this episode never ended".into()
+                })?;
                 None
             }
             End::Truncated(reason) => {
@@ -1044,16 +1039,9 @@ impl<'p> State<'p> {
                     });
                 }
                 if self.data_end_seen {
-                    if let Some(open) = &self.open {
-                        return Err(IngestError::MissingEpisodeEnd {
-                            at: Box::new(
-                                Location::file(self.path)
-                                    .with_channel(schema::TOPIC_EPISODE)
-                                    .with_episode(open.uid.clone()),
-                            ),
-                            reason: "the data section ended but this episode never did".into(),
-                        });
-                    }
+                    self.no_open_episode(|| {
+                        "the data section ended but this episode never did".into()
+                    })?;
                 }
                 Some(Truncation {
                     episode_uid: self.open.as_ref().map(|o| o.uid.clone()),

@@ -4,7 +4,7 @@
 mod common;
 
 use collab_ingest::schema::{
-    self, episode_event::Event, CompressedImage, EpisodeEvent, RecordingSchema, Step,
+    self, episode_event::Event, CompressedImage, EpisodeEvent, RecordingSchema,
 };
 use collab_ingest::{
     read_recording, read_recording_bytes, Actor, ImageFormat, IngestError, RecordingWriter,
@@ -92,25 +92,6 @@ fn with_second_step(edit: impl FnOnce(&mut S)) -> (Vec<u8>, String) {
     .unwrap();
     w.end_episode(true, "success").unwrap();
     (finish(w), uid)
-}
-
-fn raw_step(uid: &str, k: u32) -> Step {
-    Step {
-        episode_uid: uid.into(),
-        step_index: k,
-        timestamp_s: k as f64,
-        observation_state: state(k as usize),
-        action: action(k as usize),
-        actor: schema::Actor::Policy as i32,
-        ..Default::default()
-    }
-}
-
-fn start_event(uid: &str, m: &collab_ingest::EpisodeMeta) -> EpisodeEvent {
-    EpisodeEvent {
-        episode_uid: uid.into(),
-        event: Some(Event::Start(collab_ingest::writer::start_message(m))),
-    }
 }
 
 fn end_event(uid: &str, steps: u32) -> EpisodeEvent {

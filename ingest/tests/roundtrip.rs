@@ -169,35 +169,14 @@ fn content_hash_follows_the_spec() {
 
 #[test]
 fn images_may_follow_their_step_at_the_same_log_time() {
-    use collab_ingest::schema::{self, CompressedImage, EpisodeEvent, Step};
+    use collab_ingest::schema::{self, CompressedImage, EpisodeEvent};
     let mut w = new_writer();
     let m = meta(vec![camera("main", 8, 8, ImageFormat::Png)]);
     let uid = "e1";
-    w.write_event(
-        &EpisodeEvent {
-            episode_uid: uid.into(),
-            event: Some(schema::episode_event::Event::Start(
-                collab_ingest::writer::start_message(&m),
-            )),
-        },
-        10,
-    )
-    .unwrap();
+    w.write_event(&start_event(uid, &m), 10).unwrap();
     for k in 0..2u32 {
         let t = 100 + k as u64;
-        w.write_step_message(
-            &Step {
-                episode_uid: uid.into(),
-                step_index: k,
-                timestamp_s: k as f64,
-                observation_state: state(k as usize),
-                action: action(k as usize),
-                actor: schema::Actor::Policy as i32,
-                ..Default::default()
-            },
-            t,
-        )
-        .unwrap();
+        w.write_step_message(&raw_step(uid, k), t).unwrap();
         w.write_image_message(
             "main",
             &CompressedImage {

@@ -12,24 +12,6 @@ use std::process::{Command, Output};
 pub const BIN: &str = env!("CARGO_BIN_EXE_collab-data");
 const PNG: &[u8] = include_bytes!("../../ingest/tests/fixtures/python-frame-0-0.png"); // 16x12
 
-/// A deterministic generator (xorshift64*), so every "random" test is repeatable.
-pub struct Rng(u64);
-
-impl Rng {
-    pub fn new(seed: u64) -> Self {
-        Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
-    }
-    pub fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-    pub fn below(&mut self, n: u64) -> u64 {
-        self.next() % n.max(1)
-    }
-}
-
 fn meta(task: &str) -> EpisodeMeta {
     EpisodeMeta {
         task: task.into(),

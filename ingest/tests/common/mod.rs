@@ -1,6 +1,7 @@
 //! Shared test helpers: episode metadata, test images, recordings in memory.
 #![allow(dead_code)]
 
+use collab_ingest::schema::{self, episode_event::Event, EpisodeEvent, Step};
 use collab_ingest::{
     Actor, CameraSpec, EpisodeMeta, EpisodeWritten, ImageFormat, RecordingWriter, StepInput,
     WriterOptions,
@@ -79,6 +80,27 @@ pub fn actor(k: usize) -> Actor {
         Actor::Expert
     } else {
         Actor::Policy
+    }
+}
+
+/// Step `k` of episode `uid` as a raw message (for writing messages one by one, in any order).
+pub fn raw_step(uid: &str, k: u32) -> Step {
+    Step {
+        episode_uid: uid.into(),
+        step_index: k,
+        timestamp_s: k as f64,
+        observation_state: state(k as usize),
+        action: action(k as usize),
+        actor: schema::Actor::Policy as i32,
+        ..Default::default()
+    }
+}
+
+/// The raw start event of episode `uid`.
+pub fn start_event(uid: &str, m: &EpisodeMeta) -> EpisodeEvent {
+    EpisodeEvent {
+        episode_uid: uid.into(),
+        event: Some(Event::Start(collab_ingest::writer::start_message(m))),
     }
 }
 

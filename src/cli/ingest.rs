@@ -164,12 +164,14 @@ fn release_accepted(q: &Quarantine, reports: &[RecordingReport]) {
 
 /// Reads every recording, in parallel, in input order.
 pub(super) fn read_all(paths: &[PathBuf], quiet: bool) -> Vec<(PathBuf, Result<Recording, IngestError>)> {
-    let bar = progress(paths.len() as u64, quiet);
+    // Progress in bytes, so one large recording shows progress too.
+    let size = |p: &PathBuf| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+    let bar = progress(paths.iter().map(size).sum(), quiet);
     let results = paths
         .par_iter()
         .map(|p| {
             let r = read_recording(p);
-            bar.inc(1);
+            bar.inc(size(p));
             (p.clone(), r)
         })
         .collect();
@@ -343,7 +345,7 @@ fn progress(len: u64, quiet: bool) -> ProgressBar {
     }
     let bar = ProgressBar::new(len);
     bar.set_style(
-        ProgressStyle::with_template("{spinner} reading recordings {bar:30} {pos}/{len} [{elapsed}]")
+        ProgressStyle::with_template("{spinner} reading recordings {bar:30} {bytes}/{total_bytes} {bytes_per_sec} [{elapsed}]")
             .expect("valid template"),
     );
     bar

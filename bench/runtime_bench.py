@@ -82,7 +82,8 @@ def bench_encode(n: int) -> dict:
         return (time.perf_counter() - t0) / n * 1e6, len(data)
 
     res = {}
-    res["cv2_png_level1"] = t(lambda: I.encode_png(img, compression=1))
+    res["recorder_png (native fast)"] = t(lambda: I.encode_png(img, compression=1))
+    res["cv2_png_level1"] = t(lambda: cv2.imencode(".png", img[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 1])[1].tobytes())
     res["cv2_png_level3"] = t(lambda: I.encode_png(img, compression=3))
     res["cv2_jpeg_q90"] = t(lambda: I.encode_jpeg(img, quality=90))
 

@@ -53,3 +53,14 @@ def test_dataset_info_and_validate(tmp_path, rng):
     with pytest.raises(_core.DatasetError, match="info.json"):
         _core.dataset_info(tmp_path / "plain")
     assert _core.validate_dataset(tmp_path / "plain")  # and validate reports it
+
+
+def test_native_png_encoder_is_lossless_and_checks_its_input(rng):
+    import cv2
+
+    img = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    data = _core.encode_png(img.tobytes(), 64, 48)
+    decoded = cv2.cvtColor(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    np.testing.assert_array_equal(decoded, img)
+    with pytest.raises(ValueError, match="expected 12288"):
+        _core.encode_png(img.tobytes(), 64, 64)

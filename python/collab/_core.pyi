@@ -15,3 +15,6 @@ def dataset_info(root: str | PathLike[str]) -> dict[str, Any]:
 
 def validate_dataset(root: str | PathLike[str]) -> list[str]:
     """Invariant violations as 'file: `field`: reason' strings; empty when valid."""
+
+def encode_png(data: bytes, width: int, height: int) -> bytes:
+    """PNG file of an 8-bit RGB image given as height*width*3 row-major bytes (fast mode)."""

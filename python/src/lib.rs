@@ -68,6 +68,34 @@ fn validate_dataset(root: PathBuf) -> Vec<String> {
     collab_curate::validate(&root).iter().map(ToString::to_string).collect()
 }
 
+/// Encodes an 8-bit RGB image (`height * width * 3` bytes, row-major) as a PNG file, with
+/// the png crate's fast mode (fdeflate): several times faster than libpng's level 1 at a
+/// similar size, which matters because the recorder encodes one frame per control step.
+#[pyfunction]
+fn encode_png(py: Python<'_>, data: &[u8], width: u32, height: u32) -> PyResult<Py<pyo3::types::PyBytes>> {
+    let expected = width as usize * height as usize * 3;
+    if data.len() != expected {
+        return Err(pyo3::exceptions::PyValueError::new_err(format!(
+            "encode_png: {} bytes for a {width}x{height} RGB image (expected {expected})",
+            data.len()
+        )));
+    }
+    let out = py
+        .detach(|| {
+            let mut out = Vec::with_capacity(expected / 2);
+            let mut enc = png::Encoder::new(&mut out, width, height);
+            enc.set_color(png::ColorType::Rgb);
+            enc.set_depth(png::BitDepth::Eight);
+            enc.set_compression(png::Compression::Fast);
+            let mut writer = enc.write_header()?;
+            writer.write_image_data(data)?;
+            writer.finish()?;
+            Ok::<_, png::EncodingError>(out)
+        })
+        .map_err(|e| pyo3::exceptions::PyValueError::new_err(format!("encode_png: {e}")))?;
+    Ok(pyo3::types::PyBytes::new(py, &out).unbind())
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
@@ -77,5 +105,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(read_recording, m)?)?;
     m.add_function(wrap_pyfunction!(dataset_info, m)?)?;
     m.add_function(wrap_pyfunction!(validate_dataset, m)?)?;
+    m.add_function(wrap_pyfunction!(encode_png, m)?)?;
     Ok(())
 }

@@ -1,7 +1,9 @@
-"""PNG / JPEG encoding for camera frames (OpenCV when present, else Pillow).
+"""PNG / JPEG encoding for camera frames.
 
-OpenCV's PNG encoder at compression level 1 takes ~60 us for a 64x64 RGB frame here
-(see bench/runtime_bench.py); Pillow's default takes several times longer.
+PNG at the default level 1 goes through the native core (`collab._core.encode_png`, the
+png crate's fdeflate mode): ~19 us for a 64x64 MetaWorld frame here, against ~175 us for
+OpenCV's level 1 at a ~10% smaller size, and the recorder encodes a frame every control
+step. Other levels, and JPEG, use OpenCV when present, else Pillow.
 """
 
 from __future__ import annotations
@@ -29,7 +31,28 @@ def encode(image: np.ndarray, fmt: str = "png", *, png_compression: int = 1, jpe
     raise ValueError(f"unknown image format {fmt!r} (expected one of {FORMATS})")
 
 
+def _native_png():
+    """`collab._core.encode_png`, imported on first use (importing `collab` stays light)."""
+    global _NATIVE_PNG
+    if _NATIVE_PNG is None:
+        try:
+            from collab._core import encode_png as native
+        except ImportError:  # pragma: no cover - a source checkout without the built core
+            native = False
+        _NATIVE_PNG = native
+    return _NATIVE_PNG
+
+
+_NATIVE_PNG = None
+
+
 def encode_png(image: np.ndarray, *, compression: int = 1) -> bytes:
+    image = np.asarray(image)
+    if compression == 1 and image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3:
+        native = _native_png()
+        if native:
+            h, w, _ = image.shape
+            return native(np.ascontiguousarray(image).tobytes(), w, h)
     if _cv2 is not None:
         ok, buf = _cv2.imencode(
             ".png", np.ascontiguousarray(image[..., ::-1]), [_cv2.IMWRITE_PNG_COMPRESSION, int(compression)]

@@ -8,23 +8,27 @@
 #[path = "support/sample.rs"]
 mod sample;
 
+use clap::Parser;
 use std::time::Instant;
 
 use collab_curate::stats::{feature_stats, ColumnData};
 use collab_curate::{Dataset, DatasetSpec};
 
+/// Writer throughput: appends synthetic 39-d-state episodes with one PNG camera.
+#[derive(clap::Parser)]
+struct Args {
+    #[arg(long, default_value_t = 20)]
+    episodes_per_append: usize,
+    #[arg(long, default_value_t = 5)]
+    appends: usize,
+    #[arg(long, default_value_t = 200)]
+    steps: usize,
+    #[arg(long, default_value_t = 64)]
+    size: u32,
+}
+
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let arg = |name: &str, default: usize| -> usize {
-        args.iter()
-            .position(|a| a == name)
-            .map(|i| args[i + 1].parse().unwrap())
-            .unwrap_or(default)
-    };
-    let per_append = arg("--episodes-per-append", 20);
-    let appends = arg("--appends", 5);
-    let steps = arg("--steps", 200);
-    let size = arg("--size", 64) as u32;
+    let Args { episodes_per_append: per_append, appends, steps, size } = Args::parse();
 
     let t = Instant::now();
     let batches: Vec<Vec<_>> = (0..appends)

@@ -6,6 +6,8 @@
 //! cargo run --release -p collab-curate --example versions_bench -- [--commits 1000] [--episodes 2] [--steps 20] [--size 32] [--json OUT]
 //! ```
 
+use clap::Parser;
+
 #[path = "support/sample.rs"]
 mod sample;
 
@@ -32,22 +34,25 @@ fn time<T>(n: usize, mut f: impl FnMut() -> T) -> f64 {
     )
 }
 
+/// Commit latency, HEAD resolution and open times as versions accumulate.
+#[derive(clap::Parser)]
+struct Args {
+    #[arg(long, default_value_t = 1000)]
+    commits: usize,
+    /// Episodes per commit.
+    #[arg(long, default_value_t = 2)]
+    episodes: usize,
+    #[arg(long, default_value_t = 20)]
+    steps: usize,
+    #[arg(long, default_value_t = 32)]
+    size: u32,
+    /// Also write the figures to this JSON file.
+    #[arg(long)]
+    json: Option<String>,
+}
+
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let arg = |name: &str, default: usize| -> usize {
-        args.iter()
-            .position(|a| a == name)
-            .map(|i| args[i + 1].parse().unwrap())
-            .unwrap_or(default)
-    };
-    let commits = arg("--commits", 1000);
-    let per = arg("--episodes", 2);
-    let steps = arg("--steps", 20);
-    let size = arg("--size", 32) as u32;
-    let json_out = args
-        .iter()
-        .position(|a| a == "--json")
-        .map(|i| args[i + 1].clone());
+    let Args { commits, episodes: per, steps, size, json: json_out } = Args::parse();
     let marks: Vec<usize> = [1, 10, 100, 1000, 10_000]
         .into_iter()
         .filter(|m| *m <= commits)

@@ -123,6 +123,29 @@ pub enum CurateError {
         head: String,
     },
 
+    /// The dataset an append would extend is not consistent (a commit, a file HEAD names,
+    /// meta/ or the live tree is missing, damaged or unexpected). Nothing was written.
+    #[error("{path}: {reason}; nothing was written. Repair with: {repair}")]
+    NeedsRepair {
+        path: PathBuf,
+        reason: String,
+        /// The command that repairs it, e.g. `collab-data repair datasets/mt10`.
+        repair: String,
+    },
+
+    /// The commit landed (the version exists and is durable) but making it visible failed;
+    /// the next writer or `collab-data repair` finishes the job.
+    #[error("version {version} is committed, but publishing it failed ({source}); run `collab-data repair` to finish")]
+    PublishPending {
+        version: u64,
+        #[source]
+        source: Box<CurateError>,
+    },
+
+    /// Another writer held the dataset's lock too long (stalled or stuck); nothing changed.
+    #[error("{path}: another writer has held this lock for {waited_s:.1} s; nothing was changed (try again, or find the stalled writer)")]
+    LockTimeout { path: PathBuf, waited_s: f64 },
+
     /// A fault injected for tests (see `versions::fault`): the operation stopped here as if
     /// the process had died, leaving whatever it had written.
     #[error("injected fault at `{point}`")]
@@ -130,6 +153,76 @@ pub enum CurateError {
 }
 
 impl CurateError {
+    /// A stable machine-readable name for the variant (what Python exceptions and JSON
+    /// reports carry as `kind`); a name never changes meaning.
+    pub fn kind(&self) -> &'static str {
+        use CurateError::*;
+        match self {
+            Io { .. } => "io",
+            Parquet { .. } => "parquet",
+            Arrow { .. } => "arrow",
+            Json { .. } => "json",
+            Format { .. } => "format",
+            AlreadyExists { .. } => "already_exists",
+            InvalidEpisode { .. } => "invalid_episode",
+            FeatureMismatch { .. } => "feature_mismatch",
+            NotFound { .. } => "not_found",
+            Image { .. } => "image",
+            Store { .. } => "store",
+            Log { .. } => "log",
+            VersionConflict { .. } => "version_conflict",
+            TooManyRetries { .. } => "too_many_retries",
+            EpisodeConflict { .. } => "episode_conflict",
+            NoSuchVersion { .. } => "no_such_version",
+            NeedsRepair { .. } => "needs_repair",
+            PublishPending { .. } => "publish_pending",
+            LockTimeout { .. } => "lock_timeout",
+            InjectedFault { .. } => "injected_fault",
+        }
+    }
+
+    /// The file the error is about (relative to the dataset root where there is one).
+    pub fn file(&self) -> Option<String> {
+        use CurateError::*;
+        match self {
+            Io { path, .. }
+            | Parquet { path, .. }
+            | Arrow { path, .. }
+            | Json { path, .. }
+            | Format { path, .. }
+            | AlreadyExists { path, .. }
+            | FeatureMismatch { path, .. }
+            | NotFound { path, .. }
+            | NoSuchVersion { path, .. }
+            | NeedsRepair { path, .. }
+            | LockTimeout { path, .. } => Some(path.display().to_string()),
+            Store { path, .. } | Log { path, .. } => Some(path.clone()),
+            PublishPending { source, .. } => source.file(),
+            _ => None,
+        }
+    }
+
+    /// The episode (uid) the error is about.
+    pub fn episode_uid(&self) -> Option<&str> {
+        use CurateError::*;
+        match self {
+            InvalidEpisode { episode, .. } | FeatureMismatch { episode, .. } => Some(episode),
+            EpisodeConflict { episode_uid, .. } => Some(episode_uid),
+            _ => None,
+        }
+    }
+
+    /// The field the error is about.
+    pub fn field(&self) -> Option<&str> {
+        use CurateError::*;
+        match self {
+            Format { field, .. } | InvalidEpisode { field, .. } | NotFound { field, .. } => {
+                Some(field)
+            }
+            _ => None,
+        }
+    }
+
     /// Whether this is an injected fault (a simulated crash: callers must not clean up).
     pub fn is_injected_fault(&self) -> bool {
         matches!(self, CurateError::InjectedFault { .. })

@@ -23,11 +23,23 @@ fn temp_sibling(final_path: &Path) -> PathBuf {
     final_path.with_file_name(format!(".{name}.tmp-{}-{n}", std::process::id()))
 }
 
-fn sync_dir(dir: &Path) {
-    // Best effort: make the rename/link durable. Not every file system supports it.
+/// Best effort: makes renames and links in `dir` durable (not every file system can).
+pub(crate) fn sync_dir(dir: &Path) {
     if let Ok(d) = File::open(dir) {
         let _ = d.sync_all();
     }
+}
+
+/// [`sync_dir`] on every folder under `root` (and itself): a tree of new links is durable.
+pub(crate) fn sync_tree(root: &Path) {
+    if let Ok(rd) = std::fs::read_dir(root) {
+        for e in rd.flatten() {
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                sync_tree(&e.path());
+            }
+        }
+    }
+    sync_dir(root);
 }
 
 pub(crate) fn create_parent(path: &Path) -> Result<()> {

@@ -9,12 +9,15 @@
 //!
 //! The format is documented in docs/dataset-format.md.
 
+pub mod dataset_ref;
 pub mod episodes;
 pub mod error;
 pub mod features;
 pub mod frames;
 mod fsio;
 pub mod info;
+pub mod layout;
+pub mod options;
 mod parquet_io;
 pub mod reader;
 pub mod stage;
@@ -24,6 +27,7 @@ pub mod validate;
 pub mod versions;
 pub mod writer;
 
+pub use dataset_ref::{DatasetRef, VersionSpec};
 pub use episodes::{CollabEpisode, EpisodeRecord, VideoSpan};
 pub use error::{CurateError, Result};
 pub use features::{Feature, Features};
@@ -35,4 +39,6 @@ pub use stats::{FeatureStats, Stats};
 pub use validate::{validate, Violation};
 pub use stage::{SkippedEpisode, StagedAppend};
 pub use versions::{checkout, diff, gc, verify, Commit, Log, Snapshot, VerifyReport, VersionDiff};
+pub use layout::{Layout, LayoutKind};
+pub use options::StoreOptions;
 pub use writer::{AppendReport, AppendedEpisode, Dataset, DatasetSpec};

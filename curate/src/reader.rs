@@ -1,6 +1,7 @@
 //! Reading any LeRobot v3.0 dataset: ours, or one LeRobot's own writer made (which has no
 //! `collab/*` columns and may store cameras as video).
 
+use std::collections::HashMap;
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
@@ -14,6 +15,8 @@ use crate::info::{DatasetInfo, INFO_PATH, TASKS_PATH};
 use crate::parquet_io;
 use crate::stats::Stats;
 use crate::tasks;
+use crate::dataset_ref::{DatasetRef, VersionSpec};
+use crate::layout::Layout;
 use crate::versions::{self, FileKind, Snapshot};
 
 /// How a camera is stored.
@@ -117,6 +120,8 @@ pub struct DatasetReader {
     version: Option<u64>,
     /// stats.json of that version, from the log (None: read meta/stats.json).
     logged_stats: Option<Option<Stats>>,
+    /// Committed files not yet in place: path -> the staging folder holding them.
+    staged: HashMap<String, PathBuf>,
 }
 
 /// Numbers of a (fixed-size) list column, as f32, with the list length.
@@ -224,14 +229,47 @@ pub(crate) fn image_cell(
 }
 
 impl DatasetReader {
-    /// Opens the newest version. A dataset with a log is read as the log says (and a crash
-    /// that left `meta/` behind the log is repaired first); one without is read from its
-    /// `meta/` as it is (LeRobot's own datasets, for instance).
-    pub fn open(root: impl AsRef<Path>) -> Result<Self> {
-        let root = root.as_ref().to_path_buf();
-        if versions::has_log(&root) {
-            let rf = versions::roll_forward(&root)?;
-            return Self::from_snapshot(root, &rf.snapshot);
+    /// Opens the newest version. Reads only, whatever state the dataset is in: a dataset with
+    /// a log is read as its log's HEAD says (files a crashed writer committed but did not move
+    /// into place are read from its staging); one without is read from its `meta/` as it is
+    /// (LeRobot's own datasets, for instance).
+    pub fn open(path: impl AsRef<Path>) -> Result<Self> {
+        Self::open_at(path, None)
+    }
+
+    /// Opens one version of a dataset with a log (its files are all still there: data files
+    /// are only ever added).
+    pub fn open_version(path: impl AsRef<Path>, version: u64) -> Result<Self> {
+        Self::open_at(path, Some(version))
+    }
+
+    /// Opens what a [`DatasetRef`] names.
+    pub fn open_ref(r: &DatasetRef) -> Result<Self> {
+        let layout = Layout::resolve(r.path())?;
+        if !layout.versioned() {
+            if r.version() != &VersionSpec::Head {
+                return Err(CurateError::not_found(
+                    &layout.live,
+                    "_collab/log",
+                    format!("{r}: the dataset has no log, so it has no version to pin"),
+                ));
+            }
+            return Self::open_plain(layout.live);
+        }
+        let log = versions::open_log(&layout.store)?;
+        let v = r.version().resolve(&log)?;
+        let snap = log.snapshot(v)?;
+        Self::from_log(&log, layout.store, &snap)
+    }
+
+    fn open_at(path: impl AsRef<Path>, version: Option<u64>) -> Result<Self> {
+        let spec = version.map_or(VersionSpec::Head, VersionSpec::Number);
+        Self::open_ref(&DatasetRef::new(path.as_ref(), spec))
+    }
+
+    fn open_plain(root: PathBuf) -> Result<Self> {
+        if !root.exists() {
+            return Err(CurateError::not_found(&root, "dataset", "no dataset here"));
         }
         let info = DatasetInfo::load(&root)?;
         let tasks = if root.join(TASKS_PATH).exists() {
@@ -247,42 +285,39 @@ impl DatasetReader {
             episodes,
             version: None,
             logged_stats: None,
+            staged: HashMap::new(),
         })
     }
 
-    /// Opens one version of a dataset with a log (its files are all still there: data files
-    /// are only ever added).
-    pub fn open_version(root: impl AsRef<Path>, version: u64) -> Result<Self> {
-        let root = root.as_ref().to_path_buf();
-        let rf = versions::roll_forward(&root)?;
-        if version == rf.snapshot.version {
-            return Self::from_snapshot(root, &rf.snapshot);
-        }
-        if version > rf.snapshot.version {
-            return Err(CurateError::NoSuchVersion {
-                path: root,
-                version,
-                head: rf.snapshot.version.to_string(),
-            });
-        }
-        let snap = versions::open_log(&root)?.snapshot(version)?;
-        Self::from_snapshot(root, &snap)
-    }
-
-    /// The reader of a snapshot: meta from the log, episode rows from its episodes files.
-    pub fn from_snapshot(root: PathBuf, snap: &Snapshot) -> Result<Self> {
-        let mut episodes = Vec::with_capacity(snap.episodes.len());
-        for f in snap.files_of(FileKind::Episodes) {
-            episodes.extend(episodes::load_episodes_file(&root, &f.path)?);
-        }
-        Ok(DatasetReader {
+    /// The reader of a snapshot in the store at `root`: meta from the log, episode rows from
+    /// its episodes files (from staging where a crashed writer left them there).
+    fn from_log(log: &versions::Log, root: PathBuf, snap: &Snapshot) -> Result<Self> {
+        let staged = versions::staged_files(log, &root, snap)?;
+        let mut r = DatasetReader {
             root,
             info: snap.info.clone(),
             tasks: snap.tasks.clone(),
-            episodes,
+            episodes: Vec::with_capacity(snap.episodes.len()),
             version: Some(snap.version),
             logged_stats: Some(snap.stats.clone()),
-        })
+            staged,
+        };
+        for f in snap.files_of(FileKind::Episodes) {
+            let eps = episodes::load_episodes_file(r.file_root(&f.path), &f.path)?;
+            r.episodes.extend(eps);
+        }
+        Ok(r)
+    }
+
+    /// The reader of a snapshot whose files are all under `root`.
+    pub fn from_snapshot(root: PathBuf, snap: &Snapshot) -> Result<Self> {
+        let log = versions::open_log(&root)?;
+        Self::from_log(&log, root, snap)
+    }
+
+    /// Where `rel` is: the store, or the staging folder of a commit not yet in place.
+    fn file_root(&self, rel: &str) -> &Path {
+        self.staged.get(rel).map_or(&self.root, |p| p.as_path())
     }
 
     /// The version read (None for a root without a log).
@@ -335,7 +370,7 @@ impl DatasetReader {
     /// One episode's stats (`stats/*` columns of its episodes file).
     pub fn episode_stats(&self, episode_index: i64) -> Result<Stats> {
         let rec = self.episode(episode_index)?;
-        episodes::load_episode_stats(&self.root, &rec.file)?
+        episodes::load_episode_stats(self.file_root(&rec.file), &rec.file)?
             .into_iter()
             .find(|(e, _)| *e == episode_index)
             .map(|(_, s)| s)
@@ -399,14 +434,14 @@ impl DatasetReader {
     /// Reads `columns` of one episode's rows: the batches and, per batch, its row numbers.
     fn episode_rows(&self, rec: &EpisodeRecord, columns: &[&str]) -> Result<(String, Vec<RowsOf>)> {
         let rel = self.data_file_of(rec);
-        let (md, _) = parquet_io::read_metadata(&self.root, &rel)?;
+        let (md, _) = parquet_io::read_metadata(self.file_root(&rel), &rel)?;
         let rgs =
             parquet_io::row_groups_containing(&md, features::EPISODE_INDEX, rec.episode_index);
         let mut cols: Vec<&str> = columns.to_vec();
         if !cols.contains(&features::EPISODE_INDEX) {
             cols.push(features::EPISODE_INDEX);
         }
-        let batches = parquet_io::read_columns(&self.root, &rel, Some(&cols), Some(rgs))?;
+        let batches = parquet_io::read_columns(self.file_root(&rel), &rel, Some(&cols), Some(rgs))?;
         let mut out = Vec::new();
         for b in batches {
             let ep = b.column_by_name(features::EPISODE_INDEX).ok_or_else(|| {

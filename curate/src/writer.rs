@@ -24,7 +24,10 @@ use crate::frames;
 use crate::info::{self, DatasetInfo, INFO_PATH, TASKS_PATH};
 use crate::stage::{self, SkippedEpisode, StagedAppend, StatsCache};
 use crate::stats::Stats;
+use crate::layout::{Layout, LayoutKind};
+use crate::options::StoreOptions;
 use crate::versions::adopt;
+use crate::versions::consistency;
 use crate::versions::commit::{Commit, Operation};
 use crate::versions::fault;
 use crate::versions::log::Log;
@@ -32,7 +35,7 @@ use crate::versions::meta::CollabMeta;
 use crate::versions::repair;
 use crate::versions::snapshot::Snapshot;
 use crate::versions::store::{Put, Store};
-use crate::{fsio, tasks};
+use crate::tasks;
 
 pub use crate::versions::meta::COLLAB_META_PATH;
 
@@ -96,11 +99,15 @@ pub struct AppendReport {
 /// A versioned LeRobot v3.0 dataset on the local file system, open for appending.
 #[derive(Debug)]
 pub struct Dataset {
+    layout: Layout,
+    /// Where the log and the immutable files are (`layout.store`).
     root: PathBuf,
+    opts: StoreOptions,
     log: Log,
     /// The newest version this handle knows (before the log exists: the version 0 it will
     /// commit, `pending_first`).
     snap: Snapshot,
+    /// A LeRobot root without a log: version 0 (what it holds), committed by the first append.
     pending_first: Option<Commit>,
     /// stats.json at `snap`, as this process computed it (fresh episode stats keep their
     /// float32 flags, as in LeRobot's writer) or as read from the log.
@@ -118,120 +125,193 @@ fn dir_entries(root: &Path) -> Result<Vec<String>> {
     }
 }
 
-impl Dataset {
-    /// Creates an empty dataset at `root`: `meta/info.json` as LeRobot's
-    /// `LeRobotDatasetMetadata.create` writes it, and `meta/collab.json`. `root` must not
-    /// exist, be empty, or hold only `_collab/` (a quarantine). Its log starts with the first
-    /// append (so the folder can still be moved, as `collab-data ingest` does).
-    ///
-    /// Two processes creating the same dataset at once both succeed when their specs agree
-    /// (the second opens what the first created); otherwise the second gets AlreadyExists.
-    pub fn create(root: impl AsRef<Path>, repo_id: &str, spec: &DatasetSpec) -> Result<Dataset> {
-        let root = root.as_ref().to_path_buf();
-        let entries = dir_entries(&root)?;
-        if entries.iter().any(|e| e == "meta") {
-            return Self::join_creation(&root, repo_id, spec);
-        }
-        if entries.iter().any(|e| e != "_collab") {
-            return Err(CurateError::AlreadyExists {
-                path: root,
-                reason: "the directory is not empty".into(),
-            });
-        }
-        if spec.fps == 0 {
-            return Err(CurateError::format(INFO_PATH, "fps", "must be positive"));
-        }
-        spec.features.data_schema()?;
-        if let Some(k) = spec.features.keys().find(|k| k.contains('/')) {
+fn check_spec(spec: &DatasetSpec) -> Result<()> {
+    if spec.fps == 0 {
+        return Err(CurateError::format(INFO_PATH, "fps", "must be positive"));
+    }
+    spec.features.data_schema()?;
+    if let Some(k) = spec.features.keys().find(|k| k.contains('/')) {
+        return Err(CurateError::format(
+            INFO_PATH,
+            format!("features.{k}"),
+            "LeRobot feature names must not contain '/'",
+        ));
+    }
+    for k in features::DEFAULT_FEATURE_KEYS {
+        if !spec.features.contains(k) {
             return Err(CurateError::format(
                 INFO_PATH,
                 format!("features.{k}"),
-                "LeRobot feature names must not contain '/'",
+                "LeRobot requires this feature",
             ));
         }
-        for k in features::DEFAULT_FEATURE_KEYS {
-            if !spec.features.contains(k) {
-                return Err(CurateError::format(
-                    INFO_PATH,
-                    format!("features.{k}"),
-                    "LeRobot requires this feature",
-                ));
-            }
-        }
-        std::fs::create_dir_all(root.join("meta"))
-            .map_err(|e| CurateError::io(&root, "create directory", e))?;
-        let info = DatasetInfo::new(spec.fps, spec.features.clone(), spec.robot_type.clone());
-        let marker = CollabMeta {
-            repo_id: repo_id.to_string(),
-            ..Default::default()
-        };
-        // Both put-if-absent: a concurrent creator's files are never replaced.
-        for (rel, bytes) in [
-            (COLLAB_META_PATH, marker.to_json()),
-            (INFO_PATH, info.to_json()),
-        ] {
-            match fsio::write_new(&root, rel, &bytes) {
-                Ok(()) => {}
-                Err(CurateError::AlreadyExists { .. }) => {
-                    return Self::join_creation(&root, repo_id, spec)
-                }
-                Err(e) => return Err(e),
-            }
-        }
-        let first = adopt::create_commit(repo_id, &info);
-        Ok(Dataset {
-            log: Log::new(Store::open(&root)?),
-            snap: Snapshot::from_first(&first)?,
-            pending_first: Some(first),
-            root,
-            stats: None,
-            stats_cache: HashMap::new(),
-        })
+    }
+    Ok(())
+}
+
+/// Moves a dataset whose log (or, for a LeRobot root, whose files) sit in the folder users open
+/// to the linked layout: the folder is renamed to its store (one rename), its stale meta/
+/// files removed, and the live link created by rolling forward. Between the rename and the
+/// link the live path is briefly absent (never a mix); a crash there is finished by the next
+/// writer or `repair`. Returns the new layout.
+pub(crate) fn migrate(layout: &Layout) -> Result<Layout> {
+    let linked = Layout::linked(&layout.live)?;
+    if linked.store.exists() {
+        return Err(CurateError::AlreadyExists {
+            path: linked.store,
+            reason: format!(
+                "cannot move {} to the versioned layout: this folder is in the way",
+                layout.live.display()
+            ),
+        });
+    }
+    std::fs::rename(&layout.live, &linked.store)
+        .map_err(|e| CurateError::io(&layout.live, "move into its store", e))?;
+    for rel in [INFO_PATH, crate::info::STATS_PATH, TASKS_PATH, COLLAB_META_PATH] {
+        let _ = std::fs::remove_file(linked.store.join(rel));
+    }
+    tracing::info!(dataset = %layout.live.display(), store = %linked.store.display(), "moved to the versioned layout");
+    Ok(linked)
+}
+
+fn check_codebase(info: &DatasetInfo) -> Result<()> {
+    if info.codebase_version != info::CODEBASE_VERSION {
+        return Err(CurateError::format(
+            INFO_PATH,
+            "codebase_version",
+            format!(
+                "is {}, only {} is supported",
+                info.codebase_version,
+                info::CODEBASE_VERSION
+            ),
+        ));
+    }
+    Ok(())
+}
+
+impl Dataset {
+    /// Creates an empty dataset at `path` (version 0: its features, no episodes): the store
+    /// `path.collab/` and the live link `path`, which appears only once version 0's tree is
+    /// complete. `path` must not exist, be empty, or hold only `_collab/` (a quarantine).
+    ///
+    /// Two processes creating the same dataset at once both succeed when their specs agree
+    /// (the log's version 0, created put-if-absent, decides); otherwise the second gets
+    /// AlreadyExists.
+    pub fn create(path: impl AsRef<Path>, repo_id: &str, spec: &DatasetSpec) -> Result<Dataset> {
+        Self::create_with(path, repo_id, spec, &StoreOptions::default())
     }
 
-    /// `create` found a dataset being (or already) created here: open it if it is the same.
-    fn join_creation(root: &Path, repo_id: &str, spec: &DatasetSpec) -> Result<Dataset> {
-        // The other creator writes collab.json, then info.json: give it a moment.
-        for _ in 0..200 {
-            if root.join(INFO_PATH).exists() {
-                break;
+    /// [`create`](Self::create) with explicit options.
+    #[tracing::instrument(level = "debug", skip_all, fields(dataset = %path.as_ref().display()))]
+    pub fn create_with(
+        path: impl AsRef<Path>,
+        repo_id: &str,
+        spec: &DatasetSpec,
+        opts: &StoreOptions,
+    ) -> Result<Dataset> {
+        let found = Layout::resolve(path.as_ref())?;
+        match found.kind {
+            LayoutKind::Linked | LayoutKind::InPlace => {
+                return Self::join_creation(&found.live, repo_id, spec, opts)
             }
-            std::thread::sleep(Duration::from_millis(10));
+            LayoutKind::Plain => {
+                let entries = dir_entries(&found.live)?;
+                if entries.iter().any(|e| e == "meta") {
+                    return Self::join_creation(&found.live, repo_id, spec, opts);
+                }
+                if entries.iter().any(|e| e != "_collab") {
+                    return Err(CurateError::AlreadyExists {
+                        path: found.live,
+                        reason: "the directory is not empty".into(),
+                    });
+                }
+            }
+            LayoutKind::Missing => {}
         }
-        let ds = Dataset::open(root)?;
+        check_spec(spec)?;
+        let layout = Layout::linked(&found.live)?;
+        if found.kind == LayoutKind::Plain {
+            // Empty, or only a quarantine: it becomes the store (one rename).
+            std::fs::rename(&found.live, &layout.store)
+                .map_err(|e| CurateError::io(&found.live, "move into its store", e))?;
+        }
+        let collab = layout.store.join("_collab");
+        std::fs::create_dir_all(&collab)
+            .map_err(|e| CurateError::io(&collab, "create directory", e))?;
+        let info = DatasetInfo::new(spec.fps, spec.features.clone(), spec.robot_type.clone());
+        let first = adopt::create_commit(repo_id, &info);
+        let log = Log::new(Store::open(&layout.store)?, opts);
+        if log.try_commit(&first)? == Put::AlreadyExists {
+            return Self::join_creation(&layout.live, repo_id, spec, opts);
+        }
+        let mut ds = Dataset {
+            root: layout.store.clone(),
+            layout,
+            opts: opts.clone(),
+            log,
+            snap: Snapshot::from_first(&first)?,
+            pending_first: None,
+            stats: None,
+            stats_cache: HashMap::new(),
+        };
+        ds.refresh_meta()?;
+        Ok(ds)
+    }
+
+    /// `create` found a dataset already here: open it if it is the same.
+    fn join_creation(
+        path: &Path,
+        repo_id: &str,
+        spec: &DatasetSpec,
+        opts: &StoreOptions,
+    ) -> Result<Dataset> {
+        let ds = Dataset::open_with(path, opts)?;
         if !spec.matches(ds.info()) || ds.repo_id() != repo_id {
             return Err(CurateError::AlreadyExists {
-                path: root.to_path_buf(),
+                path: path.to_path_buf(),
                 reason: "a different dataset is already here".into(),
             });
         }
         Ok(ds)
     }
 
-    /// Opens an existing LeRobot v3.0 dataset for appending. A dataset without a log is
-    /// adopted by its first append (version 0 = what it held); a crash that left `meta/`
-    /// behind the log is repaired.
-    pub fn open(root: impl AsRef<Path>) -> Result<Dataset> {
-        let root = root.as_ref().to_path_buf();
-        let info = DatasetInfo::load(&root)?;
-        if info.codebase_version != info::CODEBASE_VERSION {
-            return Err(CurateError::format(
-                INFO_PATH,
-                "codebase_version",
-                format!(
-                    "is {}, only {} is supported",
-                    info.codebase_version,
-                    info::CODEBASE_VERSION
-                ),
+    /// Opens an existing LeRobot v3.0 dataset for appending. Opening writes nothing: a
+    /// dataset without a log is adopted by its first append (version 0 = what it held), one in
+    /// an older layout is moved to the linked layout by it, and a crash that left the live
+    /// path behind the log is finished by it.
+    pub fn open(path: impl AsRef<Path>) -> Result<Dataset> {
+        Self::open_with(path, &StoreOptions::default())
+    }
+
+    /// [`open`](Self::open) with explicit options.
+    pub fn open_with(path: impl AsRef<Path>, opts: &StoreOptions) -> Result<Dataset> {
+        let layout = Layout::resolve(path.as_ref())?;
+        if layout.kind == LayoutKind::Missing {
+            return Err(CurateError::not_found(
+                &layout.live,
+                "dataset",
+                "no dataset here (the folder does not exist)",
             ));
         }
-        let log = Log::new(Store::open(&root)?);
-        if !log.exists()? {
+        let log = Log::new(Store::open(&layout.store)?, opts);
+        let versioned = layout.versioned() && log.exists()?;
+        if !versioned {
+            if layout.kind == LayoutKind::Linked {
+                return Err(CurateError::not_found(
+                    &layout.live,
+                    "dataset",
+                    "no dataset here (no meta/info.json and no log)",
+                ));
+            }
+            let info = DatasetInfo::load(&layout.live)?;
+            check_codebase(&info)?;
             // Adopted with the first append, not now: opening (or an append that is refused)
             // leaves such a dataset byte-identical.
-            let first = Self::first_commit_from_meta(&root, info)?;
+            let first = Self::first_commit_from_meta(&layout.live, info)?;
             return Ok(Dataset {
-                root,
+                root: layout.store.clone(),
+                layout,
+                opts: opts.clone(),
                 log,
                 stats: first.meta.stats.clone(),
                 snap: Snapshot::from_first(&first)?,
@@ -239,12 +319,18 @@ impl Dataset {
                 stats_cache: HashMap::new(),
             });
         }
-        let rf = repair::roll_forward(&log, None)?;
+        let head = log
+            .head()?
+            .ok_or_else(|| CurateError::log(crate::versions::log::LOG_DIR, "missing version 0"))?;
+        let snap = log.snapshot(head)?;
+        check_codebase(&snap.info)?;
         Ok(Dataset {
-            root,
+            root: layout.store.clone(),
+            layout,
+            opts: opts.clone(),
             log,
-            stats: rf.snapshot.stats.clone(),
-            snap: rf.snapshot,
+            stats: snap.stats.clone(),
+            snap,
             pending_first: None,
             stats_cache: HashMap::new(),
         })
@@ -280,6 +366,12 @@ impl Dataset {
         adopt::first_commit(root, &repo_id, &info, &tasks, stats)
     }
 
+    /// The path users open (the live link).
+    pub fn path(&self) -> &Path {
+        &self.layout.live
+    }
+
+    /// Where the dataset's files and log are (the store).
     pub fn root(&self) -> &Path {
         &self.root
     }
@@ -370,8 +462,10 @@ impl Dataset {
     /// recording uid, episode uid and content hash) are skipped and reported; one with a
     /// committed uid but other content refuses the whole append. On error nothing visible
     /// changes.
+    #[tracing::instrument(level = "debug", skip_all, fields(dataset = %self.layout.live.display(), episodes = episodes.len()))]
     pub fn append(&mut self, episodes: &[Episode]) -> Result<AppendReport> {
         self.check(episodes)?;
+        self.prepare_write()?;
         let mut attempts = 0u32;
         let staged = loop {
             attempts += 1;
@@ -411,7 +505,15 @@ impl Dataset {
             }
         };
         let version = (!staged.is_empty()).then_some(self.snap.version);
-        self.refresh_meta()?;
+        if let Err(e) = self.refresh_meta() {
+            return Err(match version {
+                Some(version) if !e.is_injected_fault() => CurateError::PublishPending {
+                    version,
+                    source: Box::new(e),
+                },
+                _ => e,
+            });
+        }
         Ok(AppendReport {
             version,
             episodes: staged
@@ -538,12 +640,38 @@ impl Dataset {
         stage::discard(&self.root, staged);
     }
 
-    /// Phase 3: makes every committed version visible (moves its files into place) and
-    /// rewrites `meta/` for HEAD, which may be newer than this handle's last commit.
+    /// Phase 3: makes every committed version visible (moves its files into place, builds
+    /// HEAD's tree and switches the live link to it); HEAD may be newer than this handle's
+    /// last commit.
     pub fn refresh_meta(&mut self) -> Result<()> {
         self.ensure_first()?;
-        let rf = repair::roll_forward(&self.log, Some(self.snap.clone()))?;
+        self.ensure_linked()?;
+        let rf = repair::roll_forward(&self.log, &self.layout, Some(self.snap.clone()))?;
         self.take(rf.snapshot);
+        Ok(())
+    }
+
+    /// Before the first write: adopt a dataset without a log, move an older layout to the
+    /// linked one, and refuse to extend a dataset the cheap consistency check finds damaged.
+    fn prepare_write(&mut self) -> Result<()> {
+        self.ensure_first()?;
+        self.ensure_linked()?;
+        self.catch_up()?;
+        let problems = consistency::check(&self.layout, &self.log, &self.snap)?;
+        if !problems.is_empty() {
+            return Err(consistency::refusal(&self.layout, &problems));
+        }
+        Ok(())
+    }
+
+    /// Moves an in-place dataset (log inside the folder users open) to the linked layout.
+    fn ensure_linked(&mut self) -> Result<()> {
+        if self.layout.kind == LayoutKind::Linked {
+            return Ok(());
+        }
+        self.layout = migrate(&self.layout)?;
+        self.root = self.layout.store.clone();
+        self.log = Log::new(Store::open(&self.root)?, &self.opts);
         Ok(())
     }
 }

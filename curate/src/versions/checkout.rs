@@ -7,7 +7,9 @@ use std::path::{Path, PathBuf};
 
 use super::meta;
 use super::snapshot::Snapshot;
+use crate::dataset_ref::{DatasetRef, VersionSpec};
 use crate::error::{CurateError, Result};
+use crate::layout::Layout;
 use crate::fsio;
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -34,27 +36,46 @@ fn link_or_copy(from: &Path, to: &Path) -> Result<bool> {
     }
 }
 
-/// Writes `version` of the dataset at `root` to `out` (which must not exist, or be empty).
-/// The root is first rolled forward, so a version a crashed writer committed is there too.
+/// Writes `version` of the dataset at `path` to `out` (which must not exist, or be empty).
+/// Reads only: a version a crashed writer committed but did not move into place is taken
+/// from its staging.
 pub fn checkout(
-    root: impl AsRef<Path>,
+    path: impl AsRef<Path>,
     version: u64,
     out: impl AsRef<Path>,
 ) -> Result<CheckoutReport> {
-    let root = root.as_ref();
+    checkout_ref(
+        &DatasetRef::new(path.as_ref(), VersionSpec::Number(version)),
+        out,
+    )
+}
+
+/// [`checkout`] of what a [`DatasetRef`] names.
+pub fn checkout_ref(r: &DatasetRef, out: impl AsRef<Path>) -> Result<CheckoutReport> {
+    let layout = Layout::resolve(r.path())?;
+    if !layout.versioned() {
+        return Err(CurateError::not_found(
+            &layout.live,
+            "_collab/log",
+            "the dataset has no log, so it has no versions to check out",
+        ));
+    }
+    let root = layout.store.as_path();
     let out = out.as_ref().to_path_buf();
-    let rf = super::roll_forward(root)?;
-    let snap: Snapshot = if version == rf.snapshot.version {
-        rf.snapshot
-    } else if version < rf.snapshot.version {
-        super::open_log(root)?.snapshot(version)?
-    } else {
-        return Err(CurateError::NoSuchVersion {
-            path: root.to_path_buf(),
-            version,
-            head: rf.snapshot.version.to_string(),
-        });
-    };
+    let log = super::open_log(root)?;
+    let version = r.resolve(&log)?;
+    let snap: Snapshot = log.snapshot(version)?;
+    if snap.info.total_episodes == 0 {
+        return Err(CurateError::not_found(
+            r.path(),
+            "total_episodes",
+            format!(
+                "version {version} holds no episodes, and LeRobot cannot load an empty dataset \
+                 (it requires at least one data file); check out a later version"
+            ),
+        ));
+    }
+    let staged = super::staged_files(&log, root, &snap)?;
     if out.exists() {
         let mut rd = std::fs::read_dir(&out).map_err(|e| CurateError::io(&out, "list", e))?;
         if rd.next().is_some() {
@@ -85,14 +106,15 @@ pub fn checkout(
         std::fs::create_dir_all(tmp.join("meta"))
             .map_err(|e| CurateError::io(&tmp, "create directory", e))?;
         for f in &snap.files {
-            if link_or_copy(&root.join(&f.path), &tmp.join(&f.path))? {
+            let from = staged.get(&f.path).map_or(root, |p| p.as_path());
+            if link_or_copy(&from.join(&f.path), &tmp.join(&f.path))? {
                 report.linked += 1;
             } else {
                 report.copied += 1;
             }
             report.bytes += f.size;
         }
-        meta::write_meta(&tmp, &snap, Some(root.display().to_string()), false)
+        meta::write_meta(&tmp, &snap, Some(r.to_string()), false, Default::default())
     };
     if let Err(e) = build() {
         let _ = std::fs::remove_dir_all(&tmp);

@@ -9,7 +9,9 @@ use std::time::{Duration, SystemTime};
 
 use serde::Serialize;
 
+use super::consistency::{files_under, is_temp, ProblemKind, FILE_DIRS};
 use crate::error::{CurateError, Result};
+use crate::layout::{Layout, LayoutKind, TREES_DIR};
 use crate::stage::STAGING_DIR;
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
@@ -52,39 +54,44 @@ fn size_and_mtime(p: &Path) -> (u64, SystemTime) {
     total
 }
 
-/// Every file under `dir` (relative to `root`).
-fn files_under(root: &Path, dir: &str, out: &mut Vec<String>) {
-    let Ok(rd) = std::fs::read_dir(root.join(dir)) else {
-        return;
-    };
-    for e in rd.flatten() {
-        let rel = format!("{dir}/{}", e.file_name().to_string_lossy());
-        if e.path().is_dir() {
-            files_under(root, &rel, out);
-        } else {
-            out.push(rel);
-        }
-    }
-}
-
-/// Runs gc on the dataset at `root`.
-pub fn gc(root: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcReport> {
-    let root = root.as_ref();
-    if !super::has_log(root) {
+/// Runs gc on the dataset at `path`. It refuses while the consistency check finds the log
+/// behind the live tree (files no commit names may then be a lost commit's only copy); files
+/// in `data/`, `meta/episodes/` or `videos/` that no commit names are never deleted here:
+/// `collab-data repair` moves them to `_collab/lost+found/`.
+pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcReport> {
+    let mut layout = Layout::resolve(path.as_ref())?;
+    if !layout.versioned() {
         return Err(CurateError::log(
             super::log::LOG_DIR,
             "the dataset has no log, so nothing says which files are committed",
         ));
     }
-    let log = super::open_log(root)?;
+    if layout.kind == LayoutKind::InPlace && !dry_run {
+        layout = crate::writer::migrate(&layout)?;
+    }
+    let root = layout.store.as_path();
+    let log = super::open_store_log(&layout, &Default::default())?;
+    let head_v = log
+        .head()?
+        .ok_or_else(|| CurateError::log(super::log::LOG_DIR, "missing version 0"))?;
     // Committed staged files are moved into place first, so their staging can go.
-    let head = if dry_run {
-        log.snapshot(log.head()?.unwrap_or(0))?
+    let head = if dry_run || layout.kind != LayoutKind::Linked {
+        log.snapshot(head_v)?
     } else {
-        super::repair::roll_forward(&log, None)?.snapshot
+        super::repair::roll_forward(&log, &layout, None)?.snapshot
     };
-    let shown = super::meta::shown_version(root);
-    let named: HashSet<&str> = head.files.iter().map(|f| f.path.as_str()).collect();
+    let problems = super::consistency::check(&layout, &log, &head)?;
+    if let Some(p) = problems.iter().find(|p| p.kind == ProblemKind::LogBehindLive) {
+        return Err(CurateError::NeedsRepair {
+            path: p.path.clone().into(),
+            reason: format!("{}; gc removes nothing while files may be their only copy", p.reason),
+            repair: layout.repair_command(),
+        });
+    }
+    let shown = match layout.kind {
+        LayoutKind::Linked => layout.live_version(),
+        _ => Some(head.version),
+    };
     let mut committed_txns = HashSet::new();
     for v in 0..=head.version {
         let c = log.get(v)?;
@@ -107,28 +114,13 @@ pub fn gc(root: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
             }
         }
     }
-    for dir in ["data", "meta/episodes", "videos"] {
+    for dir in FILE_DIRS.iter().chain(["meta"].iter()) {
         let mut files = Vec::new();
         files_under(root, dir, &mut files);
         for f in files {
-            if named.contains(f.as_str()) {
-                continue;
+            if is_temp(&f) && !candidates.iter().any(|(c, _, _)| *c == f) {
+                candidates.push((f, "temporary file of an interrupted write", false));
             }
-            let name = f.rsplit('/').next().unwrap_or_default();
-            let why = if name.starts_with('.') && name.contains(".tmp-") {
-                "temporary file of an interrupted write"
-            } else {
-                "no commit names this file"
-            };
-            candidates.push((f, why, false));
-        }
-    }
-    let mut meta_files = Vec::new();
-    files_under(root, "meta", &mut meta_files);
-    for f in meta_files {
-        let name = f.rsplit('/').next().unwrap_or_default();
-        if !f.starts_with("meta/episodes/") && name.starts_with('.') && name.contains(".tmp-") {
-            candidates.push((f, "temporary file of an interrupted write", false));
         }
     }
     let mut log_files = Vec::new();
@@ -140,6 +132,27 @@ pub fn gc(root: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
         }
     }
 
+    if let Ok(rd) = std::fs::read_dir(root.join(TREES_DIR)) {
+        let live = layout.live_tree();
+        let mut trees: Vec<String> = rd
+            .flatten()
+            .map(|e| format!("{TREES_DIR}/{}", e.file_name().to_string_lossy()))
+            .collect();
+        trees.sort();
+        let finished: Vec<&String> = trees.iter().filter(|t| !t.contains("/.")).collect();
+        let newest = finished.last().cloned().cloned();
+        for t in &trees {
+            if Some(t) == live.as_ref() || Some(t) == newest.as_ref() {
+                continue;
+            }
+            let why = if t.contains("/.") {
+                "tree of an interrupted publish"
+            } else {
+                "tree of an older version (hard links only)"
+            };
+            candidates.push((t.clone(), why, false));
+        }
+    }
     let mut report = GcReport {
         dry_run,
         grace_period_s: grace.as_secs(),
@@ -169,8 +182,8 @@ pub fn gc(root: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
             };
             res.map_err(|e| CurateError::io(&p, "remove", e))?;
         }
-        if !always {
-            // (Staging of a commit in place only held extra links to the same bytes.)
+        if !always && !item.path.starts_with(TREES_DIR) {
+            // (Staging of a commit in place, and trees, only held extra links.)
             report.bytes_freed += bytes;
         }
         report.removed.push(item);

@@ -12,6 +12,7 @@ use super::commit::{Commit, LOG_FORMAT};
 use super::snapshot::Snapshot;
 use super::store::{Put, Store};
 use crate::error::{CurateError, Result};
+use crate::options::StoreOptions;
 
 pub const LOG_DIR: &str = "_collab/log";
 pub const LAST_CHECKPOINT: &str = "_collab/log/_last_checkpoint";
@@ -43,16 +44,16 @@ struct LastCheckpoint {
 pub struct Log {
     store: Store,
     interval: u64,
+    opts: StoreOptions,
 }
 
 impl Log {
-    pub(crate) fn new(store: Store) -> Log {
-        // The benchmark compares against a log without checkpoints.
-        let interval = std::env::var("COLLAB_CHECKPOINT_INTERVAL")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(CHECKPOINT_INTERVAL);
-        Log { store, interval }
+    pub(crate) fn new(store: Store, opts: &StoreOptions) -> Log {
+        Log {
+            store,
+            interval: opts.checkpoint_interval,
+            opts: opts.clone(),
+        }
     }
 
     pub(crate) fn store(&self) -> &Store {
@@ -61,6 +62,10 @@ impl Log {
 
     pub fn checkpoint_interval(&self) -> u64 {
         self.interval
+    }
+
+    pub(crate) fn options(&self) -> &StoreOptions {
+        &self.opts
     }
 
     /// Whether the dataset has a log (version 0 exists).

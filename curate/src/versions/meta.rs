@@ -1,16 +1,18 @@
 //! Writing a version's `meta/` (info.json, stats.json, tasks.parquet) from its snapshot, and
 //! `meta/collab.json`, whose `version` says which version `meta/` shows.
 //!
-//! The files are replaced one by one (LeRobot's layout has no single switch), each
-//! atomically, the version marker last: a crash in between leaves the marker behind the log,
-//! and the next open rewrites everything from the log (the rewrite is deterministic).
+//! A version tree's meta/ is written into the tree before the tree is published (see
+//! `layout`), so no reader ever sees it half-written; a checkout writes its own.
 //!
-//! They are not fsynced: meta/ is derived, and the marker holds a BLAKE3 of the files it
-//! vouches for, so files a power cut lost or tore never pass for a version (the next open
-//! rebuilds them). That halves a commit's fsyncs.
+//! The files are not fsynced one by one: meta/ is derived, and the marker holds a BLAKE3 of the
+//! files it vouches for, so files a power cut lost or tore never pass for a version.
+//! The marker also seals the size and modification time of every data file the version names:
+//! a file changed at rest then shows without hashing the whole dataset.
 
-use std::fs::File;
+use std::collections::BTreeMap;
+use std::fs::{File, TryLockError};
 use std::path::Path;
+use std::time::{Duration, Instant, SystemTime};
 
 use serde::{Deserialize, Serialize};
 
@@ -37,6 +39,21 @@ pub(crate) struct CollabMeta {
     /// Set in a checkout: the dataset it was checked out from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub checkout_of: Option<String>,
+    /// Version trees: `[size, mtime in ns]` of every immutable file, as published.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub seal: BTreeMap<String, [u64; 2]>,
+}
+
+/// Size and modification time (ns since the epoch) of a file.
+pub(crate) fn stat_seal(path: &Path) -> Option<[u64; 2]> {
+    let md = std::fs::metadata(path).ok()?;
+    let mtime = md
+        .modified()
+        .ok()?
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .ok()?
+        .as_nanos() as u64;
+    Some([md.len(), mtime])
 }
 
 impl CollabMeta {
@@ -72,11 +89,11 @@ fn read_or_empty(root: &Path, rel: &str) -> Vec<u8> {
     std::fs::read(root.join(rel)).unwrap_or_default()
 }
 
-/// The version `meta/` shows: the marker's, if the files are the ones it vouches for
-/// (None: unknown, so the next open rebuilds meta/ from the log).
-pub(crate) fn shown_version(root: &Path) -> Option<u64> {
+/// The marker of the meta/ under `root`, if the files are the ones it vouches for (None:
+/// missing, or some file was changed or lost).
+pub(crate) fn intact_marker(root: &Path) -> Option<CollabMeta> {
     let m = CollabMeta::load(root).ok().flatten()?;
-    let v = m.version?;
+    m.version?;
     if let Some(want) = &m.meta_blake3 {
         let got = meta_hash(
             &read_or_empty(root, INFO_PATH),
@@ -87,16 +104,17 @@ pub(crate) fn shown_version(root: &Path) -> Option<u64> {
             return None;
         }
     }
-    Some(v)
+    Some(m)
 }
 
 /// Writes `snap`'s meta/ under `root`. `faults`: pass the kill points (the dataset's own
-/// refresh), or not (a checkout).
+/// refresh), or not (a checkout). `seal`: the files' sizes and times to record.
 pub(crate) fn write_meta(
     root: &Path,
     snap: &Snapshot,
     checkout_of: Option<String>,
     faults: bool,
+    seal: BTreeMap<String, [u64; 2]>,
 ) -> Result<()> {
     let point = |p| if faults { fault::point(p) } else { Ok(()) };
     let tasks = if snap.tasks.is_empty() {
@@ -124,6 +142,7 @@ pub(crate) fn write_meta(
         version: Some(snap.version),
         meta_blake3: Some(meta_hash(&info, &stats, &tasks)),
         checkout_of,
+        seal,
     };
     fsio::write_atomic_unsynced(root, COLLAB_META_PATH, &marker.to_json())
 }
@@ -135,7 +154,9 @@ pub(crate) struct MetaLock {
 }
 
 impl MetaLock {
-    pub(crate) fn acquire(root: &Path) -> Result<MetaLock> {
+    /// Waits at most `timeout` for the lock: a writer stalled inside publish must not hold
+    /// the others forever.
+    pub(crate) fn acquire(root: &Path, timeout: Duration) -> Result<MetaLock> {
         let path = root.join(META_LOCK);
         fsio::create_parent(&path)?;
         let file = std::fs::OpenOptions::new()
@@ -144,7 +165,21 @@ impl MetaLock {
             .write(true)
             .open(&path)
             .map_err(|e| CurateError::io(&path, "open lock", e))?;
-        file.lock().map_err(|e| CurateError::io(&path, "lock", e))?;
-        Ok(MetaLock { _file: file })
+        let start = Instant::now();
+        loop {
+            match file.try_lock() {
+                Ok(()) => return Ok(MetaLock { _file: file }),
+                Err(TryLockError::WouldBlock) if start.elapsed() < timeout => {
+                    std::thread::sleep(Duration::from_millis(10))
+                }
+                Err(TryLockError::WouldBlock) => {
+                    return Err(CurateError::LockTimeout {
+                        path: META_LOCK.into(),
+                        waited_s: start.elapsed().as_secs_f64(),
+                    })
+                }
+                Err(TryLockError::Error(e)) => return Err(CurateError::io(&path, "lock", e)),
+            }
+        }
     }
 }

@@ -12,6 +12,7 @@
 pub(crate) mod adopt;
 pub mod checkout;
 pub mod commit;
+pub mod consistency;
 pub mod diff;
 pub mod fault;
 pub mod gc;
@@ -25,8 +26,11 @@ pub mod verify;
 use std::path::Path;
 
 use crate::error::{CurateError, Result};
+use crate::layout::Layout;
+use crate::options::StoreOptions;
 
-pub use checkout::{checkout, CheckoutReport};
+pub use checkout::{checkout, checkout_ref, CheckoutReport};
+pub use consistency::{repair, Fix, Problem, ProblemKind, RepairReport};
 pub use commit::{Commit, EpisodeEntry, FileEntry, FileKind, MetaState, Operation};
 pub use diff::{diff, VersionDiff};
 pub use gc::{gc, GcItem, GcReport};
@@ -35,19 +39,56 @@ pub use repair::RollForward;
 pub use snapshot::Snapshot;
 pub use verify::{verify, VerifyReport};
 
-/// The log of the dataset at `root` (which need not have one yet: see [`Log::exists`]).
-pub fn open_log(root: impl AsRef<Path>) -> Result<Log> {
-    Ok(Log::new(store::Store::open(root.as_ref())?))
+/// The log of the dataset at `path` (the live path or its store; it need not have a log yet:
+/// see [`Log::exists`]).
+pub fn open_log(path: impl AsRef<Path>) -> Result<Log> {
+    open_store_log(&Layout::resolve(path)?, &StoreOptions::default())
 }
 
-/// Whether the dataset at `root` has a log.
-pub fn has_log(root: impl AsRef<Path>) -> bool {
-    root.as_ref().join(log::commit_path(0)).is_file()
+/// The log in a resolved layout's store.
+pub(crate) fn open_store_log(layout: &Layout, opts: &StoreOptions) -> Result<Log> {
+    Ok(Log::new(store::Store::open(&layout.store)?, opts))
 }
 
-/// Makes the root show HEAD (finishing what a crashed writer left; see [`repair`]).
-pub fn roll_forward(root: impl AsRef<Path>) -> Result<RollForward> {
-    repair::roll_forward(&open_log(root)?, None)
+/// Whether the dataset at `path` has a log.
+pub fn has_log(path: impl AsRef<Path>) -> bool {
+    Layout::resolve(path).is_ok_and(|l| l.versioned() && l.store.join(log::commit_path(0)).is_file())
+}
+
+/// Files of `snap` not in place under `root` yet (a writer committed them and died before
+/// moving them): path -> the staging folder holding them. Empty in the normal case, where it
+/// costs one `stat` per file.
+pub(crate) fn staged_files(
+    log: &Log,
+    root: &Path,
+    snap: &Snapshot,
+) -> Result<std::collections::HashMap<String, std::path::PathBuf>> {
+    let mut missing: Vec<&str> = snap
+        .files
+        .iter()
+        .filter(|f| !root.join(&f.path).exists())
+        .map(|f| f.path.as_str())
+        .collect();
+    let mut out = std::collections::HashMap::new();
+    let mut v = snap.version;
+    while !missing.is_empty() {
+        let c = log.get(v)?;
+        if let Some(staging) = &c.staging {
+            let dir = root.join(staging);
+            missing.retain(|rel| {
+                let found = c.files_added.iter().any(|f| f.path == *rel) && dir.join(rel).exists();
+                if found {
+                    out.insert(rel.to_string(), dir.clone());
+                }
+                !found
+            });
+        }
+        if v == 0 {
+            break;
+        }
+        v -= 1;
+    }
+    Ok(out)
 }
 
 /// A version as the CLI takes it: `12`, `HEAD`, `HEAD~3` (three before HEAD).

@@ -1,10 +1,13 @@
-//! Rolling forward: making the root show HEAD.
+//! Rolling forward: making the live path show HEAD.
 //!
-//! After a commit, its files are moved from `_collab/staging/<txn>/` into `data/` and
-//! `meta/episodes/` (hard links, put-if-absent), then `meta/` is rewritten from the log. The
-//! same routine finishes the job after a crash anywhere after the commit: the log is the
-//! truth, everything else is derived from it. It runs under the meta lock, so two writers
-//! never interleave their meta/ rewrites and meta/ never moves backwards.
+//! After a commit, its files are moved from `_collab/staging/<txn>/` to their place in the
+//! store (hard links, put-if-absent), HEAD's tree is built and the live link switched to it
+//! (see `layout`). The same routine finishes the job after a crash anywhere after the
+//! commit: the log is the truth, everything else is derived from it. It runs under the meta
+//! lock, so two writers never interleave and the live link never moves backwards.
+
+use std::collections::BTreeMap;
+use std::path::Path;
 
 use super::commit::Commit;
 use super::fault;
@@ -13,6 +16,7 @@ use super::meta::{self, MetaLock};
 use super::snapshot::Snapshot;
 use super::store::Put;
 use crate::error::{CurateError, Result};
+use crate::layout::{self, Layout};
 
 /// Moves a commit's files into place, from its staging folder; files already in place (with
 /// the committed size) are left alone, so running it twice, or in two processes, is fine.
@@ -84,15 +88,16 @@ pub(crate) fn publish(log: &Log, c: &Commit, faults: bool) -> Result<()> {
 pub struct RollForward {
     /// The dataset at HEAD.
     pub snapshot: Snapshot,
-    /// Whether meta/ was behind the log (a writer had not finished, or crashed).
+    /// Whether the live path was behind the log (a writer had not finished, or crashed).
     pub repaired: bool,
 }
 
-/// Brings the root to HEAD: publishes the files of every version `meta/` does not show yet,
-/// rewrites `meta/`, writes a checkpoint that is due. `known` is a snapshot the caller
-/// already has (at or below HEAD), to avoid reading the log again.
-pub fn roll_forward(log: &Log, known: Option<Snapshot>) -> Result<RollForward> {
-    let root = log.store().root().to_path_buf();
+/// Brings the live path to HEAD: publishes the files of every version it does not show yet,
+/// builds HEAD's tree, switches the live link to it, writes a checkpoint that is due. `known`
+/// is a snapshot the caller already has (at or below HEAD), to avoid reading the log again.
+/// Writers only: readers never call this.
+#[tracing::instrument(level = "debug", skip_all, fields(dataset = %layout.live.display()))]
+pub fn roll_forward(log: &Log, layout: &Layout, known: Option<Snapshot>) -> Result<RollForward> {
     let head = log
         .head()?
         .ok_or_else(|| CurateError::log(super::log::LOG_DIR, "the dataset has no log"))?;
@@ -105,16 +110,16 @@ pub fn roll_forward(log: &Log, known: Option<Snapshot>) -> Result<RollForward> {
             _ => log.snapshot(to),
         }
     };
-    if meta::shown_version(&root) == Some(head) {
+    if layout.live_version() == Some(head) {
         return Ok(RollForward {
             snapshot: load(known, head)?,
             repaired: false,
         });
     }
-    let _lock = MetaLock::acquire(&root)?;
-    // Under the lock: what is HEAD now, and what does meta/ show?
+    let lock = MetaLock::acquire(&layout.store, log.options().lock_timeout)?;
+    // Under the lock: what is HEAD now, and what does the live path show?
     let head = log.head()?.unwrap_or(head);
-    let shown = meta::shown_version(&root);
+    let shown = layout.live_version();
     if shown.is_some_and(|s| s >= head) {
         return Ok(RollForward {
             snapshot: load(known, head)?,
@@ -127,12 +132,30 @@ pub fn roll_forward(log: &Log, known: Option<Snapshot>) -> Result<RollForward> {
     }
     fault::point("after-publish")?;
     let snap = load(known, head)?;
-    meta::write_meta(&root, &snap, None, true)?;
-    drop(_lock);
+    let tree = build_version_tree(&layout.store, &snap, true)?;
+    layout::switch_live(layout, &tree)?;
+    tracing::debug!(version = head, tree = %tree, "live link switched");
+    drop(lock);
+    layout::prune_trees(&layout.store, Some(&tree), None);
     ensure_checkpoint(log, &snap)?;
     Ok(RollForward {
         snapshot: snap,
         repaired: true,
+    })
+}
+
+/// Builds the tree of `snap` in the store: a hard link to each of its files, its meta/ (sealing
+/// every file's size and time), `_collab -> ../..`. Returns its path relative to the store.
+pub(crate) fn build_version_tree(store: &Path, snap: &Snapshot, faults: bool) -> Result<String> {
+    layout::build_tree(store, snap.version, |dir| {
+        let mut seal = BTreeMap::new();
+        for f in &snap.files {
+            layout::link_into(store, dir, &f.path)?;
+            if let Some(s) = meta::stat_seal(&store.join(&f.path)) {
+                seal.insert(f.path.clone(), s);
+            }
+        }
+        meta::write_meta(dir, snap, None, faults, seal)
     })
 }
 

@@ -16,12 +16,15 @@ use super::log::{checkpoint_path, commit_path};
 use super::snapshot::Snapshot;
 use crate::episodes;
 use crate::features;
-use crate::info::{DatasetInfo, DATA_DIR, EPISODES_DIR, INFO_PATH, STATS_PATH, TASKS_PATH};
+use crate::info::{DatasetInfo, EPISODES_DIR, INFO_PATH, STATS_PATH, TASKS_PATH};
 use crate::parquet_io;
 use crate::stage::{file_digest, STAGING_DIR};
 use crate::stats::Stats;
 use crate::tasks;
+use crate::error::CurateError;
+use crate::layout::{Layout, LayoutKind};
 use crate::validate::{validate, Violation};
+use super::consistency::{Fix, ProblemKind};
 
 #[derive(Debug, Clone, Serialize)]
 pub struct VerifyReport {
@@ -175,7 +178,14 @@ fn check_commit(r: &mut VerifyReport, before: Option<&Snapshot>, c: &Commit) {
 }
 
 /// Size and BLAKE3 of every file, on a few threads.
-fn check_files(r: &mut VerifyReport, root: &Path, snap: &Snapshot) {
+/// Where a committed file is: the store, or its staging (committed, not yet in place).
+type Staged = HashMap<String, PathBuf>;
+
+fn at<'a>(root: &'a Path, staged: &'a Staged, rel: &str) -> &'a Path {
+    staged.get(rel).map_or(root, |p| p.as_path())
+}
+
+fn check_files(r: &mut VerifyReport, root: &Path, staged: &Staged, snap: &Snapshot) {
     let files = &snap.files;
     let workers = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
@@ -190,7 +200,8 @@ fn check_files(r: &mut VerifyReport, root: &Path, snap: &Snapshot) {
                         .map(|i| {
                             (
                                 i,
-                                file_digest(&root.join(&files[i].path)).map_err(|e| e.to_string()),
+                                file_digest(&at(root, staged, &files[i].path).join(&files[i].path))
+                                    .map_err(|e| e.to_string()),
                             )
                         })
                         .collect::<Vec<_>>()
@@ -224,7 +235,7 @@ fn check_files(r: &mut VerifyReport, root: &Path, snap: &Snapshot) {
 }
 
 /// Every episodes file's rows against the log's entries, every data file's row count.
-fn check_contents(r: &mut VerifyReport, root: &Path, snap: &Snapshot) {
+fn check_contents(r: &mut VerifyReport, root: &Path, staged: &Staged, snap: &Snapshot) {
     let by_index: HashMap<i64, usize> = snap
         .episodes
         .iter()
@@ -233,7 +244,7 @@ fn check_contents(r: &mut VerifyReport, root: &Path, snap: &Snapshot) {
         .collect();
     let mut seen = 0usize;
     for f in snap.files_of(FileKind::Episodes) {
-        let rows = match episodes::load_episodes_file(root, &f.path) {
+        let rows = match episodes::load_episodes_file(at(root, staged, &f.path), &f.path) {
             Ok(rows) => rows,
             Err(e) => {
                 r.bad(&f.path, "<file>", e.to_string());
@@ -289,7 +300,7 @@ fn check_contents(r: &mut VerifyReport, root: &Path, snap: &Snapshot) {
         *rows_of.entry(e.data_file.as_str()).or_default() += e.length;
     }
     for f in snap.files_of(FileKind::Data) {
-        match parquet_io::read_metadata(root, &f.path) {
+        match parquet_io::read_metadata(at(root, staged, &f.path), &f.path) {
             Ok((md, _)) => {
                 let n = md.file_metadata().num_rows();
                 let want = rows_of.get(f.path.as_str()).copied().unwrap_or(0);
@@ -347,45 +358,70 @@ fn check_meta(r: &mut VerifyReport, root: &Path, snap: &Snapshot) {
             );
         }
     }
-    if super::meta::shown_version(root) != Some(snap.version) {
-        r.bad(
+    match super::meta::intact_marker(root) {
+        Some(m) if m.version == Some(snap.version) => {}
+        Some(m) => r.bad(
             super::meta::COLLAB_META_PATH,
             "version",
-            format!("does not say {}", snap.version),
-        );
+            format!("says {:?}, not {}", m.version, snap.version),
+        ),
+        None if !root.join(super::meta::COLLAB_META_PATH).exists() => r.bad(
+            super::meta::COLLAB_META_PATH,
+            "<file>",
+            "missing",
+        ),
+        None => r.bad(
+            super::meta::COLLAB_META_PATH,
+            "meta_blake3",
+            "the meta/ files are not the ones this marker vouches for (one was changed or lost; see the problems above)",
+        ),
     }
 }
 
-/// Files LeRobot would load that no commit names; staging left behind.
-fn check_strays(r: &mut VerifyReport, root: &Path, snap: &Snapshot) {
-    let named: HashSet<&str> = snap.files.iter().map(|f| f.path.as_str()).collect();
-    for dir in [DATA_DIR, EPISODES_DIR] {
-        for f in episodes::nested_parquet_files(root, dir).unwrap_or_default() {
-            if !named.contains(f.as_str()) {
-                r.bad(
-                    &f,
-                    "<file>",
-                    "no commit names this file, but LeRobot would load it (`gc` removes it)",
-                );
-            }
+/// What the cheap consistency check finds, with the advice that fixes it; staging left behind.
+fn check_consistency(r: &mut VerifyReport, layout: &Layout, log: &super::Log, snap: &Snapshot) {
+    let problems = match super::consistency::check(layout, log, snap) {
+        Ok(p) => p,
+        Err(e) => {
+            r.bad(super::log::LOG_DIR, "<consistency>", e.to_string());
+            return;
         }
+    };
+    for p in problems {
+        // Already reported by the checksum pass.
+        if matches!(p.kind, ProblemKind::DamagedFile | ProblemKind::MissingFile) {
+            continue;
+        }
+        let advice = match (p.kind, p.fix) {
+            (ProblemKind::StrayFile, _) | (ProblemKind::LogBehindLive, _) => format!(
+                "`{}` moves it to {} (nothing is deleted: it may be the only copy of a lost commit's episodes)",
+                layout.repair_command(),
+                crate::layout::LOST_FOUND_DIR
+            ),
+            (_, Fix::Repair) => format!("`{}` rebuilds the live tree", layout.repair_command()),
+            (_, Fix::Restore) => "restore it from a backup".into(),
+        };
+        r.bad(&p.path, "<file>", format!("{}; {advice}", p.reason));
     }
-    if let Ok(rd) = std::fs::read_dir(root.join(STAGING_DIR)) {
+    if let Ok(rd) = std::fs::read_dir(layout.store.join(STAGING_DIR)) {
         let n = rd.count();
         if n > 0 {
             r.notes.push(format!(
-                "{n} uncommitted staging folder(s) under {STAGING_DIR} (an interrupted append, or one in progress; `gc` removes old ones)"
+                "{n} staging folder(s) under {STAGING_DIR} (an interrupted append, or one in progress; `gc` removes those no commit needs)"
             ));
         }
     }
 }
 
-/// Verifies the dataset at `root` (rolling it forward to HEAD first).
-pub fn verify(root: impl AsRef<Path>) -> crate::error::Result<VerifyReport> {
-    let root = root.as_ref();
+/// Verifies the dataset at `path`. Reads only: a dataset a crashed writer left behind its
+/// log is checked as the log says, and the note says what the next writer (or `repair`)
+/// will finish.
+pub fn verify(path: impl AsRef<Path>) -> crate::error::Result<VerifyReport> {
+    let layout = Layout::resolve(path.as_ref())?;
+    let root = layout.store.as_path();
     let mut r = VerifyReport {
-        root: root.to_path_buf(),
-        versioned: super::has_log(root),
+        root: layout.live.clone(),
+        versioned: layout.versioned() && layout.store.join(commit_path(0)).exists(),
         head: None,
         repaired: false,
         versions_checked: 0,
@@ -396,14 +432,13 @@ pub fn verify(root: impl AsRef<Path>) -> crate::error::Result<VerifyReport> {
         notes: Vec::new(),
     };
     if !r.versioned {
+        if layout.kind == LayoutKind::Missing {
+            return Err(CurateError::not_found(&layout.live, "dataset", "no dataset here"));
+        }
         r.notes
             .push("no log: checked as a plain LeRobot root".into());
-        r.problems = validate(root);
+        r.problems = validate(&layout.live);
         return Ok(r);
-    }
-    match super::roll_forward(root) {
-        Ok(rf) => r.repaired = rf.repaired,
-        Err(e) => r.bad(super::log::LOG_DIR, "<roll forward>", e.to_string()),
     }
     let log = super::open_log(root)?;
     let head = log.head()?.unwrap_or(0);
@@ -448,10 +483,31 @@ pub fn verify(root: impl AsRef<Path>) -> crate::error::Result<VerifyReport> {
     let Some(snap) = snap else {
         return Ok(r);
     };
-    check_files(&mut r, root, &snap);
-    check_contents(&mut r, root, &snap);
-    check_meta(&mut r, root, &snap);
-    check_strays(&mut r, root, &snap);
-    r.problems.extend(validate(root));
+    let staged = match super::staged_files(&log, root, &snap) {
+        Ok(s) => s,
+        Err(e) => {
+            r.bad(super::log::LOG_DIR, "<staging>", e.to_string());
+            Staged::new()
+        }
+    };
+    check_files(&mut r, root, &staged, &snap);
+    check_contents(&mut r, root, &staged, &snap);
+    check_consistency(&mut r, &layout, &log, &snap);
+    let shown = match layout.kind {
+        LayoutKind::Linked => layout.live_version(),
+        _ => Some(snap.version),
+    };
+    if shown.is_some_and(|s| s < snap.version) || shown.is_none() {
+        r.repaired = false;
+        r.notes.push(format!(
+            "the live path shows {}, HEAD is version {}: an append was interrupted after its commit; the next writer or `{}` publishes it",
+            shown.map_or("nothing".to_string(), |s| format!("version {s}")),
+            snap.version,
+            layout.repair_command()
+        ));
+    } else if shown == Some(snap.version) && layout.live.exists() {
+        check_meta(&mut r, &layout.live, &snap);
+        r.problems.extend(validate(&layout.live));
+    }
     Ok(r)
 }

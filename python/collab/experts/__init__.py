@@ -1,18 +1,14 @@
-"""Experts: the `Expert` interface and the built-in ones."""
+"""Experts: the `Expert` interface and the built-in ones (registered in `EXPERTS`)."""
 
+from ..registry import Registry
 from .base import Expert, ExpertAnswer
 from .scripted import ScriptedExpert, scripted_action
 
-EXPERTS = {"scripted": ScriptedExpert}
+#: Expert name -> factory (``RunConfig.expert``, ``collab run --expert``).
+EXPERTS: Registry[Expert] = Registry("expert")
+EXPERTS.register("scripted", ScriptedExpert)
 
-
-def make_expert(name: str, **kwargs) -> Expert:
-    """Build a registered expert by name ("scripted")."""
-    try:
-        cls = EXPERTS[name]
-    except KeyError:
-        raise KeyError(f"unknown expert {name!r} (known: {sorted(EXPERTS)})") from None
-    return cls(**kwargs)
-
+#: Builds a registered expert by name ("scripted") with keyword arguments.
+make_expert = EXPERTS.make
 
 __all__ = ["EXPERTS", "Expert", "ExpertAnswer", "ScriptedExpert", "make_expert", "scripted_action"]

@@ -4,7 +4,13 @@
     collab run --suite MT10 --policy noisy-scripted --expert scripted --n 4 \\
                --seed-set eval-v1 --out recordings/ [--workers 2] [--image-size 64] [--episodes-per-task K]
     collab seeds [--suite MT10] [--seed-set eval-v1]       # list a seed set's episodes
-    collab inspect recordings/x.mcap                       # summary of a recording
+    collab inspect recordings/x.mcap                       # validate and summarize recordings
+
+The flags of ``collect`` and ``run`` are generated from `collab.runner.RunConfig` (and its
+`EnvConfig` / `RecordConfig`) by `collab.dataclass_cli`: every config field is a flag
+(``episodes_per_task`` -> ``--episodes-per-task``) with the field's type, default and help.
+The few flags below that are not config fields (``--n``, ``--noise-std``, ``--json``, ...)
+are dataclasses too. Importing this module imports neither MuJoCo nor metaworld.
 """
 
 from __future__ import annotations
@@ -12,96 +18,116 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Sequence
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from .dataclass_cli import add_dataclass_arguments, build, given, option
+from .runner.config import RunConfig, SuiteName
 
 
-def _add_common(p: argparse.ArgumentParser, *, default_seed_set: str) -> None:
-    p.add_argument("--suite", default="MT10", choices=["MT10", "MT50"])
-    p.add_argument("--seed-set", default=default_seed_set, help=f"named seed set (default {default_seed_set})")
-    p.add_argument("--tasks", nargs="+", default=None, metavar="TASK", help="restrict to these tasks")
-    p.add_argument("--episodes-per-task", type=int, default=None, metavar="K", help="first K variants per task (default: all 50)")
-    p.add_argument("--out", default=None, help="directory for the MCAP recordings (default: do not record)")
-    p.add_argument("--session", default=None, help="recording file stem (default: suite-seedset-schedule-time-uid)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (each writes its own session file)")
-    p.add_argument("--image-size", type=int, default=64)
-    p.add_argument("--image-format", default="png", choices=["png", "jpeg"])
-    p.add_argument("--state", default="full", choices=["full", "proprio"])
-    p.add_argument("--no-images", action="store_true", help="do not render or record camera frames")
-    p.add_argument("--max-steps", type=int, default=500)
-    p.add_argument("--salt", type=int, default=0, help="changes policy/expert noise seeds, not the task variants")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON (instead of the table)")
-    p.add_argument("--no-progress", action="store_true")
+@dataclass
+class OutputOptions:
+    json: bool = option(False, "print the result as JSON (instead of the table)")
+    progress: bool = option(True, "show a progress bar")
 
 
-def _parser() -> argparse.ArgumentParser:
+@dataclass
+class RunOptions:
+    """``collab run`` shorthands for the schedule and the built-in agents' arguments."""
+
+    n: int = option(4, "FixedInterval(N): N policy steps, then 1 expert step (--schedule overrides it)")
+    noise_std: float | None = option(None, "noisy-scripted: Gaussian action noise std")
+    dropout: float | None = option(None, "noisy-scripted: probability of a zero action")
+    expert_latency: float | None = option(None, "scripted expert: reported latency (s)")
+
+
+@dataclass
+class SeedsOptions:
+    suite: SuiteName = option("MT10", "MetaWorld benchmark")
+    seed_set: str = option("eval-v1", "named seed set")
+    episodes_per_task: int | None = option(None, "first K variants per task (default: all 50)", metavar="K")
+    fingerprint: bool = option(False, "also build the suite and print its fingerprint (needs collab[sim])")
+
+
+@dataclass
+class InspectOptions:
+    paths: list[str] = option(help="collab.v1 recordings (.mcap)")
+    json: bool = option(False, "print the summaries as JSON")
+
+
+#: ``collect``: expert demonstrations; the schedule and the policy are fixed.
+COLLECT_FIXED: dict[str, Any] = {"schedule": "expert-only", "policy": None}
+COLLECT_DEFAULTS: dict[str, Any] = {"seed_set": "train-v1"}
+
+
+@dataclass
+class _Command:
+    parser: argparse.ArgumentParser
+    groups: dict[str, list]  # name -> the generated args of one dataclass
+
+
+def _parser() -> tuple[argparse.ArgumentParser, dict[str, _Command]]:
     ap = argparse.ArgumentParser(prog="collab", description="VLA-expert collaboration: collect, run, inspect.")
     sub = ap.add_subparsers(dest="cmd", required=True)
+    cmds: dict[str, _Command] = {}
 
-    c = sub.add_parser("collect", help="scripted expert demonstrations (expert only, N=0)")
-    _add_common(c, default_seed_set="train-v1")
-    c.add_argument("--expert", default="scripted")
+    def command(name: str, help_: str) -> _Command:
+        p = sub.add_parser(name, help=help_, description=help_)
+        cmds[name] = _Command(p, {})
+        return cmds[name]
 
-    r = sub.add_parser("run", help="policy + expert collaboration on a fixed schedule")
-    _add_common(r, default_seed_set="eval-v1")
-    r.add_argument("--policy", default="noisy-scripted")
-    r.add_argument("--expert", default="scripted")
-    r.add_argument("--n", type=int, default=4, help="FixedInterval(N): N policy steps, then 1 expert step")
-    r.add_argument("--schedule", default=None, help="overrides --n: fixed-interval:N | policy-only | expert-only")
-    r.add_argument("--noise-std", type=float, default=None, help="noisy-scripted: Gaussian action noise std")
-    r.add_argument("--dropout", type=float, default=None, help="noisy-scripted: probability of a zero action")
-    r.add_argument("--expert-latency", type=float, default=None, help="scripted expert: reported latency (s)")
-
-    s = sub.add_parser("seeds", help="list the episodes of a seed set")
-    s.add_argument("--suite", default="MT10", choices=["MT10", "MT50"])
-    s.add_argument("--seed-set", default="eval-v1")
-    s.add_argument("--episodes-per-task", type=int, default=None)
-    s.add_argument("--fingerprint", action="store_true", help="also build the suite and print its fingerprint")
-
-    i = sub.add_parser("inspect", help="summarize a collab.v1 recording")
-    i.add_argument("paths", nargs="+")
-    i.add_argument("--json", action="store_true")
-    return ap
-
-
-def _run_config(a: argparse.Namespace, *, collect: bool):
-    from .runner import EnvConfig, RecordConfig, RunConfig
-
-    if collect:
-        schedule, policy, pkw, ekw = "expert-only", None, {}, {}
-    else:
-        schedule = a.schedule or f"fixed-interval:{a.n}"
-        policy = a.policy
-        pkw = {}
-        if a.noise_std is not None:
-            pkw["noise_std"] = a.noise_std
-        if a.dropout is not None:
-            pkw["dropout"] = a.dropout
-        ekw = {} if a.expert_latency is None else {"latency_s": a.expert_latency}
-    return RunConfig(
-        env=EnvConfig(suite=a.suite, image_size=a.image_size, state=a.state, render=not a.no_images),
-        record=RecordConfig(out=a.out, session=a.session, image_format=a.image_format),
-        seed_set=a.seed_set,
-        tasks=a.tasks,
-        episodes_per_task=a.episodes_per_task,
-        salt=a.salt,
-        schedule=schedule,
-        policy=policy,
-        policy_kwargs=pkw,
-        expert=a.expert,
-        expert_kwargs=ekw,
-        max_steps=a.max_steps,
-        workers=a.workers,
+    c = command("collect", "scripted expert demonstrations (expert only, N=0)")
+    c.groups["config"] = add_dataclass_arguments(
+        c.parser, RunConfig, exclude=[*COLLECT_FIXED, "policy_kwargs", "expert_kwargs"], defaults=COLLECT_DEFAULTS
     )
+    c.groups["output"] = add_dataclass_arguments(c.parser, OutputOptions)
+
+    r = command("run", "policy + expert collaboration on a fixed schedule")
+    r.groups["config"] = add_dataclass_arguments(r.parser, RunConfig)
+    r.groups["run"] = add_dataclass_arguments(r.parser, RunOptions)
+    r.groups["output"] = add_dataclass_arguments(r.parser, OutputOptions)
+
+    s = command("seeds", "list the episodes of a seed set")
+    s.groups["seeds"] = add_dataclass_arguments(s.parser, SeedsOptions)
+
+    i = command("inspect", "validate collab.v1 recordings (the Rust reader) and summarize them")
+    i.groups["inspect"] = add_dataclass_arguments(i.parser, InspectOptions)
+    return ap, cmds
 
 
-def _cmd_run(a: argparse.Namespace, *, collect: bool) -> int:
+def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
+    """``(command, {group: dataclass instance})``; for ``collect`` / ``run`` the ``config``
+    group is the `RunConfig` the command runs."""
+    ap, cmds = _parser()
+    ns = ap.parse_args(argv)
+    cmd = cmds[ns.cmd]
+    given_ = {name: given(ns, args) for name, args in cmd.groups.items()}
+    out: dict[str, Any] = {}
+    if ns.cmd in ("collect", "run"):
+        out["output"] = build(OutputOptions, given_["output"])
+    if ns.cmd == "collect":
+        out["config"] = build(RunConfig, given_["config"], defaults=COLLECT_DEFAULTS, **COLLECT_FIXED)
+    elif ns.cmd == "run":
+        opts = out["run"] = build(RunOptions, given_["run"])
+        cfg = dict(given_["config"])
+        cfg.setdefault("schedule", f"fixed-interval:{opts.n}")
+        pkw = {k: v for k, v in (("noise_std", opts.noise_std), ("dropout", opts.dropout)) if v is not None}
+        ekw = {} if opts.expert_latency is None else {"latency_s": opts.expert_latency}
+        out["config"] = build(RunConfig, cfg, policy_kwargs=pkw, expert_kwargs=ekw)
+    elif ns.cmd == "seeds":
+        out["seeds"] = build(SeedsOptions, given_["seeds"])
+    elif ns.cmd == "inspect":
+        out["inspect"] = build(InspectOptions, given_["inspect"])
+    return ns.cmd, out
+
+
+def _cmd_run(cfg: RunConfig, output: OutputOptions) -> int:
     from .runner import Runner
 
-    cfg = _run_config(a, collect=collect)
-    report = Runner(cfg).run(progress=not a.no_progress)
-    if a.json:
-        d = report.to_dict()
-        print(json.dumps(d, indent=2, default=str))
+    report = Runner(cfg).run(progress=output.progress)
+    if output.json:
+        print(json.dumps(report.to_dict(), indent=2, default=str))
     else:
         print(report.table())
         t = report.total
@@ -114,7 +140,7 @@ def _cmd_run(a: argparse.Namespace, *, collect: bool) -> int:
     return 0
 
 
-def _cmd_seeds(a: argparse.Namespace) -> int:
+def _cmd_seeds(a: SeedsOptions) -> int:
     from .envs import episodes, get_seed_set, suite_for
 
     ss = get_seed_set(a.seed_set)
@@ -128,58 +154,50 @@ def _cmd_seeds(a: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_inspect(a: argparse.Namespace) -> int:
-    from .record import read_recording
+def inspect_recording(path: str) -> dict[str, Any]:
+    """One recording through the validating Rust reader (`collab._core.read_recording`):
+    its summary, or ``{"path", "error": {kind, message, file, channel, episode, step}}``
+    when the reader rejects it."""
+    from . import _core
 
-    out = []
-    for p in a.paths:
-        r = read_recording(p)
-        eps = [
-            {
-                "uid": e.uid,
-                "task": e.start.task,
-                "schedule": e.start.schedule,
-                "steps": len(e.steps),
-                "expert_steps": e.expert_steps,
-                "complete": e.complete,
-                "success": bool(e.end.success) if e.end else None,
-                "reason": e.end.reason if e.end else None,
-            }
-            for e in r.episodes
-        ]
-        out.append(
-            {
-                "path": p,
-                "profile": r.profile,
-                "recording_uid": r.recording_uid,
-                "truncated": r.truncated,
-                "error": r.error,
-                "episodes": eps,
-            }
-        )
+    try:
+        summary = _core.read_recording(path)
+    except _core.IngestError as e:
+        loc = {k: getattr(e, k) for k in ("kind", "file", "channel", "episode", "step")}
+        return {"path": str(path), "valid": False, "error": {"message": str(e), **loc}, "episodes": []}
+    return {"valid": True, "error": None, **summary, "path": str(path)}
+
+
+def _cmd_inspect(a: InspectOptions) -> int:
+    out = [inspect_recording(p) for p in a.paths]
     if a.json:
         print(json.dumps(out, indent=2))
     else:
         for f in out:
-            print(f"{f['path']}: profile {f['profile']}, uid {f['recording_uid']}, {len(f['episodes'])} episodes"
-                  + (f", TRUNCATED ({f['error']})" if f["truncated"] else ""))
+            if not f["valid"]:
+                print(f"{f['path']}: REJECTED ({f['error']['kind']}): {f['error']['message']}")
+                continue
+            print(
+                f"{f['path']}: collab.v1, uid {f['recording_uid']}, {len(f['episodes'])} complete episodes"
+                + (f", TRUNCATED ({f['truncated']})" if f["truncated"] else "")
+            )
             for e in f["episodes"]:
-                state = ("success" if e["success"] else e["reason"]) if e["complete"] else "CUT"
-                print(f"  {e['uid'][:8]}  {e['task']:<28} {e['steps']:>4} steps  {e['expert_steps']:>4} expert  {state}")
-    return 0
+                state = "success" if e["success"] else e.get("end_reason", "failure")
+                print(
+                    f"  {e['uid'][:8]}  {e['task']:<28} {e['steps']:>4} steps  {e['expert_steps']:>4} expert  {state}"
+                )
+    return 0 if all(f["valid"] for f in out) else 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    a = _parser().parse_args(argv)
-    if a.cmd == "collect":
-        return _cmd_run(a, collect=True)
-    if a.cmd == "run":
-        return _cmd_run(a, collect=False)
-    if a.cmd == "seeds":
-        return _cmd_seeds(a)
-    if a.cmd == "inspect":
-        return _cmd_inspect(a)
-    return 2
+    cmd, a = parse(argv)
+    if cmd in ("collect", "run"):
+        return _cmd_run(a["config"], a["output"])
+    if cmd == "seeds":
+        return _cmd_seeds(a["seeds"])
+    if cmd == "inspect":
+        return _cmd_inspect(a["inspect"])
+    return 2  # pragma: no cover - argparse allows only the commands above
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,5 +1,8 @@
 """MetaWorld MT10 / MT50 environments with the paper's camera, seed sets and instructions.
 
+Importing this package is light: seed sets, instructions, camera poses and the task layout
+(`spec`) need neither MuJoCo nor metaworld. The simulator parts (`MetaWorldEnv`,
+`SceneRenderer`, `StepResult`) are imported on first use, and need ``collab[sim]``.
 Importing this package sets ``MUJOCO_GL=egl`` when it is unset (headless rendering).
 """
 
@@ -7,18 +10,10 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from .instructions import INSTRUCTIONS, instruction_for  # noqa: E402
-from .metaworld_env import (  # noqa: E402
-    ACTION_DIM,
-    FPS,
-    MAX_PATH_LENGTH,
-    STATE_MODES,
-    MetaWorldEnv,
-    StepResult,
-    state_names,
-)
-from .render import PAPER_CAMERA, CameraPose, SceneRenderer  # noqa: E402
-from .suites import (  # noqa: E402
+from .camera import PAPER_CAMERA, CameraPose
+from .instructions import INSTRUCTIONS, instruction_for
+from .spec import ACTION_DIM, FPS, MAX_PATH_LENGTH, STATE_MODES, state_names
+from .suites import (
     SEED_SETS,
     SUITES,
     EpisodeSpec,
@@ -31,6 +26,20 @@ from .suites import (  # noqa: E402
     suite_for,
     suite_task_names,
 )
+
+# name -> submodule: these import MuJoCo, so they load when first asked for.
+_SIM = {"MetaWorldEnv": "metaworld_env", "StepResult": "metaworld_env", "SceneRenderer": "render"}
+
+
+def __getattr__(name: str):
+    if name in _SIM:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_SIM[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "ACTION_DIM",

@@ -6,30 +6,26 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import warnings  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from typing import Any, Mapping  # noqa: E402
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from ..types import Observation  # noqa: E402
-from .instructions import instruction_for  # noqa: E402
-from .render import PAPER_CAMERA, CameraPose, SceneRenderer  # noqa: E402
-
-MAX_PATH_LENGTH = 500
-FPS = 80.0  # MetaWorld: frame_skip 5 x timestep 0.0025 s = 12.5 ms per control step
-ACTION_DIM = 4
-STATE_MODES = {"full": 39, "proprio": 4}
-
-_OBJ = ["pos_x", "pos_y", "pos_z", "quat_w", "quat_x", "quat_y", "quat_z"]
-_FRAME = ["hand_x", "hand_y", "hand_z", "gripper"] + [f"obj{i}_{c}" for i in (1, 2) for c in _OBJ]
-FULL_STATE_NAMES = _FRAME + ["prev_" + n for n in _FRAME] + ["goal_x", "goal_y", "goal_z"]
-PROPRIO_STATE_NAMES = _FRAME[:4]
-ACTION_NAMES = ["dx", "dy", "dz", "gripper"]
-
-
-def state_names(mode: str) -> list[str]:
-    return list(FULL_STATE_NAMES if mode == "full" else PROPRIO_STATE_NAMES)
+from ..types import Observation
+from .instructions import instruction_for
+from .render import PAPER_CAMERA, CameraPose, SceneRenderer
+from .spec import (
+    ACTION_DIM,
+    ACTION_NAMES,
+    FPS,
+    FULL_STATE_NAMES,
+    MAX_PATH_LENGTH,
+    PROPRIO_STATE_NAMES,
+    STATE_MODES,
+    state_names,
+)
 
 
 @dataclass
@@ -172,7 +168,7 @@ class MetaWorldEnv:
         except Exception:  # pragma: no cover
             pass
 
-    def __enter__(self) -> "MetaWorldEnv":
+    def __enter__(self) -> MetaWorldEnv:
         return self
 
     def __exit__(self, *exc) -> None:

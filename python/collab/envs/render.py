@@ -13,35 +13,12 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from dataclasses import dataclass  # noqa: E402
-from typing import Mapping  # noqa: E402
+from collections.abc import Mapping
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+import mujoco
+import numpy as np
 
-
-@dataclass(frozen=True)
-class CameraPose:
-    """A free MuJoCo camera."""
-
-    azimuth: float = 145.0
-    elevation: float = -25.0
-    distance: float = 1.25
-    lookat: tuple[float, float, float] = (0.0, 0.65, 0.0)
-
-    def to_mjv(self) -> mujoco.MjvCamera:
-        cam = mujoco.MjvCamera()
-        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-        cam.azimuth = self.azimuth
-        cam.elevation = self.elevation
-        cam.distance = self.distance
-        cam.lookat[:] = self.lookat
-        return cam
-
-
-#: The camera of the paper (from its authors' code): azimuth 145, elevation -25,
-#: distance 1.25, lookat (0, 0.65, 0).
-PAPER_CAMERA = CameraPose()
+from .camera import PAPER_CAMERA, CameraPose
 
 _SLOW_FLAGS = (
     mujoco.mjtRndFlag.mjRND_SHADOW,
@@ -95,7 +72,7 @@ class SceneRenderer:
             self._r.close()
             self._r = None
 
-    def __enter__(self) -> "SceneRenderer":
+    def __enter__(self) -> SceneRenderer:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -19,9 +19,9 @@ import hashlib
 import os
 import pickle
 import tempfile
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
 
 SUITES = ("MT10", "MT50")
 VARIANTS_PER_TASK = 50

@@ -12,10 +12,19 @@ import struct
 
 import numpy as np
 
-try:  # opencv-python-headless comes with lerobot
-    import cv2 as _cv2
-except Exception:  # pragma: no cover - fallback path
-    _cv2 = None
+_CV2 = None  # cv2 once looked up; False when it is not installed
+
+
+def _opencv():
+    """cv2 (opencv-python-headless comes with lerobot), imported on first use, or None."""
+    global _CV2
+    if _CV2 is None:
+        try:
+            import cv2
+        except Exception:  # pragma: no cover - fallback path
+            cv2 = False
+        _CV2 = cv2
+    return _CV2 or None
 
 FORMATS = ("png", "jpeg")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -53,6 +62,7 @@ def encode_png(image: np.ndarray, *, compression: int = 1) -> bytes:
         if native:
             h, w, _ = image.shape
             return native(np.ascontiguousarray(image).tobytes(), w, h)
+    _cv2 = _opencv()
     if _cv2 is not None:
         ok, buf = _cv2.imencode(
             ".png", np.ascontiguousarray(image[..., ::-1]), [_cv2.IMWRITE_PNG_COMPRESSION, int(compression)]
@@ -64,6 +74,7 @@ def encode_png(image: np.ndarray, *, compression: int = 1) -> bytes:
 
 
 def encode_jpeg(image: np.ndarray, *, quality: int = 90) -> bytes:
+    _cv2 = _opencv()
     if _cv2 is not None:
         ok, buf = _cv2.imencode(
             ".jpg", np.ascontiguousarray(image[..., ::-1]), [_cv2.IMWRITE_JPEG_QUALITY, int(quality)]
@@ -86,6 +97,7 @@ def _pil_encode(image: np.ndarray, fmt: str, **kw) -> bytes:
 
 def decode(data: bytes) -> np.ndarray:
     """Decode a PNG / JPEG file to an HxWx3 uint8 RGB array (raises ValueError if it does not decode)."""
+    _cv2 = _opencv()
     if _cv2 is not None:
         arr = _cv2.imdecode(np.frombuffer(data, dtype=np.uint8), _cv2.IMREAD_COLOR)
         if arr is None:
@@ -97,7 +109,7 @@ def decode(data: bytes) -> np.ndarray:
 
     try:
         return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
-    except Exception as e:  # noqa: BLE001
+    except Exception as e:
         raise ValueError(f"image does not decode: {e}") from e
 
 

@@ -88,8 +88,7 @@ def iter_records(path: str | os.PathLike):
     StopIteration.value."""
     with open(path, "rb") as f:
         try:
-            for rec in StreamReader(f).records:
-                yield rec
+            yield from StreamReader(f).records
         except (McapError, EOFError, ValueError, OSError) as e:  # EndOfFile is an McapError
             return True, f"{type(e).__name__}: {e}"
     return False, ""

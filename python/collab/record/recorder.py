@@ -23,9 +23,10 @@ import math
 import os
 import time
 import uuid
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -146,7 +147,7 @@ class Recorder:
                 "schema_version": S.SCHEMA_VERSION,
                 "recording_uid": self.recording_uid,
                 "recorder": _library(),
-                "created_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z"),
+                "created_at": _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z"),
             }
             if metadata:
                 meta.update({str(k): str(v) for k, v in metadata.items()})
@@ -164,7 +165,7 @@ class Recorder:
             raise
 
     # ------------------------------------------------------------------ context manager
-    def __enter__(self) -> "Recorder":
+    def __enter__(self) -> Recorder:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -199,7 +200,8 @@ class Recorder:
         cid = self._channels.get(key)
         if cid is not None:
             return cid
-        sid = 0 if schema_encoding == "" and not schema_name else self._schema_id(schema_name, schema_encoding, schema_data)
+        no_schema = schema_encoding == "" and not schema_name
+        sid = 0 if no_schema else self._schema_id(schema_name, schema_encoding, schema_data)
         cid = self._writer.register_channel(
             topic=topic, message_encoding=message_encoding, schema_id=sid, metadata=dict(metadata or {})
         )
@@ -209,7 +211,8 @@ class Recorder:
     def _known_schema_data(self, schema_name: str, schema_encoding: str) -> bytes:
         if schema_encoding != "protobuf":
             return b""
-        cls = {S.STEP_SCHEMA: S.Step, S.EPISODE_SCHEMA: S.EpisodeEvent, S.IMAGE_SCHEMA: self._image_cls}.get(schema_name)
+        known = {S.STEP_SCHEMA: S.Step, S.EPISODE_SCHEMA: S.EpisodeEvent, S.IMAGE_SCHEMA: self._image_cls}
+        cls = known.get(schema_name)
         if cls is None:
             return b""
         data = self._fds_cache.get(schema_name)
@@ -499,7 +502,8 @@ class Recorder:
                 raise RecordingError(f"{where}: expert_latency_s is negative ({expert_latency_s!r})")
             if timestamp_s <= ep.last_timestamp_s:
                 raise RecordingError(
-                    f"{where}: timestamp_s {timestamp_s} is not greater than the previous step's ({ep.last_timestamp_s})"
+                    f"{where}: timestamp_s {timestamp_s} is not greater than the previous step's "
+                    f"({ep.last_timestamp_s})"
                 )
 
         # frames

@@ -1,16 +1,32 @@
-"""Collaboration runtime: run episodes (policy + expert on a schedule), in parallel, recorded."""
+"""Collaboration runtime: run episodes (policy + expert on a schedule), in parallel, recorded.
+
+The configs (`RunConfig`, `EnvConfig`, `RecordConfig`) import without MuJoCo or metaworld;
+the runner itself (`Runner`, `run`, ...) is imported on first use and needs ``collab[sim]``.
+"""
 
 from .config import EnvConfig, RecordConfig, RunConfig
-from .core import (
-    EpisodeResult,
-    EpisodeWorker,
-    Runner,
-    RunReport,
-    TaskSummary,
-    format_table,
-    run,
-    summarize,
+
+_CORE = (
+    "EpisodeResult",
+    "EpisodeWorker",
+    "Runner",
+    "RunReport",
+    "TaskSummary",
+    "format_table",
+    "run",
+    "summarize",
 )
+
+
+def __getattr__(name: str):
+    if name in _CORE:
+        from . import core
+
+        value = getattr(core, name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "EnvConfig",

@@ -1,32 +1,37 @@
-"""Run configurations (plain dataclasses, LeRobot style)."""
+"""Run configurations (plain dataclasses, LeRobot style). Importing them never imports MuJoCo
+or metaworld."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
-from typing import Any, Callable
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
 
-from ..envs.metaworld_env import MAX_PATH_LENGTH
+from ..dataclass_cli import option
+from ..envs.spec import MAX_PATH_LENGTH
+
+SuiteName = Literal["MT10", "MT50"]
 
 
 @dataclass
 class EnvConfig:
-    suite: str = "MT10"  # "MT10" | "MT50"
-    image_size: int = 64  # square frames from the paper's camera ("main")
-    state: str = "full"  # "full" (39-d) | "proprio" (4-d)
-    render: bool = True  # False: no images (state-only runs, no camera in recordings)
-    fast_render: bool = True
+    suite: SuiteName = option("MT10", "MetaWorld benchmark")
+    image_size: int = option(64, "square frames from the paper's camera (\"main\"), in pixels")
+    state: Literal["full", "proprio"] = option("full", "the state a policy sees: full (39-d) or proprio (4-d)")
+    render: bool = option(True, "render and record camera frames (off: state-only runs)", flag="images")
+    fast_render: bool = option(True, "fast rendering (no multisampling, shadows, reflections)")
 
 
 @dataclass
 class RecordConfig:
-    out: str | None = None  # directory; None: do not record
-    session: str | None = None  # file stem; default "<suite>-<seed set>-<schedule>-<UTC time>-<uid>"
-    image_format: str = "png"  # "png" | "jpeg"
-    png_compression: int = 1
-    chunk_size: int = 4 << 20
-    source: str = "sim/metaworld"
-    robot_type: str = "sawyer"
-    fsync: bool = False
+    out: str | None = option(None, "directory for the MCAP recordings (default: do not record)")
+    session: str | None = option(None, "recording file stem (default: suite-seedset-schedule-time-uid)")
+    image_format: Literal["png", "jpeg"] = option("png", "camera frame encoding")
+    png_compression: int = option(1, "PNG level (1: the native fast encoder)")
+    chunk_size: int = option(4 << 20, "MCAP chunk size in bytes (a chunk also closes at each episode end)")
+    source: str = option("sim/metaworld", "recorded episode source")
+    robot_type: str = option("sawyer", "recorded robot type")
+    fsync: bool = option(False, "fsync at each episode end (survives power loss, not only kills)")
 
 
 @dataclass
@@ -37,24 +42,29 @@ class RunConfig:
     `collab.experts.EXPERTS`) with ``*_kwargs``, or picklable zero-argument factories
     (top-level functions / ``functools.partial``) for custom ones. ``policy=None`` is fine for
     expert-only schedules, ``expert=None`` for policy-only.
+
+    The ``collab collect`` / ``collab run`` flags are generated from these fields
+    (`collab.dataclass_cli`): a field's default and help are written here once.
     """
 
-    env: EnvConfig = field(default_factory=EnvConfig)
-    record: RecordConfig = field(default_factory=RecordConfig)
-    seed_set: str = "eval-v1"
-    tasks: list[str] | None = None  # default: every task of the suite
-    episodes_per_task: int | None = None  # default: the whole seed set (50)
-    salt: int = 0  # changes the policy / expert noise seeds, not the task variants
-    schedule: str = "fixed-interval:4"  # "fixed-interval:N" | "policy-only" | "expert-only"
-    policy: str | Callable[[], Any] | None = "noisy-scripted"
-    policy_kwargs: dict[str, Any] = field(default_factory=dict)
-    expert: str | Callable[[], Any] | None = "scripted"
-    expert_kwargs: dict[str, Any] = field(default_factory=dict)
-    max_steps: int = MAX_PATH_LENGTH
-    stop_on_success: bool = True
-    workers: int = 1  # 1: in this process; >1: that many spawned worker processes
-    start_method: str = "spawn"  # "spawn" | "forkserver"
-    max_envs_per_worker: int = 4  # envs (one per task) kept open per worker, LRU
+    env: EnvConfig = option(default_factory=EnvConfig)
+    record: RecordConfig = option(default_factory=RecordConfig)
+    seed_set: str = option("eval-v1", "named seed set (collab seeds lists them)")
+    tasks: list[str] | None = option(None, "restrict to these tasks (default: every task of the suite)", metavar="TASK")
+    episodes_per_task: int | None = option(None, "first K variants per task (default: all 50)", metavar="K")
+    salt: int = option(0, "changes policy/expert noise seeds, not the task variants")
+    schedule: str = option("fixed-interval:4", "fixed-interval:N | policy-only | expert-only")
+    policy: str | Callable[[], Any] | None = option(
+        "noisy-scripted", "registered policy name (collab.policies.POLICIES)"
+    )
+    policy_kwargs: dict[str, Any] = option(default_factory=dict, cli=False)
+    expert: str | Callable[[], Any] | None = option("scripted", "registered expert name (collab.experts.EXPERTS)")
+    expert_kwargs: dict[str, Any] = option(default_factory=dict, cli=False)
+    max_steps: int = option(MAX_PATH_LENGTH, "steps per episode at most (MetaWorld max_path_length)")
+    stop_on_success: bool = option(True, "end an episode at its first success")
+    workers: int = option(1, "worker processes (each writes its own session file); 1: in this process")
+    start_method: Literal["spawn", "forkserver"] = option("spawn", "how worker processes start")
+    max_envs_per_worker: int = option(4, "environments (one per task) kept open per worker, LRU")
 
     def __post_init__(self) -> None:
         if not 0 < self.max_steps <= MAX_PATH_LENGTH:

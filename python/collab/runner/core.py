@@ -22,22 +22,24 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import multiprocessing as mp
-import os
 import queue as _queue
 import time
 import traceback
 import uuid
 from collections import OrderedDict
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..envs.metaworld_env import MetaWorldEnv
 from ..envs.suites import EpisodeSpec, episodes, suite_for
 from ..schedules import EXPERT, Schedule, parse_schedule
 from .config import RunConfig
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..envs.metaworld_env import MetaWorldEnv
 
 
 @dataclass
@@ -162,7 +164,10 @@ def summarize(results: Sequence[EpisodeResult]) -> tuple[dict[str, TaskSummary],
 def format_table(per_task: dict[str, TaskSummary], total: TaskSummary | None = None) -> str:
     rows = list(per_task.values()) + ([total] if total is not None else [])
     w = max([len("task")] + [len(r.task) for r in rows])
-    head = f"{'task':<{w}}  {'episodes':>8}  {'success':>7}  {'mean steps':>10}  {'expert steps':>12}  {'expert share':>12}"
+    head = (
+        f"{'task':<{w}}  {'episodes':>8}  {'success':>7}  {'mean steps':>10}  {'expert steps':>12}  "
+        f"{'expert share':>12}"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
         if r is total:
@@ -191,7 +196,7 @@ def _sha(*arrays) -> str:
 
 
 def default_session_name(config: RunConfig) -> str:
-    ts = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    ts = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     sched = config.schedule.replace(":", "")
     return f"{config.env.suite}-{config.seed_set}-{sched}-{ts}-{uuid.uuid4().hex[:8]}"
 
@@ -207,8 +212,9 @@ class EpisodeWorker:
         self.config = config
         self.worker_id = worker_id
         self.schedule: Schedule = parse_schedule(config.schedule)
-        self.policy = _build_agent(config.policy, config.policy_kwargs, make_policy) if self.schedule.uses_policy else None
-        self.expert = _build_agent(config.expert, config.expert_kwargs, make_expert) if self.schedule.uses_expert else None
+        uses_policy, uses_expert = self.schedule.uses_policy, self.schedule.uses_expert
+        self.policy = _build_agent(config.policy, config.policy_kwargs, make_policy) if uses_policy else None
+        self.expert = _build_agent(config.expert, config.expert_kwargs, make_expert) if uses_expert else None
         if self.schedule.uses_policy and self.policy is None:
             raise ValueError(f"schedule {self.schedule.name} needs a policy")
         if self.schedule.uses_expert and self.expert is None:
@@ -226,6 +232,8 @@ class EpisodeWorker:
         while len(self._envs) >= max(1, self.config.max_envs_per_worker):
             _, old = self._envs.popitem(last=False)
             old.close()
+        from ..envs.metaworld_env import MetaWorldEnv
+
         c = self.config.env
         env = MetaWorldEnv(task, image_size=c.image_size, state=c.state, render=c.render, fast_render=c.fast_render)
         self._envs[task] = env

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 
@@ -14,9 +16,9 @@ def write(path, rng, steps=6):
     with Recorder(path) as rec:
         uid = rec.start_episode(task="reach-v3", instruction="reach the goal position", fps=80.0, state_dim=39,
                                 action_dim=4, cameras=[CameraSpec("main", 64, 64, "png")], schedule="expert-only")
-        for img in synthetic_frames(rng, steps):
+        for k, img in enumerate(synthetic_frames(rng, steps)):
             rec.step(rng.standard_normal(39).astype(np.float32), np.zeros(4, np.float32), actor="expert",
-                     images={"main": img}, expert_kind="scripted")
+                     images={"main": img}, expert_kind="scripted", success=k == steps - 1)
         rec.end_episode(success=True, reason="success")
     return uid
 
@@ -32,9 +34,74 @@ def test_read_recording_summary(tmp_path, rng):
 def test_rejected_recording_raises_ingest_error(tmp_path):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap file at all")
-    with pytest.raises(_core.IngestError, match="bad.mcap") as err:
+    with pytest.raises(_core.IngestError, match="bad.mcap: not an MCAP file") as err:
         _core.read_recording(bad)
-    assert isinstance(err.value, _core.CollabError)
+    e = err.value
+    assert isinstance(e, _core.CollabError) and not isinstance(e, _core.DatasetError)
+    assert (e.kind, e.file, e.channel, e.episode, e.step, e.field) == ("not_mcap", str(bad), None, None, None, None)
+    assert e.kind in _core.INGEST_ERROR_KINDS
+
+
+def test_ingest_error_names_kind_file_channel_episode_and_step(tmp_path, rng):
+    path = tmp_path / "nan.mcap"
+    with Recorder(path, validate=False) as rec:
+        uid = rec.start_episode(task="reach-v3", instruction="reach the goal position", fps=80.0, state_dim=39,
+                                action_dim=4, schedule="expert-only")
+        for k in range(5):
+            state = rng.standard_normal(39).astype(np.float32)
+            if k == 3:
+                state[5] = np.nan
+            rec.step(state, np.zeros(4, np.float32), actor="expert", expert_kind="scripted", success=k == 4)
+        rec.end_episode(success=True, reason="success")
+    with pytest.raises(_core.IngestError, match=r"observation_state\[5\] is NaN") as err:
+        _core.read_recording(path)
+    e = err.value
+    assert (e.kind, e.file, e.channel, e.episode, e.step) == ("non_finite", str(path), "/collab/step", uid, 3)
+    assert e.field is None  # a dataset attribute: None on ingest errors
+    # The attributes survive pickling (multiprocessing workers send errors to the parent).
+    back = pickle.loads(pickle.dumps(e))
+    assert type(back) is _core.IngestError and (back.kind, back.step, str(back)) == ("non_finite", 3, str(e))
+
+
+def test_exception_classes_module_hierarchy_and_reexports():
+    import collab
+    import collab.errors
+
+    names = ["CollabError", "IngestError", "DatasetError", "NoSuchVersionError", "LostRaceError",
+             "EpisodeConflictError"]
+    for name in names:
+        cls = getattr(_core, name)
+        assert cls.__module__ == "collab._core" and cls.__qualname__ == name
+        assert getattr(collab, name) is cls and getattr(collab.errors, name) is cls
+        assert (cls.kind, cls.file, cls.channel, cls.episode, cls.step, cls.field) == (None,) * 6
+    for sub in (_core.NoSuchVersionError, _core.LostRaceError, _core.EpisodeConflictError):
+        assert issubclass(sub, _core.DatasetError) and not issubclass(sub, _core.IngestError)
+    assert issubclass(_core.IngestError, _core.CollabError) and issubclass(_core.DatasetError, _core.CollabError)
+    # The dataset error kinds callers must tell apart, and the class each raises as.
+    assert _core.DATASET_ERROR_CLASSES == {
+        "no_such_version": _core.NoSuchVersionError,
+        "version_conflict": _core.LostRaceError,
+        "too_many_retries": _core.LostRaceError,
+        "episode_conflict": _core.EpisodeConflictError,
+    }
+
+
+def test_dataset_errors_carry_kind_and_file(tmp_path, rng):
+    write(tmp_path / "a.mcap", rng)
+    collab_data("ingest", tmp_path / "a.mcap", "--dataset", tmp_path / "ds")
+    assert _core.dataset_info(tmp_path / "ds", version=1)["total_frames"] == 6
+    with pytest.raises(_core.NoSuchVersionError, match="no version 7") as err:
+        _core.dataset_info(tmp_path / "ds", version=7)
+    e = err.value
+    assert isinstance(e, _core.DatasetError) and e.kind == "no_such_version"
+    assert e.file is not None and e.file.endswith("ds") and (e.channel, e.step) == (None, None)
+    plain = tmp_path / "plain" / "meta"
+    plain.mkdir(parents=True)
+    (plain / "info.json").write_text("{")
+    with pytest.raises(_core.DatasetError, match="info.json: invalid JSON") as err:
+        _core.dataset_info(tmp_path / "plain")
+    e = err.value
+    assert type(e) is _core.DatasetError and e.kind == "json" and e.file.endswith("info.json")
 
 
 def test_dataset_info_and_validate(tmp_path, rng):

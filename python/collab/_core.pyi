@@ -3,15 +3,51 @@
 from os import PathLike
 from typing import Any
 
-class CollabError(Exception): ...
-class IngestError(CollabError): ...
-class DatasetError(CollabError): ...
+class CollabError(Exception):
+    """Base of the native core's errors. The attributes are None where they do not apply."""
+
+    kind: str | None
+    """A stable machine-readable name ("non_finite", "no_such_version", ...)."""
+    file: str | None
+    channel: str | None
+    episode: str | None
+    step: int | None
+    field: str | None
+
+class IngestError(CollabError):
+    """A rejected recording; ``kind`` is one of `INGEST_ERROR_KINDS`."""
+
+    kind: str
+    file: str
+
+class DatasetError(CollabError):
+    """A dataset that could not be read or written."""
+
+    kind: str
+
+class NoSuchVersionError(DatasetError):
+    """kind "no_such_version"."""
+
+class LostRaceError(DatasetError):
+    """kind "version_conflict" or "too_many_retries": other writers committed first."""
+
+class EpisodeConflictError(DatasetError):
+    """kind "episode_conflict": same episode identity, different content."""
+
+INGEST_ERROR_KINDS: tuple[str, ...]
+DATASET_ERROR_CLASSES: dict[str, type[DatasetError]]
 
 def read_recording(path: str | PathLike[str]) -> dict[str, Any]:
-    """Reads and validates a collab.v1 recording; raises IngestError when it is rejected."""
+    """Reads and validates a collab.v1 recording; raises IngestError when it is rejected.
 
-def dataset_info(root: str | PathLike[str]) -> dict[str, Any]:
-    """meta/info.json of a LeRobot v3.0 dataset; raises DatasetError."""
+    Returns ``{"path", "recording_uid", "metadata", "episodes": [{uid, task, instruction,
+    schedule, policy, expert_kind, fps, state_dim, action_dim, cameras, steps, expert_steps,
+    success, end_reason, content_hash}], "truncated": message | None, "truncation": {...} |
+    None}``; a truncated file's complete episodes are listed, the cut one is not."""
+
+def dataset_info(root: str | PathLike[str], version: int | None = None) -> dict[str, Any]:
+    """meta/info.json of a LeRobot v3.0 dataset (of ``version`` when given); raises
+    DatasetError (NoSuchVersionError for a version the log does not have)."""
 
 def validate_dataset(root: str | PathLike[str]) -> list[str]:
     """Invariant violations as 'file: `field`: reason' strings; empty when valid."""

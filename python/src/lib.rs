@@ -5,18 +5,114 @@
 use pyo3::create_exception;
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyType};
+use pyo3::IntoPyObjectExt;
 use std::path::PathBuf;
 
-create_exception!(_core, CollabError, PyException, "Base class of the errors raised by collab's native core.");
-create_exception!(_core, IngestError, CollabError, "A recording was rejected: the message names file, channel, episode and step.");
-create_exception!(_core, DatasetError, CollabError, "A dataset could not be read or written: the message names file, field and reason.");
+// The module path makes `type(e).__module__ == "collab._core"` (and pickling find the class).
+create_exception!(
+    collab._core,
+    CollabError,
+    PyException,
+    "Base class of the errors raised by collab's native core. Attributes: `kind` (a stable \
+     machine-readable name), `file`, `channel`, `episode`, `step`, `field`; None where they \
+     do not apply."
+);
+create_exception!(
+    collab._core,
+    IngestError,
+    CollabError,
+    "A recording was rejected; `file`, `channel`, `episode` and `step` say where."
+);
+create_exception!(
+    collab._core,
+    DatasetError,
+    CollabError,
+    "A dataset could not be read or written; `file`, `episode` and `field` say where."
+);
+create_exception!(
+    collab._core,
+    NoSuchVersionError,
+    DatasetError,
+    "The dataset's log has no such version (kind `no_such_version`)."
+);
+create_exception!(
+    collab._core,
+    LostRaceError,
+    DatasetError,
+    "Other writers committed first (kind `version_conflict`, or `too_many_retries` after \
+     rebasing gave up): retrying the append is safe."
+);
+create_exception!(
+    collab._core,
+    EpisodeConflictError,
+    DatasetError,
+    "An episode with the identity of a committed one but other content (kind `episode_conflict`)."
+);
 
-fn ingest_err(e: collab_ingest::IngestError) -> PyErr {
-    IngestError::new_err(e.to_string())
+/// The attributes every CollabError has (class attributes are None, an instance sets its own).
+const ERROR_ATTRS: [&str; 6] = ["kind", "file", "channel", "episode", "step", "field"];
+
+type TypeFn = for<'py> fn(Python<'py>) -> Bound<'py, PyType>;
+
+/// Dataset error kinds that callers must tell apart, and their subclasses of DatasetError;
+/// every other kind raises DatasetError itself. Exposed as `DATASET_ERROR_CLASSES`.
+const DATASET_SUBCLASSES: [(&str, TypeFn); 4] = [
+    ("no_such_version", |py| py.get_type::<NoSuchVersionError>()),
+    ("version_conflict", |py| py.get_type::<LostRaceError>()),
+    ("too_many_retries", |py| py.get_type::<LostRaceError>()),
+    ("episode_conflict", |py| py.get_type::<EpisodeConflictError>()),
+];
+
+/// An instance of `ty` with message `msg` and the given attributes set, as a PyErr.
+fn located_err(
+    ty: Bound<'_, PyType>,
+    msg: String,
+    attrs: [(&str, Option<Py<PyAny>>); 6],
+) -> PyErr {
+    let py = ty.py();
+    let build = || -> PyResult<PyErr> {
+        let value = ty.call1((msg,))?;
+        for (name, v) in attrs {
+            value.setattr(name, v.unwrap_or_else(|| py.None()))?;
+        }
+        Ok(PyErr::from_value(value))
+    };
+    build().unwrap_or_else(|e| e)
 }
 
-fn dataset_err(e: collab_curate::CurateError) -> PyErr {
-    DatasetError::new_err(e.to_string())
+fn opt_py<'py, T: IntoPyObject<'py>>(py: Python<'py>, v: Option<T>) -> Option<Py<PyAny>> {
+    v.and_then(|v| v.into_py_any(py).ok())
+}
+
+fn ingest_err(py: Python<'_>, e: collab_ingest::IngestError) -> PyErr {
+    let loc = e.location();
+    let attrs = [
+        ("kind", opt_py(py, Some(e.kind()))),
+        ("file", opt_py(py, Some(loc.file.display().to_string()))),
+        ("channel", opt_py(py, loc.channel.as_deref())),
+        ("episode", opt_py(py, loc.episode.as_deref())),
+        ("step", opt_py(py, loc.step)),
+        ("field", None),
+    ];
+    located_err(py.get_type::<IngestError>(), e.to_string(), attrs)
+}
+
+fn dataset_err(py: Python<'_>, e: collab_curate::CurateError) -> PyErr {
+    let kind = e.kind();
+    let ty = DATASET_SUBCLASSES
+        .iter()
+        .find(|(k, _)| *k == kind)
+        .map_or_else(|| py.get_type::<DatasetError>(), |(_, ty)| ty(py));
+    let attrs = [
+        ("kind", opt_py(py, Some(kind))),
+        ("file", opt_py(py, e.file())),
+        ("channel", None),
+        ("episode", opt_py(py, e.episode())),
+        ("step", None),
+        ("field", opt_py(py, e.field())),
+    ];
+    located_err(ty, e.to_string(), attrs)
 }
 
 fn json_to_py(py: Python<'_>, value: &serde_json::Value) -> PyResult<Py<PyAny>> {
@@ -25,10 +121,12 @@ fn json_to_py(py: Python<'_>, value: &serde_json::Value) -> PyResult<Py<PyAny>> 
 }
 
 /// Reads and validates a collab.v1 recording; returns a summary of its episodes.
-/// Raises IngestError for a rejected recording.
+/// Raises IngestError (with `kind`, `file`, `channel`, `episode`, `step`) for a rejected one.
 #[pyfunction]
 fn read_recording(py: Python<'_>, path: PathBuf) -> PyResult<Py<PyAny>> {
-    let rec = py.detach(|| collab_ingest::read_recording(&path)).map_err(ingest_err)?;
+    let rec = py
+        .detach(|| collab_ingest::read_recording(&path))
+        .map_err(|e| ingest_err(py, e))?;
     let episodes: Vec<serde_json::Value> = rec
         .episodes
         .iter()
@@ -37,27 +135,54 @@ fn read_recording(py: Python<'_>, path: PathBuf) -> PyResult<Py<PyAny>> {
                 "uid": e.uid,
                 "task": e.meta.task,
                 "instruction": e.meta.instruction,
+                "schedule": e.meta.schedule,
+                "policy": e.meta.policy,
+                "expert_kind": e.meta.expert_kind,
+                "fps": e.meta.fps,
+                "state_dim": e.meta.state_dim,
+                "action_dim": e.meta.action_dim,
+                "cameras": e.meta.cameras.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(),
                 "steps": e.len(),
                 "expert_steps": e.expert_steps(),
                 "success": e.meta.success,
+                "end_reason": e.meta.end_reason,
                 "content_hash": e.content_hash_hex(),
             })
         })
         .collect();
     let truncated = rec.truncated.as_ref().map(|t| t.to_error(&rec.path).to_string());
+    let truncation = rec.truncated.as_ref().map(|t| {
+        serde_json::json!({
+            "episode_uid": t.episode_uid,
+            "steps_read": t.steps_read,
+            "file_len": t.file_len,
+            "data_complete": t.data_complete,
+            "reason": t.reason,
+        })
+    });
     let summary = serde_json::json!({
         "path": rec.path,
         "recording_uid": rec.recording_uid,
+        "metadata": rec.metadata,
         "episodes": episodes,
         "truncated": truncated,
+        "truncation": truncation,
     });
     json_to_py(py, &summary)
 }
 
-/// info.json of a LeRobot v3.0 dataset (ours or LeRobot's own), as a dict.
+/// info.json of a LeRobot v3.0 dataset (ours or LeRobot's own), as a dict; of version
+/// `version` of a versioned one when given. Raises DatasetError (NoSuchVersionError for a
+/// version the log does not have).
 #[pyfunction]
-fn dataset_info(py: Python<'_>, root: PathBuf) -> PyResult<Py<PyAny>> {
-    let reader = collab_curate::DatasetReader::open(&root).map_err(dataset_err)?;
+#[pyo3(signature = (root, version=None))]
+fn dataset_info(py: Python<'_>, root: PathBuf, version: Option<u64>) -> PyResult<Py<PyAny>> {
+    let reader = py
+        .detach(|| match version {
+            None => collab_curate::DatasetReader::open(&root),
+            Some(v) => collab_curate::DatasetReader::open_version(&root, v),
+        })
+        .map_err(|e| dataset_err(py, e))?;
     let value = serde_json::to_value(reader.info()).map_err(|e| DatasetError::new_err(e.to_string()))?;
     json_to_py(py, &value)
 }
@@ -99,9 +224,22 @@ fn encode_png(py: Python<'_>, data: &[u8], width: u32, height: u32) -> PyResult<
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
-    m.add("CollabError", py.get_type::<CollabError>())?;
+    let base = py.get_type::<CollabError>();
+    for attr in ERROR_ATTRS {
+        base.setattr(attr, py.None())?;
+    }
+    m.add("CollabError", base)?;
     m.add("IngestError", py.get_type::<IngestError>())?;
     m.add("DatasetError", py.get_type::<DatasetError>())?;
+    m.add("NoSuchVersionError", py.get_type::<NoSuchVersionError>())?;
+    m.add("LostRaceError", py.get_type::<LostRaceError>())?;
+    m.add("EpisodeConflictError", py.get_type::<EpisodeConflictError>())?;
+    let classes = PyDict::new(py);
+    for (kind, ty) in DATASET_SUBCLASSES {
+        classes.set_item(kind, ty(py))?;
+    }
+    m.add("DATASET_ERROR_CLASSES", classes)?;
+    m.add("INGEST_ERROR_KINDS", pyo3::types::PyTuple::new(py, collab_ingest::IngestError::KINDS)?)?;
     m.add_function(wrap_pyfunction!(read_recording, m)?)?;
     m.add_function(wrap_pyfunction!(dataset_info, m)?)?;
     m.add_function(wrap_pyfunction!(validate_dataset, m)?)?;

@@ -70,5 +70,51 @@ def test_noisy_policy_is_seeded_per_episode(mt10_eval):
     x = r.act(obs)
     r.reset(seed=3)
     assert np.array_equal(x, r.act(obs))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"dropout in \[0, 1\]"):
         NoisyScriptedPolicy(dropout=2.0)
+
+
+def test_one_registry_builds_policies_and_experts_by_name():
+    from collab.experts import EXPERTS
+    from collab.policies import POLICIES
+    from collab.registry import Registry
+
+    assert isinstance(POLICIES, Registry) and isinstance(EXPERTS, Registry)
+    assert POLICIES.names() == ["noisy-scripted", "random"] and list(EXPERTS) == ["scripted"]
+    assert make_policy.__self__ is POLICIES and make_expert.__self__ is EXPERTS
+    p = POLICIES.make("random", action_dim=3, seed=1)
+    assert type(p) is RandomPolicy and p.action_dim == 3
+    with pytest.raises(KeyError, match=r"unknown policy 'gpt' \(known: \['noisy-scripted', 'random'\]\)"):
+        make_policy("gpt")
+    with pytest.raises(KeyError, match=r"unknown expert 'human' \(known: \['scripted'\]\)"):
+        make_expert("human")
+
+
+def test_registry_decorator_lazy_factories_and_duplicates():
+    import sys
+
+    from collab.registry import Registry
+
+    reg: Registry[Policy] = Registry("policy")
+
+    @reg.register("zero")
+    class Zero(Policy):
+        def __init__(self, *, dim=4):
+            self.dim = dim
+
+        def act(self, observation):
+            return np.zeros(self.dim, np.float32)
+
+    assert reg["zero"] is Zero and reg.make("zero", dim=2).dim == 2 and "zero" in reg and len(reg) == 1
+    with pytest.raises(ValueError, match="policy 'zero' is already registered"):
+        reg.register("zero", RandomPolicy)
+    # A "module:attr" factory is imported on first use only.
+    sys.modules.pop("colorsys", None)
+    reg.register("lazy", "colorsys:rgb_to_hsv")
+    assert "colorsys" not in sys.modules
+    assert reg.factory("lazy")(1.0, 0.0, 0.0) == (0.0, 1.0, 1.0)
+    assert "colorsys" in sys.modules
+    with pytest.raises(ValueError, match="a lazy factory is 'module:attr'"):
+        reg.register("bad", "no-colon")
+    with pytest.raises(TypeError, match="factory must be callable"):
+        reg.register("bad", 3)

@@ -46,7 +46,7 @@ def test_episode_lists_are_deterministic():
     assert len({e.seed for e in episodes("eval-v1", "MT50")}) == 2500
     b = episodes("eval-v1", "MT10", tasks=["push-v3"], episodes_per_task=2, salt=1)
     assert [e.variant for e in b] == [0, 1] and b[0].seed != a[3].seed
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"tasks not in MT10: \['assembly-v3'\]"):
         episodes("eval-v1", "MT10", tasks=["assembly-v3"])
 
 
@@ -82,12 +82,12 @@ def test_initial_observations_and_images_are_byte_identical(mt10_eval):
     assert first[(TASKS[0], 0)] != first[(TASKS[0], 1)]
 
 
-CHILD = r"""
+CHILD = rf"""
 import hashlib, json, numpy as np
 from collab.envs import MetaWorldEnv, load_suite, get_seed_set
 suite = load_suite("MT10", get_seed_set("eval-v1").benchmark_seed, disk_cache=False)
-out = {}
-for t in %r:
+out = {{}}
+for t in {TASKS!r}:
     with MetaWorldEnv(t) as env:
         for v in (0, 1):
             o = env.reset(suite.variant(t, v))
@@ -96,7 +96,7 @@ for t in %r:
                 h.update(o.images[k].tobytes())
             out[t + "/" + str(v)] = h.hexdigest()
 print(json.dumps(out))
-""" % (TASKS,)
+"""
 
 
 def test_initial_observations_identical_in_a_fresh_process(mt10_eval, subprocess_env):
@@ -122,11 +122,11 @@ def test_camera_sizes_state_modes_and_step_limit(mt10_eval):
     with MetaWorldEnv("reach-v3", render=False) as env:
         o = env.reset(v)
         assert o.images == {} and o.state.shape == (39,) and len(env.state_names) == 39
-        for k in range(500):
+        for _ in range(500):
             r = env.step(np.zeros(4))
         assert r.truncated and env.steps == 500
         with pytest.raises(RuntimeError, match="500"):
             env.step(np.zeros(4))
         assert env.reset(v).step == 0
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="state must be one of .*'joints'"):
         MetaWorldEnv("reach-v3", state="joints")

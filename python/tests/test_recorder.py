@@ -3,6 +3,7 @@ deliberately malformed output (validate=False / write_raw) for the ingest tests.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -54,7 +55,8 @@ def _write_session(path, n_episodes=3, n_steps=11):
                 state = np.arange(5, dtype=np.float64) * (k + 1) + e
                 action = np.array([0.1 * k, -0.5, 0.25, 1.0])
                 img = _frame(100 * e + k)
-                lt = rec.step(state, action, actor=actor, images={"main": img}, reward=float(k), success=k == n_steps - 1,
+                lt = rec.step(state, action, actor=actor, images={"main": img}, reward=float(k),
+                              success=k == n_steps - 1,
                               expert_latency_s=0.5 if actor == "expert" else 0.0)
                 steps.append((lt, state, action, actor, img))
             summary = rec.end_episode(success=True, reason="success")
@@ -90,7 +92,7 @@ def test_round_trip_with_the_official_mcap_reader(tmp_path):
     assert topics == per_ep * 3
     log_times = [m.log_time for _, _, m, _ in msgs]
     # strictly increasing except that each image shares its step's log_time
-    for (_, ch_a, a, _), (_, ch_b, b, _) in zip(msgs, msgs[1:]):
+    for (_, ch_a, a, _), (_, ch_b, b, _) in itertools.pairwise(msgs):
         if ch_a.topic == "/camera/main":
             assert b.log_time == a.log_time and ch_b.topic == "/collab/step"
         else:
@@ -102,7 +104,8 @@ def test_round_trip_with_the_official_mcap_reader(tmp_path):
         _, _, _, start = msgs[i]
         assert start.episode_uid == uid and start.WhichOneof("event") == "start"
         st = start.start
-        assert (st.task, st.fps, st.schedule, st.state_dim, st.action_dim) == ("pick-place-v3", 80.0, "fixed-interval:4", 5, 4)
+        assert (st.task, st.fps, st.schedule, st.state_dim, st.action_dim) == (
+            "pick-place-v3", 80.0, "fixed-interval:4", 5, 4)
         assert [(c.name, c.width, c.height, c.format) for c in st.cameras] == [("main", 16, 12, "png")]
         assert list(st.state_names) == [f"s{i}" for i in range(5)] and st.extra_json == '{"variant":3}'
         assert st.policy == "noisy-scripted@std1-drop0" and st.operator_id == "op-1"
@@ -213,17 +216,17 @@ def test_expert_step_defaults_its_kind_and_log_time_is_strictly_increasing(tmp_p
         _start(rec, cameras=[])
         lts = [rec.step(np.zeros(5), np.zeros(4), actor="expert") for _ in range(200)]
         rec.end_episode()
-    assert all(b > a for a, b in zip(lts, lts[1:]))
+    assert all(b > a for a, b in itertools.pairwise(lts))
     (ep,) = read_recording(tmp_path / "k.mcap").episodes
     assert {s.msg.expert_kind for s in ep.steps} == {"scripted"} and ep.expert_steps == 200
 
 
 def test_close_ends_an_open_episode_as_aborted(tmp_path):
-    with pytest.raises(ZeroDivisionError):
+    with pytest.raises(ZeroDivisionError, match="division by zero"):
         with Recorder(tmp_path / "a.mcap") as rec:
             _start(rec, cameras=[])
             rec.step(np.zeros(5), np.zeros(4))
-            1 / 0
+            _ = 1 / 0
     (ep,) = read_recording(tmp_path / "a.mcap").episodes
     assert ep.complete and not ep.end.success and ep.end.reason == "aborted" and ep.end.steps == 1
 
@@ -268,13 +271,35 @@ def test_malformed_content_on_purpose(tmp_path):
     assert [b[0] for b in rec.bad_messages] == ["/collab/step"]  # the one that does not decode
 
 
-def test_png_encoding_is_fast_and_lossless():
-    import time
+def test_png_frames_go_through_the_native_encoder_and_round_trip_exactly(tmp_path, monkeypatch):
+    """The recorder's default PNG path is `collab._core.encode_png` (timings are in bench/)."""
+    from collab import _core
 
-    img = _frame(7, 64, 64)
-    t = time.perf_counter()
-    for _ in range(200):
-        data = I.encode_png(img)
-    per = (time.perf_counter() - t) / 200
-    assert np.array_equal(I.decode(data), img)
-    assert per < 5e-3, f"PNG encode of 64x64 took {per * 1e3:.2f} ms"
+    assert I._native_png() is _core.encode_png
+    img = _frame(7, 48, 64)  # not square: a width/height swap would not round trip
+    native = _core.encode_png(img.tobytes(), 64, 48)
+    data = I.encode_png(img)
+    assert data == native  # byte for byte what the native encoder makes...
+    import cv2
+
+    ok, libpng = cv2.imencode(".png", np.ascontiguousarray(img[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    assert ok and libpng.tobytes() != native  # ...which the other encoder does not
+    assert np.array_equal(I.decode(data), img)  # pixel-exact, decoded by another library
+
+    calls = []
+
+    def spy(raw, w, h):
+        calls.append((w, h))
+        return _core.encode_png(raw, w, h)
+
+    monkeypatch.setattr(I, "_NATIVE_PNG", spy)
+    with Recorder(tmp_path / "p.mcap") as rec:
+        _start(rec, cameras=[CameraSpec("main", 64, 48, "png")])
+        frames = [_frame(k, 48, 64) for k in range(3)]
+        for f in frames:
+            rec.step(np.zeros(5), np.zeros(4), images={"main": f})
+        rec.end_episode()
+    assert calls == [(64, 48)] * 3
+    (ep,) = read_recording(tmp_path / "p.mcap").episodes
+    for step, f in zip(ep.steps, frames, strict=True):
+        assert np.array_equal(I.decode(step.images["main"]), f)

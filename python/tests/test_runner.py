@@ -72,7 +72,7 @@ def test_results_and_recordings_do_not_depend_on_the_worker_count(tmp_path):
             assert {s.msg.expert_kind for s in e.steps if s.actor == "policy"} <= {""}
     # same episode, same content, whichever worker wrote it
     a, b = _episodes_by_uid(one.recordings), _episodes_by_uid(two.recordings)
-    for r1, r2 in zip(one.results, two.results):
+    for r1, r2 in zip(one.results, two.results, strict=True):
         s1, s2 = a[r1.episode_uid].steps, b[r2.episode_uid].steps
         assert [s.msg.observation_state for s in s1] == [s.msg.observation_state for s in s2]
         assert [s.msg.action for s in s1] == [s.msg.action for s in s2]
@@ -104,9 +104,9 @@ def test_bad_configs_fail_clearly(tmp_path):
 
 
 def test_cli_run_json_and_collect(tmp_path, subprocess_env):
-    cmd = [sys.executable, "-m", "collab", "run", "--suite", "MT10", "--policy", "noisy-scripted", "--expert", "scripted",
-           "--n", "4", "--seed-set", "eval-v1", "--out", str(tmp_path), "--tasks", "reach-v3", "--episodes-per-task", "2",
-           "--max-steps", "100", "--json", "--no-progress"]
+    cmd = [sys.executable, "-m", "collab", "run", "--suite", "MT10", "--policy", "noisy-scripted",
+           "--expert", "scripted", "--n", "4", "--seed-set", "eval-v1", "--out", str(tmp_path), "--tasks", "reach-v3",
+           "--episodes-per-task", "2", "--max-steps", "100", "--json", "--no-progress"]
     out = subprocess.run(cmd, env=subprocess_env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)

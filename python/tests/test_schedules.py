@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from collab.schedules import ExpertOnly, FixedInterval, PolicyOnly, parse_schedule
@@ -33,7 +35,7 @@ def test_parse_round_trips_names():
         assert type(p) is type(s) and p.name == s.name
     assert parse_schedule(3).name == "fixed-interval:3"
     for bad in ("fixed-interval:-1", "fixed-interval:x", "sometimes", "fixed-interval:"):
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match=re.escape(f"unknown schedule {bad!r}")):
             parse_schedule(bad)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="integer N >= 0, got -1"):
         FixedInterval(-1)

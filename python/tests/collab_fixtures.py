@@ -1,6 +1,11 @@
-"""Shared fixtures for the pure-Python collab tests.
+"""Shared fixtures for the pure-Python collab tests, loaded as a pytest plugin
+(``-p collab_fixtures`` in the root pytest.ini and in python/pyproject.toml).
 
-Run: PYTHONPATH=python .venv/bin/python -m pytest python/tests -q   (from the repo root)
+Not a ``conftest.py`` on purpose: tests/conftest.py must be the only module named
+``conftest`` (the end-to-end tests import their helpers from it by that name), so
+``pytest python/tests tests`` collects both folders in one run.
+
+Run: .venv/bin/python -m pytest python/tests -q   (from the repo root)
 """
 
 from __future__ import annotations
@@ -19,10 +24,6 @@ if str(PYTHON_DIR) not in sys.path:  # so `import collab` works without installi
     sys.path.insert(0, str(PYTHON_DIR))
 
 
-def pytest_configure(config):
-    config.addinivalue_line("markers", "slow: longer runs (select with -m slow, skip with -m 'not slow')")
-
-
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     return REPO_ROOT
@@ -32,7 +33,8 @@ def repo_root() -> Path:
 def subprocess_env() -> dict:
     """Environment for child Python processes: sees this checkout's `collab`."""
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(PYTHON_DIR)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    rest = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    env["PYTHONPATH"] = os.pathsep.join([str(PYTHON_DIR), *rest])
     env.setdefault("MUJOCO_GL", "egl")
     return env
 

@@ -98,7 +98,7 @@ fn main() {
                 expert_kind: "scripted",
                 expert_latency_s: 0.0,
                 reward: 0.5,
-                success: false,
+                success: k + 1 == steps,
                 images: &imgs,
                 log_time: None,
             })

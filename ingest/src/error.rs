@@ -77,268 +77,165 @@ impl fmt::Display for Location {
     }
 }
 
-/// Everything that can go wrong reading or writing a `collab.v1` recording.
-///
-/// The location is boxed so that `Result<_, IngestError>` stays small.
-#[derive(Debug, thiserror::Error)]
-pub enum IngestError {
+/// Declares [`IngestError`] from one table, so the enum, [`IngestError::kind`],
+/// [`IngestError::KINDS`] and [`IngestError::location`] cannot drift apart. Each row is
+/// `"kind" => Variant { fields }` with the variant's attributes (its `#[error]` message) above;
+/// every variant gets `at: Box<Location>` as its first field.
+macro_rules! ingest_errors {
+    ($(
+        $(#[$attr:meta])*
+        $kind:literal => $variant:ident { $( $(#[$fattr:meta])* $field:ident : $ty:ty ),* $(,)? }
+    ),* $(,)?) => {
+        /// Everything that can go wrong reading or writing a `collab.v1` recording.
+        ///
+        /// The location is boxed so that `Result<_, IngestError>` stays small.
+        #[derive(Debug, thiserror::Error)]
+        pub enum IngestError {
+            $(
+                $(#[$attr])*
+                $variant { at: Box<Location>, $( $(#[$fattr])* $field: $ty ),* },
+            )*
+        }
+
+        impl IngestError {
+            /// A stable machine-readable name for the error's kind.
+            pub fn kind(&self) -> &'static str {
+                match self {
+                    $( IngestError::$variant { .. } => $kind, )*
+                }
+            }
+
+            /// Every kind [`Self::kind`] can return, in declaration order.
+            pub const KINDS: &'static [&'static str] = &[$($kind),*];
+
+            /// Where the error was found.
+            pub fn location(&self) -> &Location {
+                match self {
+                    $( IngestError::$variant { at, .. } => at, )*
+                }
+            }
+        }
+    };
+}
+
+ingest_errors! {
     #[error("{at}: I/O error: {source}")]
-    Io {
-        at: Box<Location>,
+    "io" => Io {
         #[source]
         source: std::io::Error,
     },
     #[error("{at}: empty file")]
-    EmptyFile { at: Box<Location> },
+    "empty_file" => EmptyFile {},
     #[error("{at}: not a regular file ({what})")]
-    NotAFile { at: Box<Location>, what: String },
+    "not_a_file" => NotAFile { what: String },
     #[error("{at}: not an MCAP file: {reason}")]
-    NotMcap { at: Box<Location>, reason: String },
+    "not_mcap" => NotMcap { reason: String },
     /// MCAP structure is broken (bad CRC, unparsable record, unknown channel id, ...).
     #[error("{at}: corrupt MCAP: {reason}")]
-    Corrupt { at: Box<Location>, reason: String },
+    "corrupt" => Corrupt { reason: String },
     /// The file ends early (no valid footer). `at` names the episode open at the cut, if
     /// known, and the steps of it read before the cut.
     #[error("{at}: truncated: {reason}")]
-    Truncated { at: Box<Location>, reason: String },
+    "truncated" => Truncated { reason: String },
     #[error("{at}: header profile is {profile:?}, expected \"collab.v1\"")]
-    UnsupportedProfile { at: Box<Location>, profile: String },
+    "unsupported_profile" => UnsupportedProfile { profile: String },
     /// The `collab` metadata record is missing, repeated or invalid.
     #[error("{at}: collab metadata record: {reason}")]
-    BadMetadata { at: Box<Location>, reason: String },
+    "bad_metadata" => BadMetadata { reason: String },
     #[error("{at}: unknown schema {name:?} (expected {expected:?})")]
-    UnknownSchema {
-        at: Box<Location>,
-        name: String,
-        expected: String,
-    },
+    "unknown_schema" => UnknownSchema { name: String, expected: String },
     /// `what` is `schema` or `message`.
     #[error("{at}: unsupported {what} encoding {encoding:?} (expected \"protobuf\")")]
-    UnsupportedEncoding {
-        at: Box<Location>,
-        what: &'static str,
-        encoding: String,
-    },
+    "unsupported_encoding" => UnsupportedEncoding { what: &'static str, encoding: String },
     /// The channel's FileDescriptorSet lacks the message, or its fields differ from collab.v1.
     #[error("{at}: schema {message} does not match collab.v1: {reason}")]
-    DescriptorMismatch {
-        at: Box<Location>,
-        message: String,
-        reason: String,
-    },
+    "descriptor_mismatch" => DescriptorMismatch { message: String, reason: String },
     #[error("{at}: {message} does not decode: {reason}")]
-    Decode {
-        at: Box<Location>,
-        message: &'static str,
-        reason: String,
-    },
+    "decode" => Decode { message: &'static str, reason: String },
     #[error("{at}: {field} has length {len}, expected {expected}")]
-    WrongLength {
-        at: Box<Location>,
-        field: &'static str,
-        len: usize,
-        expected: usize,
-    },
+    "wrong_length" => WrongLength { field: &'static str, len: usize, expected: usize },
     /// `field` includes the index for vectors, e.g. `observation_state[5]`.
     #[error("{at}: {field} is {value}")]
-    NonFinite {
-        at: Box<Location>,
-        field: String,
-        value: f64,
-    },
+    "non_finite" => NonFinite { field: String, value: f64 },
     /// A field breaks its rule (actor unspecified, expert_kind empty for an expert step,
-    /// negative latency, empty uid, ...).
+    /// negative latency, ...).
     #[error("{at}: {field}: {reason}")]
-    InvalidField {
-        at: Box<Location>,
-        field: &'static str,
-        reason: String,
-    },
+    "invalid_field" => InvalidField { field: &'static str, reason: String },
+    /// An episode or recording uid outside the safe alphabet or length (uids become file
+    /// and folder names later). `field` is `episode_uid` or `recording_uid`.
+    #[error("{at}: {field} {uid:?} is not a valid uid: {reason}")]
+    "invalid_uid" => InvalidUid { field: &'static str, uid: String, reason: String },
+    /// A string field longer than its documented limit (`len` and `limit` in bytes).
+    #[error("{at}: {field} is {len} bytes long, at most {limit} are allowed")]
+    "too_long" => TooLong { field: String, len: usize, limit: usize },
     /// `what` is `timestamp_s` (within an episode) or `log_time` (within the session).
     #[error("{at}: {what} {got} is not after the previous step's {previous}")]
-    TimestampNotIncreasing {
-        at: Box<Location>,
+    "timestamp_not_increasing" => TimestampNotIncreasing {
         what: &'static str,
         previous: String,
         got: String,
     },
     #[error("{at}: step_index {got}, expected {expected}")]
-    StepIndexGap {
-        at: Box<Location>,
-        expected: u64,
-        got: u64,
-    },
+    "step_index_gap" => StepIndexGap { expected: u64, got: u64 },
     /// A step or camera frame while no episode is open.
     #[error("{at}: {what} outside an episode")]
-    OutsideEpisode {
-        at: Box<Location>,
-        what: &'static str,
-    },
+    "outside_episode" => OutsideEpisode { what: &'static str },
     /// A message names an episode uid other than the open episode's.
     #[error("{at}: message names episode {got:?}, but episode {open:?} is open")]
-    EpisodeMismatch {
-        at: Box<Location>,
-        open: String,
-        got: String,
-    },
+    "episode_mismatch" => EpisodeMismatch { open: String, got: String },
     #[error("{at}: episode end without a start")]
-    MissingEpisodeStart { at: Box<Location> },
+    "missing_episode_start" => MissingEpisodeStart {},
     #[error("{at}: episode has no end: {reason}")]
-    MissingEpisodeEnd { at: Box<Location>, reason: String },
+    "missing_episode_end" => MissingEpisodeEnd { reason: String },
     /// `field` is `steps` or `expert_steps`.
     #[error("{at}: episode end says {field} = {claimed}, but {recorded} were recorded")]
-    EndCountMismatch {
-        at: Box<Location>,
+    "end_count_mismatch" => EndCountMismatch {
         field: &'static str,
         claimed: u64,
         recorded: u64,
     },
+    /// `EpisodeEnd.success` is not "some step has `success = true`".
+    #[error("{at}: episode end says success = {claimed}, but {reason}")]
+    "success_mismatch" => SuccessMismatch { claimed: bool, reason: String },
+    /// An episode that ends without a single step (a LeRobot episode cannot be empty).
+    #[error("{at}: episode has no steps (an episode needs at least one)")]
+    "empty_episode" => EmptyEpisode {},
     #[error("{at}: episode uid appears twice in the recording")]
-    DuplicateEpisode { at: Box<Location> },
-    /// Bad fps, dims, camera specs, state_names or extra_json in an episode start.
+    "duplicate_episode" => DuplicateEpisode {},
+    /// Bad dims, camera specs, state_names or extra_json in an episode start.
     #[error("{at}: bad episode start: {reason}")]
-    BadEpisodeStart { at: Box<Location>, reason: String },
+    "bad_episode_start" => BadEpisodeStart { reason: String },
+    /// The episode start's fps is not a whole number in 1..=[`crate::reader::MAX_FPS`].
+    #[error("{at}: fps is {fps}, must be a whole number in 1..={max} (datasets store an integer fps)")]
+    "bad_fps" => BadFps { fps: f64, max: u32 },
     #[error("{at}: unsupported image format {format:?}: {reason}")]
-    UnsupportedImageFormat {
-        at: Box<Location>,
-        format: String,
-        reason: String,
-    },
+    "unsupported_image_format" => UnsupportedImageFormat { format: String, reason: String },
     #[error("{at}: image does not decode: {reason}")]
-    ImageDecode { at: Box<Location>, reason: String },
+    "image_decode" => ImageDecode { reason: String },
     #[error(
         "{at}: image is {width}x{height}, camera spec says {expected_width}x{expected_height}"
     )]
-    ImageSize {
-        at: Box<Location>,
+    "image_size" => ImageSize {
         width: u32,
         height: u32,
         expected_width: u32,
         expected_height: u32,
     },
     #[error("{at}: no frame from camera {camera:?} for this step")]
-    MissingCameraFrame { at: Box<Location>, camera: String },
-    /// A camera frame that binds to no step (no step with its log_time, or a second frame).
+    "missing_camera_frame" => MissingCameraFrame { camera: String },
+    /// A second frame from one camera at one `log_time` (so for one step).
+    #[error("{at}: duplicate frame for camera {camera:?} at log_time {log_time}: this step already has one")]
+    "duplicate_camera_frame" => DuplicateCameraFrame { camera: String, log_time: u64 },
+    /// A camera frame that binds to no step (no step with its log_time, or an undeclared
+    /// camera).
     #[error("{at}: image at log_time {log_time} belongs to no step: {reason}")]
-    ImageWithoutStep {
-        at: Box<Location>,
-        log_time: u64,
-        reason: String,
-    },
+    "image_without_step" => ImageWithoutStep { log_time: u64, reason: String },
     /// Misuse of [`crate::RecordingWriter`] or an MCAP write failure.
     #[error("{at}: write failed: {reason}")]
-    Write { at: Box<Location>, reason: String },
+    "write" => Write { reason: String },
 }
 
 impl IngestError {
-    /// A stable machine-readable name for the error's kind.
-    pub fn kind(&self) -> &'static str {
-        use IngestError::*;
-        match self {
-            Io { .. } => "io",
-            EmptyFile { .. } => "empty_file",
-            NotAFile { .. } => "not_a_file",
-            NotMcap { .. } => "not_mcap",
-            Corrupt { .. } => "corrupt",
-            Truncated { .. } => "truncated",
-            UnsupportedProfile { .. } => "unsupported_profile",
-            BadMetadata { .. } => "bad_metadata",
-            UnknownSchema { .. } => "unknown_schema",
-            UnsupportedEncoding { .. } => "unsupported_encoding",
-            DescriptorMismatch { .. } => "descriptor_mismatch",
-            Decode { .. } => "decode",
-            WrongLength { .. } => "wrong_length",
-            NonFinite { .. } => "non_finite",
-            InvalidField { .. } => "invalid_field",
-            TimestampNotIncreasing { .. } => "timestamp_not_increasing",
-            StepIndexGap { .. } => "step_index_gap",
-            OutsideEpisode { .. } => "outside_episode",
-            EpisodeMismatch { .. } => "episode_mismatch",
-            MissingEpisodeStart { .. } => "missing_episode_start",
-            MissingEpisodeEnd { .. } => "missing_episode_end",
-            EndCountMismatch { .. } => "end_count_mismatch",
-            DuplicateEpisode { .. } => "duplicate_episode",
-            BadEpisodeStart { .. } => "bad_episode_start",
-            UnsupportedImageFormat { .. } => "unsupported_image_format",
-            ImageDecode { .. } => "image_decode",
-            ImageSize { .. } => "image_size",
-            MissingCameraFrame { .. } => "missing_camera_frame",
-            ImageWithoutStep { .. } => "image_without_step",
-            Write { .. } => "write",
-        }
-    }
-
-    /// Every kind [`Self::kind`] can return.
-    pub const KINDS: &'static [&'static str] = &[
-        "io",
-        "empty_file",
-        "not_a_file",
-        "not_mcap",
-        "corrupt",
-        "truncated",
-        "unsupported_profile",
-        "bad_metadata",
-        "unknown_schema",
-        "unsupported_encoding",
-        "descriptor_mismatch",
-        "decode",
-        "wrong_length",
-        "non_finite",
-        "invalid_field",
-        "timestamp_not_increasing",
-        "step_index_gap",
-        "outside_episode",
-        "episode_mismatch",
-        "missing_episode_start",
-        "missing_episode_end",
-        "end_count_mismatch",
-        "duplicate_episode",
-        "bad_episode_start",
-        "unsupported_image_format",
-        "image_decode",
-        "image_size",
-        "missing_camera_frame",
-        "image_without_step",
-        "write",
-    ];
-
-    /// Where the error was found.
-    pub fn location(&self) -> &Location {
-        use IngestError::*;
-        match self {
-            Io { at, .. }
-            | EmptyFile { at }
-            | NotAFile { at, .. }
-            | NotMcap { at, .. }
-            | Corrupt { at, .. }
-            | Truncated { at, .. }
-            | UnsupportedProfile { at, .. }
-            | BadMetadata { at, .. }
-            | UnknownSchema { at, .. }
-            | UnsupportedEncoding { at, .. }
-            | DescriptorMismatch { at, .. }
-            | Decode { at, .. }
-            | WrongLength { at, .. }
-            | NonFinite { at, .. }
-            | InvalidField { at, .. }
-            | TimestampNotIncreasing { at, .. }
-            | StepIndexGap { at, .. }
-            | OutsideEpisode { at, .. }
-            | EpisodeMismatch { at, .. }
-            | MissingEpisodeStart { at }
-            | MissingEpisodeEnd { at, .. }
-            | EndCountMismatch { at, .. }
-            | DuplicateEpisode { at }
-            | BadEpisodeStart { at, .. }
-            | UnsupportedImageFormat { at, .. }
-            | ImageDecode { at, .. }
-            | ImageSize { at, .. }
-            | MissingCameraFrame { at, .. }
-            | ImageWithoutStep { at, .. }
-            | Write { at, .. } => at,
-        }
-    }
-
     pub fn file(&self) -> &Path {
         &self.location().file
     }

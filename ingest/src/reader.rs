@@ -537,7 +537,16 @@ impl<'p> State<'p> {
             None => return Err(bad("has no schema_version".into())),
         }
         match m.metadata.get("recording_uid") {
-            Some(v) if !v.trim().is_empty() => {}
+            Some(v) if !v.trim().is_empty() => {
+                if let Err(reason) = check_uid(v) {
+                    return Err(IngestError::InvalidUid {
+                        at: Box::new(Location::file(self.path)),
+                        field: "recording_uid",
+                        uid: v.clone(),
+                        reason,
+                    });
+                }
+            }
             _ => return Err(bad("has no recording_uid".into())),
         }
         self.metadata = Some(m.metadata);
@@ -609,23 +618,17 @@ impl<'p> State<'p> {
             )
         };
         if let Err(reason) = check_uid(uid) {
-            return Err(IngestError::InvalidField {
+            return Err(IngestError::InvalidUid {
                 at: at(),
                 field: "episode_uid",
+                uid: uid.to_string(),
                 reason,
             });
         }
         if self.uids.contains(uid) {
             return Err(IngestError::DuplicateEpisode { at: at() });
         }
-        let meta = episode_meta(start).map_err(|e| match e {
-            StartProblem::Bad(reason) => IngestError::BadEpisodeStart { at: at(), reason },
-            StartProblem::Format { camera, format } => IngestError::UnsupportedImageFormat {
-                at: at(),
-                format,
-                reason: format!("camera {camera:?}: only png and jpeg are supported"),
-            },
-        })?;
+        let meta = episode_meta(start, &at)?;
         let n = meta.cameras.len();
         let mut open = Open {
             uid: uid.to_string(),
@@ -702,6 +705,39 @@ impl<'p> State<'p> {
                     recorded,
                 });
             }
+        }
+        if open.steps == 0 {
+            return Err(IngestError::EmptyEpisode { at: Box::new(at()) });
+        }
+        // The episode succeeded exactly when some step did (the episode column and the
+        // per-frame `next.success` of a dataset must not contradict each other).
+        match (end.success, open.success.iter().position(|s| *s)) {
+            (true, None) => {
+                return Err(IngestError::SuccessMismatch {
+                    at: Box::new(at()),
+                    claimed: true,
+                    reason: format!("none of its {} steps has success = true", open.steps),
+                })
+            }
+            (false, Some(k)) => {
+                return Err(IngestError::SuccessMismatch {
+                    at: Box::new(at().with_step(k as u64)),
+                    claimed: false,
+                    reason: format!(
+                        "step {k} has success = true (an episode succeeds when any of its \
+                         steps does)"
+                    ),
+                })
+            }
+            _ => {}
+        }
+        if end.reason.len() > MAX_REASON_LEN {
+            return Err(IngestError::TooLong {
+                at: Box::new(at()),
+                field: "reason".into(),
+                len: end.reason.len(),
+                limit: MAX_REASON_LEN,
+            });
         }
         open.hash(topic, log_time, data);
         let mut open = self.open.take().unwrap();
@@ -859,6 +895,14 @@ impl<'p> State<'p> {
                 reason: "empty on an expert step".into(),
             });
         }
+        if msg.expert_kind.len() > MAX_NAME_LEN {
+            return Err(IngestError::TooLong {
+                at: at(),
+                field: "expert_kind".into(),
+                len: msg.expert_kind.len(),
+                limit: MAX_NAME_LEN,
+            });
+        }
         for (field, v) in [
             ("expert_latency_s", msg.expert_latency_s),
             ("reward", msg.reward),
@@ -953,6 +997,19 @@ impl<'p> State<'p> {
                 reason: format!("camera {name:?} is not in the episode's start event"),
             });
         };
+        // A second frame at the same log_time as one this camera already has for the step.
+        let duplicate = if after {
+            open.filled[c]
+        } else {
+            matches!(&open.pending[c], Some((lt, _)) if *lt == log_time)
+        };
+        if duplicate {
+            return Err(IngestError::DuplicateCameraFrame {
+                at: at(),
+                camera: name.clone(),
+                log_time,
+            });
+        }
         self.image.clear();
         if let Err(e) = self.image.merge(data) {
             return Err(IngestError::Decode {
@@ -990,13 +1047,6 @@ impl<'p> State<'p> {
             Err(reason) => return Err(IngestError::ImageDecode { at: at(), reason }),
         }
         if after {
-            if open.filled[c] {
-                return Err(IngestError::ImageWithoutStep {
-                    at: at(),
-                    log_time,
-                    reason: "a second frame for the same step".into(),
-                });
-            }
             open.frames[c].push(std::mem::take(&mut self.image.data));
             open.filled[c] = true;
         } else {
@@ -1099,29 +1149,55 @@ fn format_name(f: ImageFormat) -> &'static str {
     }
 }
 
-/// A uid must be non-empty, printable ASCII without spaces, at most 128 bytes.
-pub(crate) fn check_uid(uid: &str) -> Result<(), String> {
+/// Longest episode or recording uid, in bytes (a UUID4 in hex is 32).
+pub const MAX_UID_LEN: usize = 64;
+/// Longest `EpisodeStart.task`, in bytes.
+pub const MAX_TASK_LEN: usize = 256;
+/// Longest `EpisodeStart.instruction` (the dataset's task string), in bytes.
+pub const MAX_INSTRUCTION_LEN: usize = 4096;
+/// Longest of the other short strings: `robot_type`, `source`, `policy`, `expert_kind`,
+/// `operator_id`, `schedule`, each of `state_names`, and `Step.expert_kind`, in bytes.
+pub const MAX_NAME_LEN: usize = 256;
+/// Longest camera name, in bytes.
+pub const MAX_CAMERA_NAME_LEN: usize = 64;
+/// Longest `EpisodeStart.extra_json`, in bytes.
+pub const MAX_EXTRA_JSON_LEN: usize = 64 << 10;
+/// Longest `EpisodeEnd.reason`, in bytes.
+pub const MAX_REASON_LEN: usize = 1024;
+/// Largest accepted fps (which must be a whole number, at least 1).
+pub const MAX_FPS: u32 = 10_000;
+/// Largest accepted vector dimension and image side.
+pub const MAX_DIM: u32 = 1 << 16;
+pub const MAX_IMAGE_SIDE: u32 = 1 << 14;
+
+/// Whether `b` is in the safe alphabet of uids and camera names: `A-Z a-z 0-9 _ -`.
+fn is_safe_byte(b: u8) -> bool {
+    b.is_ascii_alphanumeric() || b == b'_' || b == b'-'
+}
+
+/// An episode or recording uid: 1..=[`MAX_UID_LEN`] bytes of `[A-Za-z0-9_-]` (uids become
+/// file and folder names downstream, so `.`, `/` and the like are refused). A UUID4 in hex,
+/// what the recorders write, passes.
+pub fn check_uid(uid: &str) -> Result<(), String> {
     if uid.is_empty() {
         return Err("empty".into());
     }
-    if uid.len() > 128 {
-        return Err(format!("{} bytes long (at most 128)", uid.len()));
+    if uid.len() > MAX_UID_LEN {
+        return Err(format!("{} bytes long (at most {MAX_UID_LEN})", uid.len()));
     }
-    if !uid.bytes().all(|b| b.is_ascii_graphic()) {
-        return Err(format!("{uid:?} has characters other than printable ASCII"));
+    if !uid.bytes().all(is_safe_byte) {
+        return Err("has characters other than A-Z a-z 0-9 _ -".into());
     }
     Ok(())
 }
 
-/// Camera names: `[A-Za-z0-9_-]+` (they become a topic suffix and a LeRobot feature key).
+/// Camera names: `[A-Za-z0-9_-]+` (they become a topic suffix and a LeRobot feature key);
+/// their length, at most [`MAX_CAMERA_NAME_LEN`], is checked with the other lengths.
 pub(crate) fn check_camera_name(name: &str) -> Result<(), String> {
     if name.is_empty() {
         return Err("a camera has an empty name".into());
     }
-    if !name
-        .bytes()
-        .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
-    {
+    if !name.bytes().all(is_safe_byte) {
         return Err(format!(
             "camera name {name:?} has characters other than A-Z a-z 0-9 _ -"
         ));
@@ -1129,19 +1205,54 @@ pub(crate) fn check_camera_name(name: &str) -> Result<(), String> {
     Ok(())
 }
 
-/// Largest accepted vector dimension and image side.
-pub const MAX_DIM: u32 = 1 << 16;
-pub const MAX_IMAGE_SIDE: u32 = 1 << 14;
-
-enum StartProblem {
-    Bad(String),
-    Format { camera: String, format: String },
+/// Whether `fps` is what a dataset can store: a whole number in 1..=[`MAX_FPS`].
+pub fn fps_is_valid(fps: f64) -> bool {
+    fps.is_finite() && fps >= 1.0 && fps <= f64::from(MAX_FPS) && fps.fract() == 0.0
 }
 
-fn episode_meta(s: schema::EpisodeStart) -> Result<EpisodeMeta, StartProblem> {
-    let bad = |r: String| Err(StartProblem::Bad(r));
-    if !(s.fps.is_finite() && s.fps > 0.0) {
-        return bad(format!("fps is {}, must be > 0", s.fps));
+/// Checks an episode start; `at` locates errors at the start event.
+fn episode_meta(
+    s: schema::EpisodeStart,
+    at: &dyn Fn() -> Box<Location>,
+) -> Result<EpisodeMeta, IngestError> {
+    let bad = |reason: String| Err(IngestError::BadEpisodeStart { at: at(), reason });
+    let too_long = |field: String, len: usize, limit: usize| {
+        Err(IngestError::TooLong {
+            at: at(),
+            field,
+            len,
+            limit,
+        })
+    };
+    if !fps_is_valid(s.fps) {
+        return Err(IngestError::BadFps {
+            at: at(),
+            fps: s.fps,
+            max: MAX_FPS,
+        });
+    }
+    for (field, value, limit) in [
+        ("task", &s.task, MAX_TASK_LEN),
+        ("instruction", &s.instruction, MAX_INSTRUCTION_LEN),
+        ("robot_type", &s.robot_type, MAX_NAME_LEN),
+        ("source", &s.source, MAX_NAME_LEN),
+        ("policy", &s.policy, MAX_NAME_LEN),
+        ("expert_kind", &s.expert_kind, MAX_NAME_LEN),
+        ("operator_id", &s.operator_id, MAX_NAME_LEN),
+        ("schedule", &s.schedule, MAX_NAME_LEN),
+        ("extra_json", &s.extra_json, MAX_EXTRA_JSON_LEN),
+    ] {
+        if value.len() > limit {
+            return too_long(field.into(), value.len(), limit);
+        }
+    }
+    if let Some((i, n)) = s
+        .state_names
+        .iter()
+        .enumerate()
+        .find(|(_, n)| n.len() > MAX_NAME_LEN)
+    {
+        return too_long(format!("state_names[{i}]"), n.len(), MAX_NAME_LEN);
     }
     for (name, v) in [("state_dim", s.state_dim), ("action_dim", s.action_dim)] {
         if v == 0 || v > MAX_DIM {
@@ -1149,8 +1260,17 @@ fn episode_meta(s: schema::EpisodeStart) -> Result<EpisodeMeta, StartProblem> {
         }
     }
     let mut cameras: Vec<CameraSpec> = Vec::with_capacity(s.cameras.len());
-    for c in s.cameras {
-        check_camera_name(&c.name).map_err(StartProblem::Bad)?;
+    for (i, c) in s.cameras.into_iter().enumerate() {
+        if c.name.len() > MAX_CAMERA_NAME_LEN {
+            return too_long(
+                format!("cameras[{i}].name"),
+                c.name.len(),
+                MAX_CAMERA_NAME_LEN,
+            );
+        }
+        if let Err(reason) = check_camera_name(&c.name) {
+            return bad(reason);
+        }
         if cameras.iter().any(|k| k.name == c.name) {
             return bad(format!("camera {:?} is listed twice", c.name));
         }
@@ -1163,9 +1283,10 @@ fn episode_meta(s: schema::EpisodeStart) -> Result<EpisodeMeta, StartProblem> {
             }
         }
         let Some(format) = ImageFormat::parse(&c.format) else {
-            return Err(StartProblem::Format {
-                camera: c.name,
+            return Err(IngestError::UnsupportedImageFormat {
+                at: at(),
                 format: c.format,
+                reason: format!("camera {:?}: only png and jpeg are supported", c.name),
             });
         };
         cameras.push(CameraSpec {
@@ -1268,17 +1389,24 @@ fn check_images_decode(rec: &Recording) -> Result<(), IngestError> {
         .enumerate()
         .flat_map(|(e, ep)| {
             ep.cameras.values().flat_map(move |cam| {
-                cam.frames
-                    .iter()
-                    .enumerate()
-                    .map(move |(k, bytes)| (e, cam.spec.name.as_str(), cam.spec.format, k, bytes.as_slice()))
+                cam.frames.iter().enumerate().map(move |(k, bytes)| {
+                    (
+                        e,
+                        cam.spec.name.as_str(),
+                        cam.spec.format,
+                        k,
+                        bytes.as_slice(),
+                    )
+                })
             })
         })
         .collect();
     let first_failure = jobs
         .par_iter()
         .map_init(Vec::new, |pixels, &(e, cam, format, k, bytes)| {
-            decode_fully(format, bytes, pixels).err().map(|reason| (e, k, cam, reason))
+            decode_fully(format, bytes, pixels)
+                .err()
+                .map(|reason| (e, k, cam, reason))
         })
         .flatten()
         .min_by(|a, b| (a.0, a.1, a.2).cmp(&(b.0, b.1, b.2)));

@@ -2,7 +2,7 @@
 //! generate benchmark data.
 //!
 //! [`RecordingWriter`] writes the header (profile `collab.v1`), the `collab` metadata record,
-//! then episodes: zstd chunks, closed after each episode's start event and at its end (and
+//! then episodes: zstd (or LZ4) chunks, closed after each episode's start event and at its end (and
 //! whenever a chunk reaches `chunk_size`), so a killed writer loses at most the open episode.
 //! The high-level API (`start_episode`, `step`, `end_episode`) fills in episode uids, step
 //! indices, counts and log times, but does not validate values: write NaNs and the reader will
@@ -32,8 +32,10 @@ pub struct WriterOptions {
     pub profile: String,
     /// Target uncompressed chunk size. Default 4 MiB.
     pub chunk_size: u64,
-    /// zstd chunks (default) or uncompressed ones.
+    /// Compressed chunks (default) or uncompressed ones.
     pub compression: bool,
+    /// Compress chunks with LZ4 instead of zstd (where `compression` is on). Default false.
+    pub lz4: bool,
     /// Write the `collab` metadata record (default true; false for tests of its absence).
     pub write_metadata: bool,
     /// Extra entries for the `collab` metadata record (override the standard ones).
@@ -49,6 +51,7 @@ impl Default for WriterOptions {
             profile: schema::PROFILE.into(),
             chunk_size: 4 << 20,
             compression: true,
+            lz4: false,
             write_metadata: true,
             extra_metadata: BTreeMap::new(),
         }
@@ -125,7 +128,11 @@ impl<W: Write + Seek> RecordingWriter<W> {
         let mcap_options = mcap::WriteOptions::new()
             .profile(options.profile.clone())
             .library(options.recorder.clone())
-            .compression(options.compression.then_some(mcap::Compression::Zstd))
+            .compression(options.compression.then_some(if options.lz4 {
+                mcap::Compression::Lz4
+            } else {
+                mcap::Compression::Zstd
+            }))
             .chunk_size(Some(options.chunk_size))
             // Buffer each chunk and write it whole when it closes: a killed writer leaves
             // complete chunks only.

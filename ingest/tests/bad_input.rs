@@ -471,14 +471,6 @@ fn invalid_fields() {
         "invalid_field",
         &["episode e1", "step 0", "ACTOR_UNSPECIFIED"],
     );
-
-    let mut w = new_writer();
-    w.write_event(&start_event("", &m), 1).unwrap();
-    expect(
-        &finish(w),
-        "invalid_field",
-        &["channel /collab/episode", "episode_uid: empty"],
-    );
 }
 
 #[test]
@@ -636,8 +628,10 @@ fn duplicate_episode_uid() {
     let mut w = new_writer();
     let m = meta(vec![]);
     w.start_episode_with_uid("abc", &m).unwrap();
+    write_steps(&mut w, &m, 1);
     w.end_episode(true, "success").unwrap();
     w.start_episode_with_uid("abc", &m).unwrap();
+    write_steps(&mut w, &m, 1);
     w.end_episode(true, "success").unwrap();
     expect(
         &finish(w),
@@ -650,8 +644,6 @@ fn duplicate_episode_uid() {
 fn bad_episode_start() {
     type Edit = Box<dyn Fn(&mut collab_ingest::EpisodeMeta)>;
     let cases: Vec<(Edit, &str)> = vec![
-        (Box::new(|m| m.fps = 0.0), "fps is 0"),
-        (Box::new(|m| m.fps = f64::NAN), "fps is NaN"),
         (Box::new(|m| m.state_dim = 0), "state_dim is 0"),
         (Box::new(|m| m.action_dim = 0), "action_dim is 0"),
         (Box::new(|m| m.cameras[0].width = 0), "width is 0"),
@@ -769,7 +761,11 @@ fn image_does_not_decode() {
     .unwrap();
     w.write_step_message(&raw_step("e1", 0), 2).unwrap();
     w.write_event(&end_event("e1", 1), 3).unwrap();
-    expect(&finish(w), "image_decode", &["channel /camera/main", "episode e1", "step 0"]);
+    expect(
+        &finish(w),
+        "image_decode",
+        &["channel /camera/main", "episode e1", "step 0"],
+    );
 }
 
 #[test]
@@ -849,18 +845,22 @@ fn image_with_no_step() {
         &["step 1", "log_time 5", "ends before"],
     );
 
-    // Two frames for one step.
+    // Two frames at different log_times before one step: the first matches no step.
     let mut w = new_writer();
     w.write_event(&start_event("e1", &m), 1).unwrap();
     w.write_image_message("main", &png_msg(png(8, 8, 0)), 2)
         .unwrap();
-    w.write_step_message(&raw_step("e1", 0), 2).unwrap();
-    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2)
+    w.write_image_message("main", &png_msg(png(8, 8, 1)), 3)
         .unwrap();
     expect(
         &finish(w),
         "image_without_step",
-        &["step 0", "second frame"],
+        &[
+            "channel /camera/main",
+            "step 0",
+            "log_time 2",
+            "another frame (log_time 3)",
+        ],
     );
 
     // A camera the episode does not declare.
@@ -877,6 +877,48 @@ fn image_with_no_step() {
 
 #[test]
 fn every_kind_is_distinct_and_stable() {
+    // Kinds are stable names (quarantine reasons and callers match on them): none may go.
+    let published = [
+        "io",
+        "empty_file",
+        "not_a_file",
+        "not_mcap",
+        "corrupt",
+        "truncated",
+        "unsupported_profile",
+        "bad_metadata",
+        "unknown_schema",
+        "unsupported_encoding",
+        "descriptor_mismatch",
+        "decode",
+        "wrong_length",
+        "non_finite",
+        "invalid_field",
+        "invalid_uid",
+        "too_long",
+        "timestamp_not_increasing",
+        "step_index_gap",
+        "outside_episode",
+        "episode_mismatch",
+        "missing_episode_start",
+        "missing_episode_end",
+        "end_count_mismatch",
+        "success_mismatch",
+        "empty_episode",
+        "duplicate_episode",
+        "bad_episode_start",
+        "bad_fps",
+        "unsupported_image_format",
+        "image_decode",
+        "image_size",
+        "missing_camera_frame",
+        "duplicate_camera_frame",
+        "image_without_step",
+        "write",
+    ];
+    for k in published {
+        assert!(IngestError::KINDS.contains(&k), "kind {k} is gone");
+    }
     let mut kinds = IngestError::KINDS.to_vec();
     kinds.sort();
     kinds.dedup();
@@ -908,4 +950,396 @@ fn write_api_misuse_is_an_error() {
         "{err}"
     );
     assert_eq!(w.start_episode(&m).unwrap_err().kind(), "write");
+}
+
+// ---------------------------------------------------------------------------------------------
+// identifiers, lengths, episode rules (issue 7)
+
+#[test]
+fn episode_uids_outside_the_safe_alphabet_are_refused() {
+    let m = one_cam();
+    let long = "a".repeat(65);
+    let cases: [(&str, &str); 7] = [
+        ("../../etc/x", "has characters other than A-Z a-z 0-9 _ -"),
+        ("a/b", "has characters other than A-Z a-z 0-9 _ -"),
+        ("a.b", "has characters other than A-Z a-z 0-9 _ -"),
+        ("ep 1", "has characters other than A-Z a-z 0-9 _ -"),
+        ("ep\u{1b}[2J", "has characters other than A-Z a-z 0-9 _ -"),
+        ("", "empty"),
+        (&long, "65 bytes long (at most 64)"),
+    ];
+    for (uid, why) in cases {
+        let mut w = new_writer();
+        w.write_event(&start_event(uid, &m), 1).unwrap();
+        let err = expect(
+            &finish(w),
+            "invalid_uid",
+            &[
+                "channel /collab/episode",
+                &format!("episode_uid {uid:?} is not a valid uid: {why}"),
+            ],
+        );
+        assert_eq!(err.episode_uid(), Some(uid));
+        assert_eq!(err.channel(), Some("/collab/episode"));
+        // The message carries no control character of the file's.
+        assert!(!err.to_string().chars().any(char::is_control), "{err}");
+    }
+}
+
+#[test]
+fn recording_uids_outside_the_safe_alphabet_are_refused() {
+    for uid in ["../../etc/x", "a/b", &"f".repeat(65)] {
+        let w = RecordingWriter::new(
+            Cursor::new(Vec::new()),
+            "mem",
+            WriterOptions {
+                recording_uid: Some(uid.to_string()),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let err = expect(
+            &finish(w),
+            "invalid_uid",
+            &[&format!(
+                "recordings/a.mcap: recording_uid {uid:?} is not a valid uid"
+            )],
+        );
+        assert_eq!(err.channel(), None);
+    }
+}
+
+#[test]
+fn uids_at_the_limits_are_accepted() {
+    let m = one_cam();
+    let longest = "Z".repeat(64);
+    for uid in [
+        collab_ingest::writer::new_uid().as_str(), // UUID4 hex, what recorders write
+        "3f2a-b_C9",
+        "x",
+        &longest,
+    ] {
+        let mut w = RecordingWriter::new(
+            Cursor::new(Vec::new()),
+            "mem",
+            WriterOptions {
+                recording_uid: Some(uid.to_string()),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        w.start_episode_with_uid(uid, &m).unwrap();
+        write_steps(&mut w, &m, 1);
+        w.end_episode(true, "success").unwrap();
+        let rec = read_recording_bytes(label(), &finish(w)).unwrap();
+        assert_eq!(rec.recording_uid, uid);
+        assert_eq!(rec.episodes[0].uid, uid);
+    }
+}
+
+#[test]
+fn an_episode_without_steps_is_refused() {
+    let mut w = new_writer();
+    let m = one_cam();
+    write_episode(&mut w, &m, 2);
+    w.start_episode_with_uid("e-empty", &m).unwrap();
+    w.end_episode(false, "aborted").unwrap();
+    let err = expect(
+        &finish(w),
+        "empty_episode",
+        &[
+            "channel /collab/episode",
+            "episode e-empty",
+            "episode has no steps",
+        ],
+    );
+    assert_eq!(err.step(), None);
+}
+
+#[test]
+fn fps_must_be_a_positive_whole_number() {
+    for (fps, shown) in [
+        (0.0, "fps is 0,"),
+        (-30.0, "fps is -30,"),
+        (f64::NAN, "fps is NaN,"),
+        (f64::INFINITY, "fps is inf,"),
+        (29.97, "fps is 29.97,"),
+        (0.5, "fps is 0.5,"),
+        (10_001.0, "fps is 10001,"),
+    ] {
+        let mut w = new_writer();
+        let mut m = one_cam();
+        m.fps = fps;
+        w.start_episode_with_uid("e1", &m).unwrap();
+        expect(
+            &finish(w),
+            "bad_fps",
+            &[
+                "channel /collab/episode",
+                "episode e1",
+                shown,
+                "must be a whole number in 1..=10000",
+            ],
+        );
+    }
+    for fps in [1.0, 30.0, 10_000.0] {
+        let mut w = new_writer();
+        let mut m = one_cam();
+        m.fps = fps;
+        write_episode(&mut w, &m, 1);
+        let rec = read_recording_bytes(label(), &finish(w)).unwrap();
+        assert_eq!(rec.episodes[0].meta.fps, fps);
+    }
+}
+
+#[test]
+fn episode_success_must_agree_with_the_steps() {
+    // The end says success but no step succeeded.
+    let mut w = new_writer();
+    let m = one_cam();
+    w.start_episode_with_uid("e1", &m).unwrap();
+    let img = png(8, 8, 0);
+    let (s, a) = (state(0), action(0));
+    for k in 0..3 {
+        w.step(&good_step(k, &s, &a, &[&img])).unwrap();
+    }
+    w.end_episode(true, "success").unwrap();
+    let err = expect(
+        &finish(w),
+        "success_mismatch",
+        &[
+            "channel /collab/episode",
+            "episode e1",
+            "episode end says success = true, but none of its 3 steps has success = true",
+        ],
+    );
+    assert_eq!(err.step(), None);
+
+    // The end says failure but a step succeeded: located at that step.
+    let mut w = new_writer();
+    w.start_episode_with_uid("e2", &m).unwrap();
+    for k in 0..3 {
+        let images: [&[u8]; 1] = [&img];
+        let mut st = good_step(k, &s, &a, &images);
+        st.success = k == 1;
+        w.step(&st).unwrap();
+    }
+    w.end_episode(false, "max_steps").unwrap();
+    let err = expect(
+        &finish(w),
+        "success_mismatch",
+        &[
+            "channel /collab/episode",
+            "episode e2, step 1",
+            "episode end says success = false, but step 1 has success = true",
+        ],
+    );
+    assert_eq!(err.step(), Some(1));
+
+    // Success at some step, not the last (the flag may drop again): accepted as a success.
+    let mut w = new_writer();
+    w.start_episode_with_uid("e3", &m).unwrap();
+    for k in 0..3 {
+        let images: [&[u8]; 1] = [&img];
+        let mut st = good_step(k, &s, &a, &images);
+        st.success = k == 1;
+        w.step(&st).unwrap();
+    }
+    w.end_episode(true, "max_steps").unwrap();
+    let rec = read_recording_bytes(label(), &finish(w)).unwrap();
+    assert!(rec.episodes[0].meta.success);
+    assert_eq!(rec.episodes[0].success, [false, true, false]);
+}
+
+#[test]
+fn strings_longer_than_their_limit_are_refused() {
+    type Edit = Box<dyn Fn(&mut collab_ingest::EpisodeMeta)>;
+    let cases: Vec<(Edit, &str)> = vec![
+        (
+            Box::new(|m| m.task = "t".repeat(257)),
+            "task is 257 bytes long, at most 256",
+        ),
+        (
+            Box::new(|m| m.instruction = "i".repeat(1 << 20)),
+            "instruction is 1048576 bytes long, at most 4096",
+        ),
+        (
+            Box::new(|m| m.robot_type = "r".repeat(300)),
+            "robot_type is 300 bytes long, at most 256",
+        ),
+        (
+            Box::new(|m| m.policy = "p".repeat(257)),
+            "policy is 257 bytes long, at most 256",
+        ),
+        (
+            Box::new(|m| m.operator_id = "o".repeat(257)),
+            "operator_id is 257 bytes long, at most 256",
+        ),
+        (
+            Box::new(|m| {
+                m.state_names = (0..m.state_dim).map(|i| format!("s{i}")).collect();
+                m.state_names[2] = "n".repeat(257);
+            }),
+            "state_names[2] is 257 bytes long, at most 256",
+        ),
+        (
+            Box::new(|m| m.cameras[0].name = "c".repeat(65)),
+            "cameras[0].name is 65 bytes long, at most 64",
+        ),
+        (
+            Box::new(|m| m.extra = serde_json::json!({ "note": "x".repeat(70_000) })),
+            "extra_json is 70011 bytes long, at most 65536",
+        ),
+    ];
+    for (edit, text) in cases {
+        let mut w = new_writer();
+        let mut m = one_cam();
+        edit(&mut m);
+        w.start_episode_with_uid("e1", &m).unwrap();
+        expect(
+            &finish(w),
+            "too_long",
+            &["channel /collab/episode", "episode e1", text],
+        );
+    }
+
+    // At the limit: accepted.
+    let mut w = new_writer();
+    let mut m = one_cam();
+    m.task = "t".repeat(256);
+    m.instruction = "é".repeat(2048); // 4096 bytes
+    write_episode(&mut w, &m, 1);
+    let rec = read_recording_bytes(label(), &finish(w)).unwrap();
+    assert_eq!(rec.episodes[0].meta.instruction.len(), 4096);
+
+    // A step's expert_kind and the end's reason.
+    let (bytes, uid) = with_second_step(|st| {
+        st.actor = Actor::Expert;
+        st.expert_kind = Box::leak("k".repeat(257).into_boxed_str());
+    });
+    expect(
+        &bytes,
+        "too_long",
+        &[
+            "channel /collab/step",
+            &format!("episode {uid}, step 1"),
+            "expert_kind is 257 bytes long, at most 256",
+        ],
+    );
+    let mut w = new_writer();
+    w.start_episode_with_uid("e1", &m).unwrap();
+    write_steps(&mut w, &m, 1);
+    w.end_episode(true, &"r".repeat(1025)).unwrap();
+    expect(
+        &finish(w),
+        "too_long",
+        &[
+            "channel /collab/episode",
+            "episode e1",
+            "reason is 1025 bytes long, at most 1024",
+        ],
+    );
+}
+
+#[test]
+fn a_second_frame_of_one_camera_at_one_log_time_is_a_duplicate() {
+    let m = one_cam();
+    // Both frames before the step.
+    let mut w = new_writer();
+    w.write_event(&start_event("e1", &m), 1).unwrap();
+    w.write_image_message("main", &png_msg(png(8, 8, 0)), 2)
+        .unwrap();
+    w.write_image_message("main", &png_msg(png(8, 8, 1)), 2)
+        .unwrap();
+    w.write_step_message(&raw_step("e1", 0), 2).unwrap();
+    let err = expect(
+        &finish(w),
+        "duplicate_camera_frame",
+        &[
+            "channel /camera/main",
+            "episode e1",
+            "step 0",
+            "duplicate frame for camera \"main\" at log_time 2",
+        ],
+    );
+    assert_eq!(err.step(), Some(0));
+
+    // One before and one after the step (step 1 of a good episode's second step).
+    let mut w = new_writer();
+    w.write_event(&start_event("e1", &m), 1).unwrap();
+    for k in 0..2u32 {
+        let t = 10 + u64::from(k);
+        w.write_image_message("main", &png_msg(png(8, 8, k)), t)
+            .unwrap();
+        w.write_step_message(&raw_step("e1", k), t).unwrap();
+    }
+    w.write_image_message("main", &png_msg(png(8, 8, 9)), 11)
+        .unwrap();
+    expect(
+        &finish(w),
+        "duplicate_camera_frame",
+        &[
+            "channel /camera/main",
+            "episode e1",
+            "step 1",
+            "duplicate frame for camera \"main\" at log_time 11",
+        ],
+    );
+}
+
+#[test]
+fn lz4_chunks_are_read() {
+    let m = meta(vec![camera("main", 8, 8, ImageFormat::Png)]);
+    let write = |lz4: bool| {
+        let mut w = RecordingWriter::new(
+            Cursor::new(Vec::new()),
+            "mem",
+            WriterOptions {
+                recording_uid: Some("rec-lz4".into()),
+                created_at: Some("2026-12-01T10:00:00Z".into()),
+                lz4,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        for uid in ["e1", "e2"] {
+            w.start_episode_with_uid(uid, &m).unwrap();
+            write_steps(&mut w, &m, 4);
+            w.end_episode(true, "success").unwrap();
+        }
+        finish(w)
+    };
+    let lz4 = write(true);
+    // The chunks really are LZ4 (per mcap's own reader of the summary).
+    let summary = mcap::Summary::read(&lz4).unwrap().unwrap();
+    assert!(!summary.chunk_indexes.is_empty());
+    for c in &summary.chunk_indexes {
+        assert_eq!(c.compression, "lz4");
+    }
+    let rec = read_recording_bytes(label(), &lz4).unwrap();
+    assert_eq!(rec.episodes.len(), 2);
+    assert_eq!(rec.frames(), 8);
+    // The same content as the zstd file (the hashes differ only by the wall-clock log_times).
+    let zstd = read_recording_bytes(label(), &write(false)).unwrap();
+    let strip = |mut e: collab_ingest::Episode| {
+        e.content_hash = [0; 32];
+        e
+    };
+    let (a, b): (Vec<_>, Vec<_>) = (
+        rec.episodes.iter().cloned().map(strip).collect(),
+        zstd.episodes.into_iter().map(strip).collect(),
+    );
+    assert!(a == b, "the LZ4 file reads differently from the zstd one");
+
+    // A damaged LZ4 chunk is still caught (CRC), not decoded into garbage.
+    let mut bad = lz4.clone();
+    let c = summary
+        .chunk_indexes
+        .iter()
+        .max_by_key(|c| c.chunk_length)
+        .unwrap();
+    let mid = (c.chunk_start_offset + c.chunk_length / 2) as usize;
+    bad[mid] ^= 0x10;
+    let err = read_recording_bytes(label(), &bad).unwrap_err();
+    assert_eq!(err.kind(), "corrupt", "{err}");
 }

@@ -12,7 +12,28 @@ fn fixture(name: &str) -> std::path::PathBuf {
 
 #[test]
 fn reads_the_python_recording() {
-    let rec = read_recording(&fixture("python-recorder.mcap")).unwrap();
+    check_python_recording("python-recorder.mcap");
+}
+
+/// The same recording with LZ4 chunks (the other compression MCAP defines) reads the same.
+#[test]
+fn reads_the_python_recording_with_lz4_chunks() {
+    let bytes = std::fs::read(fixture("python-recorder-lz4.mcap")).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    assert!(!summary.chunk_indexes.is_empty());
+    assert!(summary.chunk_indexes.iter().all(|c| c.compression == "lz4"));
+    check_python_recording("python-recorder-lz4.mcap");
+    let lz4 = read_recording(&fixture("python-recorder-lz4.mcap")).unwrap();
+    let zstd = read_recording(&fixture("python-recorder.mcap")).unwrap();
+    assert!(
+        lz4.episodes == zstd.episodes,
+        "LZ4 and zstd files differ in content"
+    );
+    assert_eq!(lz4.metadata, zstd.metadata);
+}
+
+fn check_python_recording(name: &str) {
+    let rec = read_recording(&fixture(name)).unwrap();
     assert_eq!(rec.recording_uid, "5f0c1b7e2d9a4c3e8b6a1d2f3e4c5b6a");
     assert_eq!(rec.metadata["recorder"], "collab-record 0.1.0");
     assert!(rec.truncated.is_none());

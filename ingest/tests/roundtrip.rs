@@ -120,7 +120,7 @@ fn round_trip_file_with_two_cameras() {
 }
 
 #[test]
-fn no_camera_episode_and_uncompressed_chunks() {
+fn no_camera_episodes_and_uncompressed_chunks() {
     let mut w = RecordingWriter::new(
         Cursor::new(Vec::new()),
         "mem.mcap",
@@ -133,10 +133,7 @@ fn no_camera_episode_and_uncompressed_chunks() {
     let mut m = meta(vec![]);
     m.extra = serde_json::json!({});
     let ep = write_episode(&mut w, &m, 5);
-    let empty = {
-        w.start_episode(&m).unwrap();
-        w.end_episode(false, "aborted").unwrap()
-    };
+    let short = write_episode(&mut w, &m, 1);
     let bytes = finish(w);
     let rec = read_recording_bytes(label(), &bytes).unwrap();
     assert_eq!(rec.episodes.len(), 2);
@@ -144,8 +141,8 @@ fn no_camera_episode_and_uncompressed_chunks() {
     assert_eq!(rec.episodes[0].len(), 5);
     assert!(rec.episodes[0].cameras.is_empty());
     assert_eq!(rec.episodes[0].meta.extra, serde_json::json!({}));
-    assert_eq!(rec.episodes[1].uid, empty.uid);
-    assert!(rec.episodes[1].is_empty());
+    assert_eq!(rec.episodes[1].uid, short.uid);
+    assert_eq!(rec.episodes[1].len(), 1);
 }
 
 #[test]
@@ -192,7 +189,7 @@ fn images_may_follow_their_step_at_the_same_log_time() {
         &EpisodeEvent {
             episode_uid: uid.into(),
             event: Some(schema::episode_event::Event::End(schema::EpisodeEnd {
-                success: true,
+                success: false,
                 steps: 2,
                 expert_steps: 0,
                 reason: "success".into(),
@@ -237,7 +234,7 @@ fn arb_episode() -> impl Strategy<Value = (usize, usize, Vec<ArbStep>, u8)> {
         (
             Just(sd),
             Just(ad),
-            prop::collection::vec(step, 0..20),
+            prop::collection::vec(step, 1..20),
             Just(cams),
         )
     })
@@ -271,7 +268,9 @@ proptest! {
                     log_time: None,
                 }).unwrap();
             }
-            let end = w.end_episode(e % 2 == 0, "max_steps").unwrap();
+            // The episode succeeds exactly when one of its steps does.
+            let success = steps.iter().any(|s| s.5);
+            let end = w.end_episode(success, "max_steps").unwrap();
             expect.push((m, end));
         }
         let rec = read_recording_bytes(label(), &finish(w)).unwrap();
@@ -280,6 +279,7 @@ proptest! {
             prop_assert_eq!(&ep.uid, &end.uid);
             prop_assert_eq!(ep.content_hash, end.content_hash);
             prop_assert_eq!(ep.meta.fps, m.fps);
+            prop_assert_eq!(ep.meta.success, steps.iter().any(|s| s.5));
             prop_assert_eq!(ep.len(), steps.len());
             let states: Vec<f32> = steps.iter().flat_map(|s| s.0.clone()).collect();
             let actions: Vec<f32> = steps.iter().flat_map(|s| s.1.clone()).collect();

@@ -26,6 +26,10 @@ pub const SUCCESS: &str = "next.success";
 pub const ACTOR: &str = "actor";
 pub const INTERVENTION: &str = "intervention";
 pub const EXPERT_LATENCY: &str = "expert_latency_s";
+/// The step's recorded time (`Step.timestamp_s`, seconds since the episode's start), kept
+/// exactly beside LeRobot's `timestamp` (which must be `frame_index / fps`). Not named
+/// `observation.*`: LeRobot takes every `observation.*` feature for a policy input.
+pub const RECORDED_TIMESTAMP: &str = "recorded_timestamp_s";
 
 /// The columns LeRobot fills in itself (`DEFAULT_FEATURES`), in its order.
 pub const DEFAULT_FEATURE_KEYS: [&str; 5] =
@@ -200,6 +204,7 @@ impl Features {
         f.push((ACTOR.to_string(), Feature::scalar("int64")));
         f.push((INTERVENTION.to_string(), Feature::scalar("bool")));
         f.push((EXPERT_LATENCY.to_string(), Feature::scalar("float32")));
+        f.push((RECORDED_TIMESTAMP.to_string(), Feature::scalar("float64")));
         f.push((TIMESTAMP.to_string(), Feature::scalar("float32")));
         for k in [FRAME_INDEX, EPISODE_INDEX, INDEX, TASK_INDEX] {
             f.push((k.to_string(), Feature::scalar("int64")));

@@ -5,8 +5,8 @@ use std::io::Cursor;
 use std::sync::Arc;
 
 use arrow_array::{
-    ArrayRef, BinaryArray, BooleanArray, FixedSizeListArray, Float32Array, Int64Array, RecordBatch,
-    StringArray, StructArray,
+    ArrayRef, BinaryArray, BooleanArray, FixedSizeListArray, Float32Array, Float64Array,
+    Int64Array, RecordBatch, StringArray, StructArray,
 };
 use arrow_buffer::{Buffer, OffsetBuffer};
 use arrow_schema::{DataType, SchemaRef};
@@ -74,6 +74,12 @@ pub fn check_episode(ep: &Episode) -> Result<()> {
         return bad("meta.action_dim", "must be at least 1".into());
     }
     episode_fps(ep)?;
+    if let Some(i) = ep.timestamps.iter().position(|t| !t.is_finite()) {
+        return bad(
+            "timestamps",
+            format!("step {i}: {} is not finite", ep.timestamps[i]),
+        );
+    }
     for (i, l) in ep.expert_latency_s.iter().enumerate() {
         if !l.is_finite() || *l < 0.0 {
             return bad(
@@ -214,6 +220,7 @@ pub(crate) fn data_batch(
                 ep.actors.iter().map(|a| Some(*a == Actor::Expert)),
             )),
             features::EXPERT_LATENCY => Arc::new(Float32Array::from(ep.expert_latency_s.clone())),
+            features::RECORDED_TIMESTAMP => Arc::new(Float64Array::from(ep.timestamps.clone())),
             features::TIMESTAMP => Arc::new(Float32Array::from_iter_values(
                 (0..n).map(|i| (i as f64 / at.fps as f64) as f32),
             )),
@@ -297,6 +304,10 @@ pub(crate) fn episode_stats(
                 values: &ep.expert_latency_s,
                 dim: 1,
             },
+            features::RECORDED_TIMESTAMP => ColumnData::F64 {
+                values: &ep.timestamps,
+                dim: 1,
+            },
             features::TIMESTAMP => ColumnData::F64 {
                 values: &ts,
                 dim: 1,
@@ -354,9 +365,159 @@ pub(crate) fn placement_stats(
         if features.get(key).is_some_and(|f| f.has_stats()) {
             out.push((
                 key.to_string(),
-                stats::feature_stats(ColumnData::I64(data), &format!("episode `{}` {key}", ep.uid))?,
+                stats::feature_stats(
+                    ColumnData::I64(data),
+                    &format!("episode `{}` {key}", ep.uid),
+                )?,
             ));
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::writer::{Dataset, DatasetSpec};
+    use collab_ingest::{CameraSpec, EpisodeMeta, RecordingWriter, StepInput, WriterOptions};
+
+    fn png(seed: u8) -> Vec<u8> {
+        let img = image::RgbImage::from_fn(4, 3, |x, y| image::Rgb([x as u8 * 9, y as u8, seed]));
+        let mut out = Vec::new();
+        img.write_to(&mut Cursor::new(&mut out), image::ImageFormat::Png)
+            .unwrap();
+        out
+    }
+
+    /// A recording of one episode whose steps carry the given recorded times (with jitter,
+    /// as a real robot's would), read back by the ingest reader.
+    fn recorded_episode(times: &[f64]) -> Episode {
+        let meta = EpisodeMeta {
+            task: "reach-v3".into(),
+            instruction: "reach the goal".into(),
+            fps: 10.0,
+            robot_type: "sawyer".into(),
+            source: "test".into(),
+            policy: String::new(),
+            expert_kind: String::new(),
+            operator_id: String::new(),
+            schedule: "policy-only".into(),
+            state_dim: 2,
+            action_dim: 2,
+            cameras: vec![CameraSpec {
+                name: "main".into(),
+                width: 4,
+                height: 3,
+                format: ImageFormat::Png,
+            }],
+            state_names: vec![],
+            extra: serde_json::json!({}),
+            success: false,
+            end_reason: String::new(),
+        };
+        let mut w = RecordingWriter::new(
+            Cursor::new(Vec::new()),
+            "rec.mcap",
+            WriterOptions::default(),
+        )
+        .unwrap();
+        w.start_episode(&meta).unwrap();
+        for (k, t) in times.iter().enumerate() {
+            let img = png(k as u8);
+            w.step(&StepInput {
+                timestamp_s: *t,
+                observation_state: &[k as f32, 1.0],
+                action: &[0.5, -0.5],
+                actor: Actor::Policy,
+                expert_kind: "",
+                expert_latency_s: 0.0,
+                reward: 0.0,
+                success: false,
+                images: &[&img],
+                log_time: None,
+            })
+            .unwrap();
+        }
+        w.end_episode(false, "max_steps").unwrap();
+        let bytes = w.finish().unwrap().into_inner();
+        let rec =
+            collab_ingest::read_recording_bytes(std::path::Path::new("rec.mcap"), &bytes).unwrap();
+        rec.episodes.into_iter().next().unwrap()
+    }
+
+    #[test]
+    fn the_recorded_step_time_survives_next_to_lerobots_timestamp() {
+        // Jittered times, and one far from 0 (seconds of a long session), kept to the bit.
+        let times = [
+            0.0,
+            0.1031,
+            0.19875,
+            0.30000000000000004,
+            1234.5678901234567,
+        ];
+        let ep = recorded_episode(&times);
+        assert_eq!(ep.timestamps, times);
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("ds");
+        let spec = DatasetSpec::for_episode(&ep).unwrap();
+        let f = spec.features.get(features::RECORDED_TIMESTAMP).unwrap();
+        assert_eq!(
+            (f.dtype.as_str(), f.shape.as_slice()),
+            ("float64", &[1][..])
+        );
+        let mut ds = Dataset::create(&root, "local/t", &spec).unwrap();
+        ds.append(std::slice::from_ref(&ep)).unwrap();
+
+        let batches = crate::parquet_io::read_columns(
+            &root,
+            "data/chunk-000/file-000.parquet",
+            Some(&[features::RECORDED_TIMESTAMP, features::TIMESTAMP]),
+            None,
+        )
+        .unwrap();
+        let mut recorded = Vec::new();
+        let mut lerobot = Vec::new();
+        for b in &batches {
+            let r = b.column_by_name(features::RECORDED_TIMESTAMP).unwrap();
+            let r = r.as_any().downcast_ref::<Float64Array>().unwrap();
+            recorded.extend(r.values().iter().copied());
+            let t = b.column_by_name(features::TIMESTAMP).unwrap();
+            let t = t.as_any().downcast_ref::<Float32Array>().unwrap();
+            lerobot.extend(t.values().iter().copied());
+        }
+        assert_eq!(
+            recorded, times,
+            "recorded_timestamp_s is the recorded time, exactly"
+        );
+        let want: Vec<f32> = (0..times.len()).map(|i| (i as f64 / 10.0) as f32).collect();
+        assert_eq!(lerobot, want, "timestamp stays frame_index / fps");
+
+        // info.json declares it, the stats cover it, and the dataset is valid.
+        let info: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(root.join("meta/info.json")).unwrap()).unwrap();
+        assert_eq!(
+            info["features"][features::RECORDED_TIMESTAMP]["dtype"],
+            "float64"
+        );
+        let stats: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(root.join("meta/stats.json")).unwrap()).unwrap();
+        assert_eq!(
+            stats[features::RECORDED_TIMESTAMP]["max"],
+            serde_json::json!([1234.5678901234567])
+        );
+        let violations = crate::validate(&root);
+        assert!(violations.is_empty(), "{violations:?}");
+    }
+
+    #[test]
+    fn non_finite_recorded_times_are_refused() {
+        let mut ep = recorded_episode(&[0.0, 0.1]);
+        ep.timestamps[1] = f64::NAN;
+        let err = check_episode(&ep).unwrap_err();
+        assert!(err.to_string().contains("timestamps"), "{err}");
+        assert!(
+            err.to_string().contains("step 1: NaN is not finite"),
+            "{err}"
+        );
+    }
 }

@@ -230,6 +230,15 @@ ingest_errors! {
     /// camera).
     #[error("{at}: image at log_time {log_time} belongs to no step: {reason}")]
     "image_without_step" => ImageWithoutStep { log_time: u64, reason: String },
+    /// An episode the reader accepts but the dataset it is appended to refuses (another
+    /// state or action size, camera set, image shape or fps). Reported by the ingest
+    /// pipeline, not by the reader; `at` names the recording and the episode.
+    #[error("{at}: episode does not fit the dataset: {reason}")]
+    "incompatible_episode" => IncompatibleEpisode { reason: String },
+    /// An episode whose identity (recording uid, episode uid) the dataset already holds with
+    /// different content. Reported by the ingest pipeline, not by the reader.
+    #[error("{at}: episode conflicts with the dataset: {reason}")]
+    "episode_conflict" => EpisodeConflict { reason: String },
     /// Misuse of [`crate::RecordingWriter`] or an MCAP write failure.
     #[error("{at}: write failed: {reason}")]
     "write" => Write { reason: String },

@@ -914,6 +914,8 @@ fn every_kind_is_distinct_and_stable() {
         "missing_camera_frame",
         "duplicate_camera_frame",
         "image_without_step",
+        "incompatible_episode",
+        "episode_conflict",
         "write",
     ];
     for k in published {
@@ -929,6 +931,32 @@ fn every_kind_is_distinct_and_stable() {
             "{k}"
         );
     }
+}
+
+#[test]
+fn dataset_stage_kinds_are_located_like_the_others() {
+    let at = collab_ingest::Location::file("recordings/a.mcap")
+        .with_channel("/collab/episode")
+        .with_episode("e1");
+    let e = IngestError::IncompatibleEpisode {
+        at: Box::new(at.clone()),
+        reason: "`observation.state` shape [7] (dataset) vs [39] (episode)".into(),
+    };
+    assert_eq!(e.kind(), "incompatible_episode");
+    assert_eq!(e.episode_uid(), Some("e1"));
+    assert_eq!(
+        e.to_string(),
+        "recordings/a.mcap: channel /collab/episode, episode e1: episode does not fit the \
+         dataset: `observation.state` shape [7] (dataset) vs [39] (episode)"
+    );
+    let e = IngestError::EpisodeConflict {
+        at: Box::new(at),
+        reason: "same uid, different content".into(),
+    };
+    assert_eq!(e.kind(), "episode_conflict");
+    assert!(e
+        .to_string()
+        .ends_with("episode conflicts with the dataset: same uid, different content"));
 }
 
 #[test]

@@ -13,6 +13,14 @@
 //! edges from `np.linspace` in the data's precision). Aggregation across episodes is done
 //! in f64 as LeRobot's is. Caveat: JPEG frames are decoded by the `image` crate, whose IDCT
 //! may differ from libjpeg's (PIL) by a level here and there; PNG decoding is exact.
+//!
+//! What "bit for bit" is checked against: `curate/tests/fixtures/lerobot_stats.json`, the
+//! output of LeRobot's own `compute_episode_stats` / `aggregate_stats` on fixed inputs,
+//! written by `curate/tests/fixtures/regen_lerobot_stats.py` (run it with the project's
+//! venv, redirecting stdout to the file, after a LeRobot upgrade). The unit test
+//! `matches_lerobot_bit_for_bit` recomputes every case; `curate/tests/lerobot_interop.rs`
+//! reruns the script (the file must not have drifted from the installed LeRobot) and compares
+//! our stats with those LeRobot's writer stored for datasets it writes in the test run.
 
 use std::path::Path;
 
@@ -933,111 +941,115 @@ mod tests {
         assert_eq!(shape, vec![3, 1, 1]);
     }
 
-    /// Values LeRobot 0.6.1 wrote for a 12-frame episode (`compute_episode_stats`, as read
-    /// back from its meta/episodes parquet): our stats must be identical, not just close.
+    /// The frozen LeRobot values: `curate/tests/fixtures/lerobot_stats.json`, written by
+    /// `curate/tests/fixtures/regen_lerobot_stats.py` (LeRobot 0.6.1's own
+    /// `compute_episode_stats` and `aggregate_stats` on fixed inputs; the interop test reruns
+    /// the script and requires the same file). Our stats must be identical, not just close.
+    const LEROBOT_STATS: &str = include_str!("../tests/fixtures/lerobot_stats.json");
+
+    fn ints(v: &Value) -> Vec<i64> {
+        flatten(v).unwrap().0.iter().map(|x| *x as i64).collect()
+    }
+
+    /// One fixture episode's stats, computed by us from its values.
+    fn fixture_episode_stats(case: &Value) -> FeatureStats {
+        let name = case["name"].as_str().unwrap();
+        let shape: Vec<usize> = ints(&case["shape"]).iter().map(|x| *x as usize).collect();
+        let values = &case["values"];
+        match (
+            case["dtype"].as_str().unwrap(),
+            case["buffer_dtype"].as_str().unwrap(),
+        ) {
+            ("image", "uint8") => {
+                let (h, w) = (shape[0] as u32, shape[1] as u32);
+                let frames: Vec<Vec<u8>> = values
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|f| {
+                        let px: Vec<u8> = ints(f).iter().map(|x| *x as u8).collect();
+                        let img = image::RgbImage::from_raw(w, h, px).unwrap();
+                        let mut png = Vec::new();
+                        img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                            .unwrap();
+                        png
+                    })
+                    .collect();
+                feature_stats(ColumnData::Images(&frames), name).unwrap()
+            }
+            (_, "float32") => {
+                let v: Vec<f32> = flatten(values)
+                    .unwrap()
+                    .0
+                    .iter()
+                    .map(|x| *x as f32)
+                    .collect();
+                let dim = shape.iter().product();
+                feature_stats(ColumnData::F32 { values: &v, dim }, name).unwrap()
+            }
+            (_, "float64") => {
+                let v = flatten(values).unwrap().0;
+                let dim = shape.iter().product();
+                feature_stats(ColumnData::F64 { values: &v, dim }, name).unwrap()
+            }
+            (_, "int64") => feature_stats(ColumnData::I64(&ints(values)), name).unwrap(),
+            (_, "bool") => {
+                let v: Vec<bool> = values
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|b| b.as_bool().unwrap())
+                    .collect();
+                feature_stats(ColumnData::Bool(&v), name).unwrap()
+            }
+            (d, b) => panic!("{name}: fixture dtype {d} (buffer {b}) not covered"),
+        }
+    }
+
+    fn assert_same(ours: &FeatureStats, theirs: &FeatureStats, what: &str) {
+        assert_eq!(ours.count, theirs.count, "{what}: count");
+        assert_eq!(ours.shape, theirs.shape, "{what}: shape");
+        for s in STAT_NAMES {
+            assert_eq!(ours.stat(s), theirs.stat(s), "{what}: {s}");
+        }
+    }
+
     #[test]
     fn matches_lerobot_bit_for_bit() {
-        let q = |s: &FeatureStats| -> Vec<f64> {
-            QUANTILES
+        let fixture: Value = serde_json::from_str(LEROBOT_STATS).unwrap();
+        assert_eq!(
+            fixture["lerobot"], "0.6.1",
+            "the module doc names the LeRobot version"
+        );
+        let mut ours = std::collections::HashMap::new();
+        for case in fixture["episodes"].as_array().unwrap() {
+            let name = case["name"].as_str().unwrap();
+            let theirs = FeatureStats::from_json(&case["stats"], "fixture", name).unwrap();
+            let s = fixture_episode_stats(case);
+            assert_same(&s, &theirs, name);
+            ours.insert(name.to_string(), s);
+        }
+        assert!(ours.len() >= 10, "fixture has {} episodes", ours.len());
+        let aggregates = fixture["aggregates"].as_array().unwrap();
+        assert!(!aggregates.is_empty());
+        for agg in aggregates {
+            let parts: Vec<&FeatureStats> = agg["of"]
+                .as_array()
+                .unwrap()
                 .iter()
-                .map(|(k, _)| s.quantile(k).unwrap()[0])
-                .collect()
-        };
-        // next.reward: float32 i * 0.5
-        let reward: Vec<f32> = (0..12).map(|i| i as f32 * 0.5).collect();
-        let s = feature_stats(
-            ColumnData::F32 {
-                values: &reward,
-                dim: 1,
-            },
-            "r",
-        )
-        .unwrap();
-        assert_eq!(
-            (s.min[0], s.max[0], s.mean[0], s.std[0], s.count),
-            (0.0, 5.5, 2.75, 1.7260264158248901, 12)
-        );
-        assert_eq!(
-            q(&s),
-            vec![
-                -1.000000013351432e-10,
-                0.49961999654769895,
-                2.5002999305725098,
-                5.000379848480224,
-                5.499867992401123
-            ]
-        );
-        // next.done: bool, last frame true
-        let done: Vec<bool> = (0..12).map(|i| i == 11).collect();
-        let s = feature_stats(ColumnData::Bool(&done), "d").unwrap();
-        assert_eq!(
-            (s.mean[0], s.std[0]),
-            (0.0833333358168602, 0.2763853967189789)
-        );
-        assert_eq!(
-            q(&s),
-            vec![
-                -1.000000013351432e-10,
-                -1.000000013351432e-10,
-                -1.000000013351432e-10,
-                -1.000000013351432e-10,
-                0.999975996017456
-            ]
-        );
-        // timestamp: float64 i / fps in LeRobot's buffer
-        let ts: Vec<f64> = (0..12).map(|i| i as f64 / 10.0).collect();
-        let s = feature_stats(
-            ColumnData::F64 {
-                values: &ts,
-                dim: 1,
-            },
-            "t",
-        )
-        .unwrap();
-        assert_eq!(
-            (s.min[0], s.max[0], s.mean[0], s.std[0]),
-            (0.0, 1.1, 0.5499999999999999, 0.34520525295346643)
-        );
-        assert_eq!(
-            q(&s),
-            vec![
-                -1e-10,
-                0.09992399991816801,
-                0.50005999999092,
-                1.000076000081832,
-                1.0999736000999953
-            ]
-        );
-        // frame_index: int64 0..12
-        let fi: Vec<i64> = (0..12).collect();
-        let s = feature_stats(ColumnData::I64(&fi), "f").unwrap();
-        assert_eq!((s.mean[0], s.std[0]), (5.5, 3.452052529534663));
-        assert_eq!(
-            q(&s),
-            vec![
-                -1e-10,
-                0.9992399999181679,
-                5.00059999999092,
-                10.000760000081831,
-                10.999736000099995
-            ]
-        );
-        // episode_index: constant 0
-        let s = feature_stats(ColumnData::I64(&[0; 12]), "e").unwrap();
-        assert_eq!(
-            (s.min[0], s.max[0], s.mean[0], s.std[0]),
-            (0.0, 0.0, 0.0, 0.0)
-        );
-        assert_eq!(
-            q(&s),
-            vec![
-                3.9999999999994176e-16,
-                3.999999999999418e-15,
-                1.9999999999997088e-14,
-                3.599999999999476e-14,
-                3.959999999999423e-14
-            ]
-        );
+                .map(|p| &ours[p.as_str().unwrap()])
+                .collect();
+            let got = match agg["mode"].as_str().unwrap() {
+                "all" => aggregate_feature(&parts),
+                "incremental" => parts[1..]
+                    .iter()
+                    .fold(parts[0].clone(), |acc, s| aggregate_feature(&[&acc, s])),
+                m => panic!("aggregate mode {m}"),
+            };
+            let what = format!("aggregate {} ({})", agg["name"], agg["mode"]);
+            let theirs = FeatureStats::from_json(&agg["stats"], "fixture", &what).unwrap();
+            assert_same(&got, &theirs, &what);
+        }
     }
 
     #[test]

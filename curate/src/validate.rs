@@ -1,4 +1,10 @@
 //! Checking a dataset against every LeRobot v3.0 invariant we know of, plus ours.
+//!
+//! [`validate`] decodes every stored image (PNG/JPEG cell) in full, as LeRobot's loader
+//! will: a flipped byte inside a PNG's compressed data fails its chunk checksum and is
+//! reported with its episode, frame and camera. [`validate_with`] and
+//! [`ImageCheck::Header`] check only each image's header (signature, size, pixel type),
+//! which is faster and misses a damaged image body.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::fmt;
@@ -15,6 +21,7 @@ use crate::parquet_io;
 use crate::reader::{image_cell, sniff_format};
 use crate::stats::{Stats, STAT_NAMES};
 use crate::tasks;
+use collab_ingest::ImageFormat;
 
 /// LeRobot's default `tolerance_s` for timestamps.
 pub const TIMESTAMP_TOLERANCE_S: f64 = 1e-4;
@@ -49,8 +56,67 @@ impl Check {
     }
 }
 
-/// Checks the dataset at `root`. An empty list means it is valid.
+/// How much of each stored image `validate_with` checks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ImageCheck {
+    /// Decode every image in full: chunk checksums, compressed data, size and pixel type.
+    /// What LeRobot does when it loads the frame.
+    #[default]
+    Decode,
+    /// Only each image's header: signature, size, pixel type. A damaged image body passes.
+    Header,
+}
+
+/// What `validate_with` checks beyond the metadata and columns (always checked in full).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ValidateOptions {
+    pub images: ImageCheck,
+    /// Threads decoding images (at least 1).
+    pub threads: usize,
+}
+
+impl Default for ValidateOptions {
+    fn default() -> Self {
+        ValidateOptions {
+            images: ImageCheck::Decode,
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }
+    }
+}
+
+/// At most this many bad images are listed per camera and row group (then one summary line).
+const MAX_IMAGE_VIOLATIONS: usize = 5;
+
+/// Checks the dataset at `root`, decoding every image. An empty list means it is valid.
 pub fn validate(root: impl AsRef<Path>) -> Vec<Violation> {
+    validate_with(root, &ValidateOptions::default())
+}
+
+/// Decodes one encoded PNG or JPEG frame in full; its width and height.
+pub fn decode_image(bytes: &[u8]) -> Result<(u32, u32), String> {
+    let fmt = match sniff_format(bytes) {
+        Some(ImageFormat::Png) => image::ImageFormat::Png,
+        Some(ImageFormat::Jpeg) => image::ImageFormat::Jpeg,
+        None => return Err("not a PNG or JPEG file".into()),
+    };
+    let img = image::load_from_memory_with_format(bytes, fmt)
+        .map_err(|e| format!("does not decode: {e}"))?;
+    Ok((img.width(), img.height()))
+}
+
+/// Checks one stored frame against its camera's `width` x `height` 8-bit RGB spec: the
+/// header always, the whole image with [`ImageCheck::Decode`].
+pub fn check_image(bytes: &[u8], width: u32, height: u32, how: ImageCheck) -> Result<(), String> {
+    let fmt = sniff_format(bytes).ok_or_else(|| "not a PNG or JPEG file".to_string())?;
+    check_frame(bytes, width, height, fmt)?;
+    if how == ImageCheck::Decode {
+        decode_image(bytes)?;
+    }
+    Ok(())
+}
+
+/// Checks the dataset at `root`. An empty list means it is valid.
+pub fn validate_with(root: impl AsRef<Path>, opts: &ValidateOptions) -> Vec<Violation> {
     let root = root.as_ref();
     let mut c = Check { out: Vec::new() };
     let info = match DatasetInfo::load(root) {
@@ -63,7 +129,7 @@ pub fn validate(root: impl AsRef<Path>) -> Vec<Violation> {
     check_info(&mut c, &info);
     let tasks = check_tasks(&mut c, root, &info);
     let episodes = check_episodes(&mut c, root, &info, tasks.as_deref());
-    check_data(&mut c, root, &info, tasks.as_deref(), &episodes);
+    check_data(&mut c, root, &info, tasks.as_deref(), &episodes, opts);
     check_stats(&mut c, root, &info);
     c.out
 }
@@ -501,6 +567,7 @@ fn check_data(
     info: &DatasetInfo,
     tasks: Option<&[String]>,
     eps: &[EpisodeRecord],
+    opts: &ValidateOptions,
 ) {
     let files = match episodes::nested_parquet_files(root, DATA_DIR) {
         Ok(f) => f,
@@ -577,6 +644,7 @@ fn check_data(
         .filter(|k| schema.index_of(k).is_ok())
         .collect();
         for rg in 0..md.num_row_groups() {
+            let rg_start = global;
             let batches =
                 match parquet_io::read_columns(root, rel, Some(&scalar_cols), Some(vec![rg])) {
                     Ok(b) => b,
@@ -599,7 +667,7 @@ fn check_data(
                 );
             }
             if !image_keys.is_empty() {
-                check_images(c, root, rel, rg, features, &image_keys);
+                check_images(c, root, rel, rg, rg_start, features, &image_keys, opts);
             }
         }
     }
@@ -821,16 +889,42 @@ fn check_rows(
     }
 }
 
+/// One stored image's place: global row, episode, frame.
+struct Cell {
+    row: i64,
+    episode: Option<i64>,
+    frame: Option<i64>,
+}
+
+impl fmt::Display for Cell {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let opt = |v: Option<i64>| v.map_or("?".to_string(), |x| x.to_string());
+        write!(
+            f,
+            "episode {} frame {} (row {})",
+            opt(self.episode),
+            opt(self.frame),
+            self.row
+        )
+    }
+}
+
+/// Checks every image of each camera in one row group (`rg_start`: the global row number of
+/// its first row), decoding them on `opts.threads` threads.
+#[allow(clippy::too_many_arguments)]
 fn check_images(
     c: &mut Check,
     root: &Path,
     rel: &str,
     rg: usize,
+    rg_start: i64,
     features: &Features,
     keys: &[&str],
+    opts: &ValidateOptions,
 ) {
     for key in keys {
-        let batches = match parquet_io::read_columns(root, rel, Some(&[key]), Some(vec![rg])) {
+        let cols = [*key, features::EPISODE_INDEX, features::FRAME_INDEX];
+        let batches = match parquet_io::read_columns(root, rel, Some(&cols), Some(vec![rg])) {
             Ok(b) => b,
             Err(e) => {
                 c.bad(rel, *key, e.to_string());
@@ -839,29 +933,69 @@ fn check_images(
         };
         let Some(f) = features.get(key) else { continue };
         let (h, w) = (
-            f.shape.first().copied().unwrap_or(0),
-            f.shape.get(1).copied().unwrap_or(0),
+            f.shape.first().copied().unwrap_or(0) as u32,
+            f.shape.get(1).copied().unwrap_or(0) as u32,
         );
-        let mut bad = 0;
+        // Each cell's bytes (or why it has none), in row order.
+        let mut cells: Vec<(Cell, std::result::Result<Vec<u8>, String>)> = Vec::new();
+        let mut row = rg_start;
         for b in &batches {
             let Some(col) = b.column_by_name(key) else {
                 continue;
             };
+            let ep = b.column_by_name(features::EPISODE_INDEX);
+            let fi = b.column_by_name(features::FRAME_INDEX);
             for i in 0..b.num_rows() {
-                let err = match image_cell(col.as_ref(), i, root, rel, key) {
-                    Err(e) => Some(e.to_string()),
-                    Ok(bytes) => match sniff_format(&bytes) {
-                        None => Some("not a PNG or JPEG file".to_string()),
-                        Some(fmt) => check_frame(&bytes, w as u32, h as u32, fmt).err(),
-                    },
+                let cell = Cell {
+                    row,
+                    episode: ep.and_then(|a| int_at(a.as_ref(), i)),
+                    frame: fi.and_then(|a| int_at(a.as_ref(), i)),
                 };
-                if let Some(reason) = err {
-                    bad += 1;
-                    if bad <= 5 {
-                        c.bad(rel, *key, format!("row group {rg}, row {i}: {reason}"));
-                    }
-                }
+                row += 1;
+                let bytes = image_cell(col.as_ref(), i, root, rel, key).map_err(|e| e.to_string());
+                cells.push((cell, bytes));
             }
+        }
+        let check = |bytes: &std::result::Result<Vec<u8>, String>| -> Option<String> {
+            match bytes {
+                Err(e) => Some(e.clone()),
+                Ok(b) => check_image(b, w, h, opts.images).err(),
+            }
+        };
+        let errors: Vec<Option<String>> = if opts.threads <= 1 || cells.len() < 32 {
+            cells.iter().map(|(_, b)| check(b)).collect()
+        } else {
+            let per = cells.len().div_ceil(opts.threads);
+            std::thread::scope(|s| {
+                let jobs: Vec<_> = cells
+                    .chunks(per)
+                    .map(|part| {
+                        let check = &check;
+                        s.spawn(move || part.iter().map(|(_, b)| check(b)).collect::<Vec<_>>())
+                    })
+                    .collect();
+                jobs.into_iter()
+                    .flat_map(|j| j.join().expect("image checking thread panicked"))
+                    .collect()
+            })
+        };
+        let mut bad = 0;
+        for ((cell, _), err) in cells.iter().zip(errors) {
+            let Some(reason) = err else { continue };
+            bad += 1;
+            if bad <= MAX_IMAGE_VIOLATIONS {
+                c.bad(rel, *key, format!("{cell}: image {reason}"));
+            }
+        }
+        if bad > MAX_IMAGE_VIOLATIONS {
+            c.bad(
+                rel,
+                *key,
+                format!(
+                    "row group {rg}: {} more bad images not listed ({bad} in all)",
+                    bad - MAX_IMAGE_VIOLATIONS
+                ),
+            );
         }
     }
 }

@@ -89,7 +89,16 @@ def test_exception_classes_module_hierarchy_and_reexports():
 def test_dataset_errors_carry_kind_and_file(tmp_path, rng):
     write(tmp_path / "a.mcap", rng)
     collab_data("ingest", tmp_path / "a.mcap", "--dataset", tmp_path / "ds")
-    assert _core.dataset_info(tmp_path / "ds", version=1)["total_frames"] == 6
+    ds = tmp_path / "ds"
+    # The same dataset references as collab-data: DIR, DIR@N, DIR@HEAD, DIR@HEAD~k, or version=N.
+    for ref in (ds, f"{ds}@1", f"{ds}@HEAD", f"{ds}@head~0"):
+        assert _core.dataset_info(ref)["total_frames"] == 6
+    assert _core.dataset_info(ds, version=1)["total_frames"] == 6
+    with pytest.raises(ValueError, match="already names a version"):
+        _core.dataset_info(f"{ds}@1", version=1)
+    with pytest.raises(_core.NoSuchVersionError, match="no version 7") as err:
+        _core.dataset_info(f"{ds}@7")
+    assert err.value.kind == "no_such_version"
     with pytest.raises(_core.NoSuchVersionError, match="no version 7") as err:
         _core.dataset_info(tmp_path / "ds", version=7)
     e = err.value

@@ -45,9 +45,11 @@ def read_recording(path: str | PathLike[str]) -> dict[str, Any]:
     success, end_reason, content_hash}], "truncated": message | None, "truncation": {...} |
     None}``; a truncated file's complete episodes are listed, the cut one is not."""
 
-def dataset_info(root: str | PathLike[str], version: int | None = None) -> dict[str, Any]:
-    """meta/info.json of a LeRobot v3.0 dataset (of ``version`` when given); raises
-    DatasetError (NoSuchVersionError for a version the log does not have)."""
+def dataset_info(dataset: str | PathLike[str], version: int | None = None) -> dict[str, Any]:
+    """meta/info.json of a LeRobot v3.0 dataset, read only. ``dataset`` is a reference as
+    collab-data takes it (``DIR``, ``DIR@N``, ``DIR@HEAD``, ``DIR@HEAD~k``), or ``DIR`` with
+    ``version=N``. Raises DatasetError (NoSuchVersionError for a version the log does not
+    have) and ValueError when both the reference and ``version`` name a version."""
 
 def validate_dataset(root: str | PathLike[str]) -> list[str]:
     """Invariant violations as 'file: `field`: reason' strings; empty when valid."""

@@ -7,7 +7,7 @@ use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyType};
 use pyo3::IntoPyObjectExt;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 // The module path makes `type(e).__module__ == "collab._core"` (and pickling find the class).
 create_exception!(
@@ -108,7 +108,7 @@ fn dataset_err(py: Python<'_>, e: collab_curate::CurateError) -> PyErr {
         ("kind", opt_py(py, Some(kind))),
         ("file", opt_py(py, e.file())),
         ("channel", None),
-        ("episode", opt_py(py, e.episode())),
+        ("episode", opt_py(py, e.episode_uid())),
         ("step", None),
         ("field", opt_py(py, e.field())),
     ];
@@ -171,17 +171,31 @@ fn read_recording(py: Python<'_>, path: PathBuf) -> PyResult<Py<PyAny>> {
     json_to_py(py, &summary)
 }
 
-/// info.json of a LeRobot v3.0 dataset (ours or LeRobot's own), as a dict; of version
-/// `version` of a versioned one when given. Raises DatasetError (NoSuchVersionError for a
-/// version the log does not have).
+/// The dataset a Python caller names: a `DatasetRef` (`DIR`, `DIR@N`, `DIR@HEAD~k`, parsed
+/// as every `collab-data` command parses it), or `DIR` with `version=N`.
+fn dataset_ref(py: Python<'_>, dataset: &Path, version: Option<u64>) -> PyResult<collab_curate::DatasetRef> {
+    let r: collab_curate::DatasetRef = dataset.to_string_lossy().parse().map_err(|e| dataset_err(py, e))?;
+    match version {
+        None => Ok(r),
+        Some(v) if !r.is_pinned() => Ok(collab_curate::DatasetRef::new(
+            r.path(),
+            collab_curate::VersionSpec::Number(v),
+        )),
+        Some(v) => Err(pyo3::exceptions::PyValueError::new_err(format!(
+            "dataset_info: `{r}` already names a version; version={v} as well is ambiguous"
+        ))),
+    }
+}
+
+/// info.json of a LeRobot v3.0 dataset (ours or LeRobot's own), as a dict: of the version
+/// the reference names (`DIR@N`, `DIR@HEAD~k`, or `version=N`), else of HEAD. Reads only.
+/// Raises DatasetError (NoSuchVersionError for a version the log does not have).
 #[pyfunction]
-#[pyo3(signature = (root, version=None))]
-fn dataset_info(py: Python<'_>, root: PathBuf, version: Option<u64>) -> PyResult<Py<PyAny>> {
+#[pyo3(signature = (dataset, version=None))]
+fn dataset_info(py: Python<'_>, dataset: PathBuf, version: Option<u64>) -> PyResult<Py<PyAny>> {
+    let r = dataset_ref(py, &dataset, version)?;
     let reader = py
-        .detach(|| match version {
-            None => collab_curate::DatasetReader::open(&root),
-            Some(v) => collab_curate::DatasetReader::open_version(&root, v),
-        })
+        .detach(|| collab_curate::DatasetReader::open_ref(&r))
         .map_err(|e| dataset_err(py, e))?;
     let value = serde_json::to_value(reader.info()).map_err(|e| DatasetError::new_err(e.to_string()))?;
     json_to_py(py, &value)

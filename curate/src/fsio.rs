@@ -151,14 +151,6 @@ pub(crate) fn write_atomic_unsynced(root: &Path, rel: &str, bytes: &[u8]) -> Res
     Ok(())
 }
 
-/// Writes `root/rel` only if it does not exist yet (put-if-absent).
-pub(crate) fn write_new(root: &Path, rel: &str, bytes: &[u8]) -> Result<()> {
-    let (t, mut f) = TempFile::new(root, rel)?;
-    write_all_synced(&mut f, &t.temp, bytes)?;
-    drop(f);
-    t.publish_new()
-}
-
 /// JSON like Python's `json.dump(obj, f, indent=4, ensure_ascii=False)`.
 pub(crate) fn to_json_pretty<T: Serialize>(v: &T) -> Vec<u8> {
     let mut out = Vec::new();

@@ -7,8 +7,9 @@
 //!   LeRobot path (`data/…`, `meta/episodes/…`, `videos/…`).
 //! - `datasets/mt10`, the **live link**: a symlink to one version's **tree**,
 //!   `mt10.collab/_collab/trees/<version>.<id>/`, which holds hard links to exactly that
-//!   version's files, that version's `meta/` files, and `_collab -> ../..` (so
-//!   `datasets/mt10/_collab/…` is the store's `_collab/`).
+//!   version's files and that version's `meta/` files. Nothing else: no symlink back into
+//!   the store, so tools that walk or copy the live path (`cp -r`, `shutil.copytree`, a hub
+//!   upload) see a plain LeRobot root and never loop.
 //!
 //! LeRobot opens `datasets/mt10` as a plain root. A new version is published by building its
 //! tree beside the others and switching the link with one `rename(2)`: a reader of the live
@@ -140,6 +141,11 @@ impl Layout {
         Some(format!("{TREES_DIR}/{name}"))
     }
 
+    /// Where rejected recordings go by default (`<store>/_collab/quarantine`).
+    pub fn quarantine_dir(&self) -> PathBuf {
+        self.store.join("_collab").join("quarantine")
+    }
+
     /// The command that repairs this dataset, for error messages.
     pub fn repair_command(&self) -> String {
         format!("collab-data repair {}", self.live.display())
@@ -184,9 +190,6 @@ pub(crate) fn build_tree(
     let rel = format!("{TREES_DIR}/{version:020}.{id}");
     std::fs::create_dir(&tmp).map_err(|e| CurateError::io(&tmp, "create directory", e))?;
     let built = fill(&tmp).and_then(|()| {
-        #[cfg(unix)]
-        std::os::unix::fs::symlink("../..", tmp.join("_collab"))
-            .map_err(|e| CurateError::io(tmp.join("_collab"), "symlink", e))?;
         fsio::sync_tree(&tmp);
         std::fs::rename(&tmp, store.join(&rel))
             .map_err(|e| CurateError::io(store.join(&rel), "rename", e))

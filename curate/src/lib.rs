@@ -18,8 +18,10 @@ mod fsio;
 pub mod info;
 pub mod layout;
 pub mod options;
+pub mod pipeline;
 mod parquet_io;
 pub mod reader;
+pub mod select;
 pub mod stage;
 pub mod stats;
 pub mod tasks;
@@ -35,10 +37,15 @@ pub use info::DatasetInfo;
 pub use reader::{
     CameraFrame, CameraInfo, CameraStorage, DatasetReader, EpisodeFrames, VectorColumn,
 };
+pub use select::{expert_share, EpisodeFilter};
 pub use stats::{FeatureStats, Stats};
 pub use validate::{validate, Violation};
 pub use stage::{SkippedEpisode, StagedAppend};
-pub use versions::{checkout, diff, gc, verify, Commit, Log, Snapshot, VerifyReport, VersionDiff};
+pub use versions::{
+    checkout, checkout_ref, diff, gc, repair, verify, Commit, Log, Problem, ProblemKind,
+    RepairReport, Snapshot, VerifyReport, VersionDiff,
+};
 pub use layout::{Layout, LayoutKind};
 pub use options::StoreOptions;
+pub use pipeline::{Report as IngestReport, Settings as IngestSettings};
 pub use writer::{AppendReport, AppendedEpisode, Dataset, DatasetSpec};

@@ -366,14 +366,19 @@ impl Dataset {
         adopt::first_commit(root, &repo_id, &info, &tasks, stats)
     }
 
-    /// The path users open (the live link).
-    pub fn path(&self) -> &Path {
+    /// The path users (and LeRobot) open: the live link.
+    pub fn root(&self) -> &Path {
         &self.layout.live
     }
 
-    /// Where the dataset's files and log are (the store).
-    pub fn root(&self) -> &Path {
+    /// Where the dataset's log, staging and immutable files are.
+    pub fn store(&self) -> &Path {
         &self.root
+    }
+
+    /// The dataset's layout (live path and store).
+    pub fn layout(&self) -> &Layout {
+        &self.layout
     }
 
     pub fn repo_id(&self) -> &str {
@@ -596,6 +601,7 @@ impl Dataset {
     /// with [`CurateError::VersionConflict`] if another writer has that version (the staged
     /// files are then stale: [`discard`](Self::discard) them and stage again). The files
     /// become visible with [`refresh_meta`](Self::refresh_meta).
+    #[tracing::instrument(level = "debug", skip_all, fields(base = staged.base_version, files = staged.files.len()))]
     pub fn commit(&mut self, staged: &StagedAppend) -> Result<u64> {
         if staged.is_empty() {
             return Err(CurateError::episode(

@@ -261,9 +261,10 @@ fn staged_append_is_invisible_until_committed_and_refreshed() {
     let staged = ds.write_files(std::slice::from_ref(&e1)).unwrap();
     assert_eq!(staged.data_files, vec!["data/chunk-000/file-001.parquet"]);
     // Staged under _collab/staging, never where LeRobot looks.
+    let store = ds.store().to_path_buf();
     assert!(!root.join(&staged.data_files[0]).exists());
     assert!(!root.join(&staged.episodes_file).exists());
-    assert!(root
+    assert!(store
         .join(&staged.staging)
         .join(&staged.data_files[0])
         .is_file());
@@ -279,12 +280,18 @@ fn staged_append_is_invisible_until_committed_and_refreshed() {
         Err(collab_curate::CurateError::VersionConflict { version: 2 })
     ));
     ds.discard(&other);
-    assert!(!root.join(&other.staging).exists());
-    // Committed, not yet moved into place: readers roll the root forward.
+    assert!(!store.join(&other.staging).exists());
+    // Committed, not yet moved into place: the live path still shows version 1, while a
+    // reader already reads version 2 (from staging) without writing anything.
     assert!(!root.join(&staged.data_files[0]).exists());
+    let before = common::snapshot(&store);
+    let r = DatasetReader::open(&root).unwrap();
+    assert_eq!((r.version(), r.info().total_episodes), (Some(2), 2));
+    assert_eq!(r.frames(1).unwrap().len(), 4);
+    assert_eq!(common::snapshot(&store), before, "a reader wrote to the dataset");
     ds.refresh_meta().unwrap();
     assert!(root.join(&staged.data_files[0]).is_file());
-    assert!(!root.join(&staged.staging).exists());
+    assert!(!store.join(&staged.staging).exists());
     let r = DatasetReader::open(&root).unwrap();
     assert_eq!(r.info().total_episodes, 2);
     assert_eq!(r.version(), Some(2));
@@ -303,18 +310,20 @@ fn large_appends_split_into_several_data_files() {
     };
     let eps: Vec<Episode> = (0..3).map(|i| episode(&format!("e{i}"), i, &o)).collect();
     let spec = DatasetSpec::for_episode(&eps[0]).unwrap();
-    let mut ds = Dataset::create(&root, "local/big", &spec).unwrap();
-    // Lower the file size limit through info.json, as LeRobot's update_chunk_settings does.
+    // Lower the file size limit in info.json, as LeRobot's update_chunk_settings does, in a
+    // root without a log (the first append adopts it with those settings).
+    let tmpl = dir.path().join("template");
+    drop(Dataset::create(&tmpl, "local/big", &spec).unwrap());
     let mut info: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(root.join("meta/info.json")).unwrap()).unwrap();
+        serde_json::from_slice(&std::fs::read(tmpl.join("meta/info.json")).unwrap()).unwrap();
     info["data_files_size_in_mb"] = serde_json::json!(1);
+    std::fs::create_dir_all(root.join("meta")).unwrap();
     std::fs::write(
         root.join("meta/info.json"),
         serde_json::to_vec(&info).unwrap(),
     )
     .unwrap();
-    drop(ds);
-    ds = Dataset::open(&root).unwrap();
+    let mut ds = Dataset::open(&root).unwrap();
     let per_episode: usize = eps[0].cameras["main"].frames.iter().map(Vec::len).sum();
     let rep = ds.append(&eps).unwrap();
     let per_file = (1024 * 1024) / per_episode;

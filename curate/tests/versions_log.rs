@@ -175,7 +175,7 @@ fn checkpoints_keep_resolving_head_and_opening_flat() {
     assert_eq!(l.last_checkpoint().unwrap(), Some(20));
     for v in [10, 20] {
         assert!(
-            root.join(log::checkpoint_path(v)).is_file(),
+            common::store(&root).join(log::checkpoint_path(v)).is_file(),
             "checkpoint {v}"
         );
     }
@@ -187,7 +187,7 @@ fn checkpoints_keep_resolving_head_and_opening_flat() {
     assert_eq!(l.snapshot(13).unwrap().episodes.len(), 13);
     // Opening still works with the early commits gone (it only reads the checkpoint and after).
     for v in 1..20 {
-        std::fs::remove_file(root.join(log::commit_path(v))).unwrap();
+        std::fs::remove_file(common::store(&root).join(log::commit_path(v))).unwrap();
     }
     let r = DatasetReader::open(&root).unwrap();
     assert_eq!(r.version(), Some(25));
@@ -204,8 +204,9 @@ fn a_dataset_without_a_log_is_adopted_as_version_zero() {
     ds.append(&[ep("a", 1, 3), ep("b", 2, 2)]).unwrap();
     ds.append(&[ep("c", 3, 2)]).unwrap();
     drop(ds);
-    // As if written before versions existed.
-    std::fs::remove_dir_all(root.join("_collab")).unwrap();
+    // As if written before versions existed: a plain copy of what the live path shows.
+    let root = dir.path().join("plain");
+    common::copy_tree(&dir.path().join("ds"), &root);
     std::fs::write(root.join("meta/collab.json"), br#"{"repo_id": "local/v"}"#).unwrap();
     let r = DatasetReader::open(&root).unwrap();
     assert_eq!(r.version(), None, "readers never write a log");
@@ -345,16 +346,37 @@ fn verify_finds_corruption_and_gc_removes_only_what_no_commit_names() {
         v.problems
     );
 
-    // Young: kept by default; a dry run removes nothing.
+    // An append refuses to build on it, naming the file and the command that repairs it.
+    let err = Dataset::open(&root).unwrap().append(&[ep("c", 3, 2)]).unwrap_err();
+    assert_eq!(err.kind(), "needs_repair");
+    let msg = err.to_string();
+    assert!(msg.contains("file-009.parquet") && msg.contains("collab-data repair"), "{msg}");
+
+    // gc deletes only what no commit needs (the uncommitted staging), never the stray: it
+    // could be the only copy of something. Young: kept by default; a dry run removes nothing.
+    // (Older versions' trees, hard links only, are gc's to remove too.)
+    let staging = |items: &[collab_curate::versions::GcItem]| {
+        items.iter().filter(|i| i.path.starts_with("_collab/staging/")).count()
+    };
+    let only_staging_and_trees = |items: &[collab_curate::versions::GcItem]| {
+        items.iter().all(|i| i.path.starts_with("_collab/staging/") || i.path.starts_with("_collab/trees/"))
+    };
     let g = collab_curate::gc(&root, Duration::from_secs(3600), false).unwrap();
-    assert!(g.removed.is_empty() && g.kept.len() == 2, "{g:#?}");
+    assert!(g.removed.is_empty() && staging(&g.kept) == 1, "{g:#?}");
     let g = collab_curate::gc(&root, Duration::ZERO, true).unwrap();
-    assert_eq!(g.removed.len(), 2);
-    assert!(root.join("data/chunk-000/file-009.parquet").exists());
+    assert!(staging(&g.removed) == 1 && only_staging_and_trees(&g.removed), "{g:#?}");
     let g = collab_curate::gc(&root, Duration::ZERO, false).unwrap();
-    assert_eq!(g.removed.len(), 2);
+    assert!(staging(&g.removed) == 1 && only_staging_and_trees(&g.removed), "{g:#?}");
+    assert!(root.join("data/chunk-000/file-009.parquet").exists());
+    // repair moves it aside (with the tree it was in) and rebuilds the live tree.
+    let rep = collab_curate::repair(&root, &Default::default()).unwrap();
+    assert!(rep.unrepaired.is_empty(), "{rep:#?}");
     assert!(!root.join("data/chunk-000/file-009.parquet").exists());
     assert!(root.join("data/chunk-000/file-000.parquet").exists());
+    let aside = common::store(&root).join(rep.lost_found.as_ref().unwrap());
+    let mut kept = Vec::new();
+    collab_curate::versions::consistency::files_under(&aside, "trees", &mut kept);
+    assert!(kept.iter().any(|f| f.ends_with("data/chunk-000/file-009.parquet")), "{kept:?}");
     let v = collab_curate::verify(&root).unwrap();
     assert!(v.ok() && v.notes.is_empty(), "{v:#?}");
 
@@ -450,7 +472,15 @@ fn meta_files_a_power_cut_tore_are_rebuilt_from_the_log() {
         // meta/ is written without fsync; the marker's hash catches a file that did not survive.
         std::fs::write(root.join(f), &good[i][..good[i].len() / 2]).unwrap();
         let v = collab_curate::verify(&root).unwrap();
-        assert!(v.ok() && v.repaired, "{f}: {v:#?}");
+        assert!(!v.ok(), "{f}: {v:#?}");
+        assert!(
+            v.problems.iter().any(|p| p.file == *f || p.file == "meta/collab.json"),
+            "{f}: {:#?}",
+            v.problems
+        );
+        let rep = collab_curate::repair(&root, &Default::default()).unwrap();
+        assert!(rep.actions.iter().any(|a| a.contains("rebuilt the live tree")), "{rep:#?}");
+        assert!(collab_curate::verify(&root).unwrap().ok());
         assert_eq!(
             std::fs::read(root.join(f)).unwrap(),
             good[i],

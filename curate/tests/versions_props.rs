@@ -196,10 +196,21 @@ impl World<'_> {
             "uncommitted files visible: {:?}",
             visible.difference(&named)
         );
+        // And exactly one version's files: the one the live link shows.
+        if let Some(shown) = collab_curate::Layout::resolve(self.root).unwrap().live_version() {
+            let at: BTreeSet<String> = log
+                .snapshot(shown)
+                .unwrap()
+                .files
+                .iter()
+                .map(|f| f.path.clone())
+                .collect();
+            assert_eq!(visible, at, "the live path shows a mix of versions");
+        }
 
         let copy = tempfile::tempdir().unwrap();
         let root = copy.path().join("ds");
-        common::copy_tree(self.root, &root);
+        common::copy_dataset(self.root, &root);
         check_rolled_forward(&root, &self.committed);
     }
 }
@@ -212,8 +223,12 @@ fn visible(root: &Path) -> BTreeSet<String> {
     out
 }
 
-/// A fresh reader rolls `root` forward; then every version must be right.
+/// A reader sees HEAD without writing; a writer rolls `root` forward; then every version
+/// must be right.
 fn check_rolled_forward(root: &Path, committed: &[String]) {
+    let head_before = DatasetReader::open(root).unwrap().version();
+    Dataset::open(root).unwrap().refresh_meta().unwrap();
+    assert_eq!(DatasetReader::open(root).unwrap().version(), head_before);
     {
         let head = DatasetReader::open(root).unwrap();
         let v = head.version().unwrap();

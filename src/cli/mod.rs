@@ -10,12 +10,14 @@ mod ingest;
 mod log;
 mod output;
 mod quarantine;
+mod repair;
 mod show;
 mod stats;
 mod validate;
 mod verify;
 
 use clap::{Parser, Subcommand};
+use collab_curate::{DatasetRef, StoreOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -52,8 +54,12 @@ pub enum Command {
     Checkout(checkout::Args),
     /// Check every version: commits, file checksums, invariants; exit 1 on any problem.
     Verify(verify::Args),
-    /// Remove files no commit names (older than a grace period).
+    /// Remove what no commit needs (staging of appends that never committed, old version
+    /// trees, temporary files), older than a grace period.
     Gc(gc::Args),
+    /// Finish an interrupted publish and fix what can be fixed without a backup: files no
+    /// commit names are moved to _collab/lost+found/, the live tree is rebuilt.
+    Repair(repair::Args),
 }
 
 /// Who judged a recording, as quarantine reason files record it.
@@ -62,11 +68,39 @@ pub(crate) const TOOL: &str = concat!("collab-data ", env!("CARGO_PKG_VERSION"))
 /// The dataset argument every inspection command takes.
 #[derive(Debug, clap::Args)]
 pub struct DatasetArg {
-    /// Dataset root (the folder holding meta/ and data/).
-    pub dataset: PathBuf,
+    /// The dataset (the folder LeRobot opens), optionally pinned to a version:
+    /// DIR, DIR@12, DIR@HEAD, DIR@HEAD~3.
+    #[arg(value_name = "DATASET[@VERSION]", value_parser = parse_ref)]
+    pub dataset: DatasetRef,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// clap's parser for a [`DatasetRef`].
+pub(crate) fn parse_ref(s: &str) -> Result<DatasetRef, String> {
+    s.parse::<DatasetRef>().map_err(|e| e.to_string())
+}
+
+/// A dataset argument that names no version (commands that write, or check every version).
+pub(crate) fn unpinned(r: &DatasetRef, command: &str) -> anyhow::Result<PathBuf> {
+    if r.is_pinned() {
+        anyhow::bail!("{command} works on the whole dataset, not one version: drop `@{}`", r.version());
+    }
+    Ok(r.path().to_path_buf())
+}
+
+/// Settings for dataset handles. The library reads no environment; the CLI takes these two
+/// (tests and benchmarks set them).
+pub(crate) fn store_options() -> StoreOptions {
+    let mut o = StoreOptions::default();
+    if let Some(n) = std::env::var("COLLAB_CHECKPOINT_INTERVAL").ok().and_then(|v| v.parse().ok()) {
+        o.checkpoint_interval = n;
+    }
+    if let Some(s) = std::env::var("COLLAB_LOCK_TIMEOUT_S").ok().and_then(|v| v.parse::<f64>().ok()) {
+        o.lock_timeout = std::time::Duration::from_secs_f64(s);
+    }
+    o
 }
 
 pub fn main() -> ExitCode {
@@ -89,6 +123,7 @@ pub fn main() -> ExitCode {
         Command::Checkout(a) => checkout::run(a),
         Command::Verify(a) => verify::run(a),
         Command::Gc(a) => gc::run(a),
+        Command::Repair(a) => repair::run(a),
     };
     match result {
         Ok(code) => code,

@@ -12,14 +12,11 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let root = &args.ds.dataset;
+    let root = &super::unpinned(&args.ds.dataset, "verify")?;
     let r = collab_curate::verify(root)?;
     if args.ds.json {
         print_json(&r)?;
     } else {
-        if r.repaired {
-            println!("{}: meta/ was behind the log (an interrupted append); rolled forward", root.display());
-        }
         for n in &r.notes {
             println!("{}: note: {n}", root.display());
         }

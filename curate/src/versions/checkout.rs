@@ -126,3 +126,32 @@ pub fn checkout_ref(r: &DatasetRef, out: impl AsRef<Path>) -> Result<CheckoutRep
     std::fs::rename(&tmp, &out).map_err(|e| CurateError::io(&out, "rename", e))?;
     Ok(report)
 }
+
+/// Runs `f` on a plain LeRobot root showing what `r` names: the live path for HEAD (or a
+/// dataset without a log), else a temporary checkout (hard links where the temporary folder
+/// is on the same file system, copies otherwise), removed afterwards. Never writes to the
+/// dataset.
+pub fn with_version_root<T>(r: &DatasetRef, f: impl FnOnce(&Path) -> T) -> Result<T> {
+    if !r.is_pinned() {
+        return Ok(f(r.path()));
+    }
+    let tmp = std::env::temp_dir().join(format!(
+        "collab-{}-{}",
+        std::process::id(),
+        super::adopt::now_ms()
+    ));
+    let out = tmp.join("root");
+    let guard = RemoveOnDrop(tmp);
+    checkout_ref(r, &out)?;
+    let result = f(&out);
+    drop(guard);
+    Ok(result)
+}
+
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}

@@ -60,7 +60,7 @@ pub struct Problem {
 }
 
 /// Every file under `root/dir`, relative to `root`.
-pub(crate) fn files_under(root: &Path, dir: &str, out: &mut Vec<String>) {
+pub fn files_under(root: &Path, dir: &str, out: &mut Vec<String>) {
     let Ok(rd) = std::fs::read_dir(root.join(dir)) else {
         return;
     };

@@ -1,5 +1,8 @@
 //! Named kill points in the commit protocol, for crash tests.
 //!
+//! Compiled in only with the `fault-injection` feature (the crash tests enable it); without
+//! it every point is an empty inline function and nothing reads the environment.
+//!
 //! - `COLLAB_FAULT=after-commit` makes the process abort (no destructors, no cleanup: what a
 //!   SIGKILL leaves) when it reaches that point. Several points may be listed, comma
 //!   separated; `point=sleep:MS` sleeps there instead (to widen a race window).
@@ -7,11 +10,16 @@
 //!   [`CurateError::InjectedFault`] on this thread, and the caller stops without cleaning up,
 //!   as if it had died there.
 
+#[cfg(feature = "fault-injection")]
 use std::cell::RefCell;
+#[cfg(feature = "fault-injection")]
 use std::sync::OnceLock;
+#[cfg(feature = "fault-injection")]
 use std::time::Duration;
 
-use crate::error::{CurateError, Result};
+#[cfg(feature = "fault-injection")]
+use crate::error::CurateError;
+use crate::error::Result;
 
 /// Every point, in protocol order.
 pub const POINTS: [&str; 8] = [
@@ -33,11 +41,13 @@ pub const POINTS: [&str; 8] = [
     "before-checkpoint",
 ];
 
+#[cfg(feature = "fault-injection")]
 enum Action {
     Abort,
     Sleep(Duration),
 }
 
+#[cfg(feature = "fault-injection")]
 fn from_env() -> &'static Vec<(String, Action)> {
     static PLAN: OnceLock<Vec<(String, Action)>> = OnceLock::new();
     PLAN.get_or_init(|| {
@@ -60,16 +70,27 @@ fn from_env() -> &'static Vec<(String, Action)> {
     })
 }
 
+#[cfg(feature = "fault-injection")]
 thread_local! {
     static INJECTED: RefCell<Option<String>> = const { RefCell::new(None) };
 }
 
 /// Makes `point` fail on this thread (None: no fault). For in-process crash simulation.
+#[cfg(feature = "fault-injection")]
 pub fn inject(point: Option<&str>) {
     INJECTED.with(|f| *f.borrow_mut() = point.map(str::to_string));
 }
 
+/// A kill point (without the feature: nothing).
+#[cfg(not(feature = "fault-injection"))]
+#[inline(always)]
+pub(crate) fn point(name: &'static str) -> Result<()> {
+    debug_assert!(POINTS.contains(&name), "unknown fault point {name}");
+    Ok(())
+}
+
 /// A kill point.
+#[cfg(feature = "fault-injection")]
 pub(crate) fn point(name: &'static str) -> Result<()> {
     debug_assert!(POINTS.contains(&name), "unknown fault point {name}");
     if INJECTED.with(|f| f.borrow().as_deref() == Some(name)) {

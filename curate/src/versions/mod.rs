@@ -25,11 +25,11 @@ pub mod verify;
 
 use std::path::Path;
 
-use crate::error::{CurateError, Result};
+use crate::error::Result;
 use crate::layout::Layout;
 use crate::options::StoreOptions;
 
-pub use checkout::{checkout, checkout_ref, CheckoutReport};
+pub use checkout::{checkout, checkout_ref, with_version_root, CheckoutReport};
 pub use consistency::{repair, Fix, Problem, ProblemKind, RepairReport};
 pub use commit::{Commit, EpisodeEntry, FileEntry, FileKind, MetaState, Operation};
 pub use diff::{diff, VersionDiff};
@@ -91,32 +91,8 @@ pub(crate) fn staged_files(
     Ok(out)
 }
 
-/// A version as the CLI takes it: `12`, `HEAD`, `HEAD~3` (three before HEAD).
+/// A version as the CLI takes it: `12`, `HEAD`, `HEAD~3` (three before HEAD); the same
+/// parser as [`DatasetRef`](crate::DatasetRef)'s.
 pub fn resolve_version(log: &Log, spec: &str) -> Result<u64> {
-    let head = log
-        .head()?
-        .ok_or_else(|| CurateError::log(log::LOG_DIR, "the dataset has no log (no version yet)"))?;
-    let bad = || {
-        CurateError::log(
-            spec,
-            format!("not a version of this dataset (a number up to {head}, HEAD or HEAD~N)"),
-        )
-    };
-    let s = spec.trim();
-    let v = if s.eq_ignore_ascii_case("head") || s.eq_ignore_ascii_case("latest") {
-        head
-    } else if let Some(back) = s.strip_prefix("HEAD~").or_else(|| s.strip_prefix("head~")) {
-        let back: u64 = back.parse().map_err(|_| bad())?;
-        head.checked_sub(back).ok_or_else(bad)?
-    } else {
-        s.parse().map_err(|_| bad())?
-    };
-    if v > head {
-        return Err(CurateError::NoSuchVersion {
-            path: log.store().root().to_path_buf(),
-            version: v,
-            head: head.to_string(),
-        });
-    }
-    Ok(v)
+    crate::dataset_ref::VersionSpec::parse(spec)?.resolve(log)
 }

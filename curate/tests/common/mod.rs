@@ -52,3 +52,28 @@ pub fn copy_tree(from: &Path, to: &Path) {
         }
     }
 }
+
+/// Copies a dataset: its store (`NAME.collab/`) and its live link (same relative target), or
+/// a plain folder as it is.
+pub fn copy_dataset(from: &Path, to: &Path) {
+    let store_of = |p: &Path| {
+        p.with_file_name(format!(
+            "{}.collab",
+            p.file_name().unwrap().to_string_lossy()
+        ))
+    };
+    let store = store_of(from);
+    if !store.is_dir() {
+        copy_tree(from, to);
+        return;
+    }
+    copy_tree(&store, &store_of(to));
+    if let Ok(target) = std::fs::read_link(from) {
+        std::os::unix::fs::symlink(target, to).unwrap();
+    }
+}
+
+/// The store of the dataset whose live path is `root`.
+pub fn store(root: &Path) -> PathBuf {
+    collab_curate::Layout::resolve(root).unwrap().store
+}

@@ -10,7 +10,10 @@ use arrow_array::{
     Array, ArrayRef, BinaryArray, BooleanArray, Float32Array, Int64Array, RecordBatch, StringArray,
     StructArray,
 };
-use collab_curate::{validate, Dataset, DatasetSpec, Violation};
+use collab_curate::validate::{
+    check_image, decode_image, validate_with, ImageCheck, ValidateOptions,
+};
+use collab_curate::{validate, CameraFrame, Dataset, DatasetReader, DatasetSpec, Violation};
 use common::{copy_tree, episode, EpisodeOpts};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ArrowWriter;
@@ -102,10 +105,56 @@ fn edit_json(root: &Path, rel: &str, f: impl FnOnce(&mut serde_json::Value)) {
     std::fs::write(&p, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
 }
 
-fn expect(case: &str, v: &[Violation], file: &str, field: &str) {
+const CAMERA: &str = "observation.images.main";
+
+/// Rewrites `rel` with the image bytes of row `row` passed through `f` (the file read and
+/// written again with arrow/parquet; every other value as it was).
+fn edit_image(root: &Path, rel: &str, row: usize, f: impl FnOnce(&[u8]) -> Vec<u8>) {
+    rewrite(root, rel, false, |b| {
+        let s = b
+            .column_by_name(CAMERA)
+            .unwrap()
+            .as_any()
+            .downcast_ref::<StructArray>()
+            .unwrap()
+            .clone();
+        let (fields, mut cols, nulls) = s.into_parts();
+        let bytes = cols[0].as_any().downcast_ref::<BinaryArray>().unwrap();
+        let mut v: Vec<Vec<u8>> = (0..bytes.len()).map(|i| bytes.value(i).to_vec()).collect();
+        v[row] = f(&v[row]);
+        cols[0] = Arc::new(BinaryArray::from_iter_values(v));
+        replace(b, CAMERA, Arc::new(StructArray::new(fields, cols, nulls)))
+    })
+}
+
+/// The byte range of the data of the first IDAT chunk of a PNG.
+fn idat_data(png: &[u8]) -> std::ops::Range<usize> {
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"), "not a PNG");
+    let mut at = 8;
+    while at + 8 <= png.len() {
+        let len = u32::from_be_bytes(png[at..at + 4].try_into().unwrap()) as usize;
+        if &png[at + 4..at + 8] == b"IDAT" {
+            return at + 8..at + 8 + len;
+        }
+        at += 12 + len;
+    }
+    panic!("no IDAT chunk");
+}
+
+/// The PNG with one bit flipped in the middle of its first IDAT chunk's data.
+fn flip_idat_byte(png: &[u8]) -> Vec<u8> {
+    let idat = idat_data(png);
+    let mut out = png.to_vec();
+    out[idat.start + idat.len() / 2] ^= 0x10;
+    out
+}
+
+/// Requires a violation in `file`, `field` whose reason contains `reason`.
+fn expect(case: &str, v: &[Violation], file: &str, field: &str, reason: &str) {
     assert!(
-        v.iter().any(|x| x.file == file && x.field == field),
-        "{case}: expected a violation in {file} `{field}`, got:\n{}",
+        v.iter()
+            .any(|x| x.file == file && x.field == field && x.reason.contains(reason)),
+        "{case}: expected a violation in {file} `{field}` saying {reason:?}, got:\n{}",
         v.iter()
             .map(|x| format!("  {x}"))
             .collect::<Vec<_>>()
@@ -121,18 +170,20 @@ fn validate_catches_injected_corruptions() {
     assert!(clean.is_empty(), "{clean:#?}");
 
     type Corrupt = Box<dyn Fn(&Path)>;
-    let cases: Vec<(&str, Corrupt, &str, &str)> = vec![
+    let cases: Vec<(&str, Corrupt, &str, &str, &str)> = vec![
         (
             "total_frames",
             Box::new(|r| edit_json(r, "meta/info.json", |v| v["total_frames"] = 20.into())),
             "meta/info.json",
             "total_frames",
+            "is 20, the episodes' lengths sum to 19",
         ),
         (
             "total_episodes",
             Box::new(|r| edit_json(r, "meta/info.json", |v| v["total_episodes"] = 4.into())),
             "meta/info.json",
             "total_episodes",
+            "is 4, meta/episodes has 3 rows",
         ),
         (
             "codebase_version",
@@ -143,6 +194,7 @@ fn validate_catches_injected_corruptions() {
             }),
             "meta/info.json",
             "codebase_version",
+            "is \"v2.1\", expected \"v3.0\"",
         ),
         (
             "feature dtype",
@@ -153,6 +205,7 @@ fn validate_catches_injected_corruptions() {
             }),
             DATA0,
             "action",
+            "the feature (float64 [4]) needs FixedSizeList(4 x Float64",
         ),
         (
             "undeclared column",
@@ -166,6 +219,7 @@ fn validate_catches_injected_corruptions() {
             }),
             DATA0,
             "next.success",
+            "column not declared in info.json features",
         ),
         (
             "tasks unsorted",
@@ -178,18 +232,21 @@ fn validate_catches_injected_corruptions() {
             }),
             "meta/tasks.parquet",
             "task_index",
+            "row 0 has task_index 1: rows must be sorted by task_index",
         ),
         (
             "tasks without pandas metadata",
             Box::new(|r| rewrite(r, "meta/tasks.parquet", true, |b| b)),
             "meta/tasks.parquet",
             "pandas",
+            "no pandas metadata",
         ),
         (
             "actor out of range",
             Box::new(|r| rewrite(r, DATA0, false, edit_i64("actor", |v| v[3] = 2))),
             DATA0,
             "actor",
+            "row 3: Some(2) is not 0 (policy) or 1 (expert)",
         ),
         (
             "intervention != actor",
@@ -205,6 +262,7 @@ fn validate_catches_injected_corruptions() {
             }),
             DATA0,
             "intervention",
+            "row 0: intervention true but actor Some(0)",
         ),
         (
             "expert steps vs frames",
@@ -219,36 +277,42 @@ fn validate_catches_injected_corruptions() {
             }),
             EPS0,
             "collab/expert_steps",
+            "episode 0: is 2, its frames have 3 with actor == 1",
         ),
         (
             "index",
             Box::new(|r| rewrite(r, DATA0, false, edit_i64("index", |v| v[5] = 999))),
             DATA0,
             "index",
+            "row 5: index is Some(999), expected the global row number 5",
         ),
         (
             "frame_index",
             Box::new(|r| rewrite(r, DATA0, false, edit_i64("frame_index", |v| v[2] = 7))),
             DATA0,
             "frame_index",
+            "row 2 (episode 0): frame_index Some(7), expected 2",
         ),
         (
             "episode rows interleaved",
             Box::new(|r| rewrite(r, DATA0, false, edit_i64("episode_index", |v| v[3] = 1))),
             DATA0,
             "episode_index",
+            "episode 0: rows are not contiguous",
         ),
         (
             "task_index",
             Box::new(|r| rewrite(r, DATA0, false, edit_i64("task_index", |v| v[1] = 9))),
             DATA0,
             "task_index",
+            "row 1: task_index Some(9) is not a row of tasks.parquet",
         ),
         (
             "task_index of another task",
             Box::new(|r| rewrite(r, DATA0, false, edit_i64("task_index", |v| v[1] = 1))),
             DATA0,
             "task_index",
+            "row 1 (episode 0): task \"task b\" is not among the episode's tasks",
         ),
         (
             "timestamp",
@@ -267,6 +331,7 @@ fn validate_catches_injected_corruptions() {
             }),
             DATA0,
             "timestamp",
+            "row 4 (episode 0): 0.55",
         ),
         (
             "expert latency NaN",
@@ -285,45 +350,28 @@ fn validate_catches_injected_corruptions() {
             }),
             DATA0,
             "expert_latency_s",
+            "row 1: Some(NaN) is not a finite value >= 0",
         ),
         (
             "image bytes",
-            Box::new(|r| {
-                rewrite(r, DATA0, false, |b| {
-                    let s = b
-                        .column_by_name("observation.images.main")
-                        .unwrap()
-                        .as_any()
-                        .downcast_ref::<StructArray>()
-                        .unwrap()
-                        .clone();
-                    let (fields, mut cols, nulls) = s.into_parts();
-                    let bytes = cols[0].as_any().downcast_ref::<BinaryArray>().unwrap();
-                    let v: Vec<Vec<u8>> = (0..bytes.len())
-                        .map(|i| {
-                            if i == 2 {
-                                b"garbage".to_vec()
-                            } else {
-                                bytes.value(i).to_vec()
-                            }
-                        })
-                        .collect();
-                    cols[0] = Arc::new(BinaryArray::from_iter_values(v));
-                    replace(
-                        b,
-                        "observation.images.main",
-                        Arc::new(StructArray::new(fields, cols, nulls)),
-                    )
-                })
-            }),
+            Box::new(|r| edit_image(r, DATA0, 2, |_| b"garbage".to_vec())),
             DATA0,
             "observation.images.main",
+            "episode 0 frame 2 (row 2): image not a PNG or JPEG file",
+        ),
+        (
+            "image truncated",
+            Box::new(|r| edit_image(r, DATA0, 10, |png| png[..png.len() / 2].to_vec())),
+            DATA0,
+            "observation.images.main",
+            "episode 1 frame 2 (row 10): image does not decode",
         ),
         (
             "no huggingface footer",
             Box::new(|r| rewrite(r, DATA0, true, |b| b)),
             DATA0,
             "huggingface",
+            "no HuggingFace features in the footer metadata",
         ),
         (
             "episodes out of order",
@@ -340,12 +388,14 @@ fn validate_catches_injected_corruptions() {
             }),
             EPS0,
             "episode_index",
+            "row 0 has episode_index 1: rows must be ordered 0..n",
         ),
         (
             "dataset_from_index",
             Box::new(|r| rewrite(r, EPS0, false, edit_i64("dataset_from_index", |v| v[1] = 7))),
             EPS0,
             "dataset_from_index",
+            "episode 1: is 7, expected 8 (previous dataset_to_index)",
         ),
         (
             "content hash",
@@ -360,6 +410,7 @@ fn validate_catches_injected_corruptions() {
             }),
             EPS0,
             "collab/content_hash",
+            "episode 0: \"zz\" is not 64 lowercase hex digits",
         ),
         (
             "expert_steps",
@@ -373,6 +424,7 @@ fn validate_catches_injected_corruptions() {
             }),
             EPS0,
             "collab/expert_steps",
+            "episode 0: is 3, its frames have 2 with actor == 1",
         ),
         (
             "missing episode stats column",
@@ -386,6 +438,7 @@ fn validate_catches_injected_corruptions() {
             }),
             EPS0,
             "stats/action/q50",
+            "per-episode stats column missing",
         ),
         (
             "stats key missing",
@@ -396,6 +449,7 @@ fn validate_catches_injected_corruptions() {
             }),
             "meta/stats.json",
             "action.q50",
+            "missing",
         ),
         (
             "stats feature missing",
@@ -406,6 +460,7 @@ fn validate_catches_injected_corruptions() {
             }),
             "meta/stats.json",
             "actor",
+            "no stats for this feature",
         ),
         (
             "stats count stale",
@@ -416,6 +471,7 @@ fn validate_catches_injected_corruptions() {
             }),
             "meta/stats.json",
             "index.count",
+            "is 3, the dataset has 19 frames",
         ),
         (
             "orphan data file",
@@ -424,21 +480,23 @@ fn validate_catches_injected_corruptions() {
             }),
             "data/chunk-000/file-007.parquet",
             "<file>",
+            "not referenced by any episode",
         ),
         (
             "missing data file",
             Box::new(|r| std::fs::remove_file(r.join("data/chunk-000/file-001.parquet")).unwrap()),
             "meta/episodes/chunk-000/file-001.parquet",
             "data/file_index",
+            "episode 2: data file data/chunk-000/file-001.parquet does not exist",
         ),
     ];
     let mut seen = HashMap::new();
-    for (i, (name, corrupt, file, field)) in cases.iter().enumerate() {
+    for (i, (name, corrupt, file, field, reason)) in cases.iter().enumerate() {
         let copy = dir.path().join(format!("case-{i}"));
         copy_tree(&root, &copy);
         corrupt(&copy);
         let v = validate(&copy);
-        expect(name, &v, file, field);
+        expect(name, &v, file, field, reason);
         for x in &v {
             assert!(
                 !x.reason.is_empty() && !x.file.is_empty() && !x.field.is_empty(),
@@ -448,4 +506,64 @@ fn validate_catches_injected_corruptions() {
         seen.insert(*name, v.len());
     }
     eprintln!("violations per case: {seen:?}");
+}
+
+/// A flipped bit inside a PNG's compressed data (LeRobot cannot load the frame): the header
+/// is intact, so only decoding finds it. `validate` (which decodes) names the episode, the
+/// frame and the camera; the headers-only mode is documented to miss it.
+#[test]
+fn flipped_idat_byte_is_found_by_decoding() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = base(dir.path());
+    let bad = dir.path().join("bad");
+    copy_tree(&root, &bad);
+    // Row 10 of the first data file: episode 1 (rows 8..14), frame 2.
+    let reader = DatasetReader::open(&root).unwrap();
+    let original = match reader.camera_frame(1, 2, CAMERA).unwrap() {
+        CameraFrame::Encoded { bytes, .. } => bytes,
+        other => panic!("{other:?}"),
+    };
+    let cam = reader.camera(CAMERA).unwrap();
+    let (h, w) = (cam.shape[0] as u32, cam.shape[1] as u32);
+    let flipped = flip_idat_byte(&original);
+    // What the old check saw: a fine header. What a decoder sees: a checksum failure.
+    assert_eq!(check_image(&flipped, w, h, ImageCheck::Header), Ok(()));
+    let err = decode_image(&flipped).unwrap_err();
+    assert!(err.starts_with("does not decode: "), "{err}");
+    assert!(err.to_lowercase().contains("crc"), "{err}");
+    assert_eq!(decode_image(&original), Ok((w, h)));
+
+    edit_image(&bad, DATA0, 10, |png| {
+        assert_eq!(png, original.as_slice(), "row 10 is episode 1 frame 2");
+        flipped.clone()
+    });
+    match DatasetReader::open(&bad)
+        .unwrap()
+        .camera_frame(1, 2, CAMERA)
+        .unwrap()
+    {
+        CameraFrame::Encoded { bytes, .. } => assert_eq!(bytes, flipped),
+        other => panic!("{other:?}"),
+    }
+
+    let v = validate(&bad);
+    assert_eq!(v.len(), 1, "{v:#?}");
+    assert_eq!((v[0].file.as_str(), v[0].field.as_str()), (DATA0, CAMERA));
+    assert!(
+        v[0].reason
+            .starts_with("episode 1 frame 2 (row 10): image does not decode: "),
+        "{}",
+        v[0]
+    );
+    // Decoding on one thread reports the same.
+    let one = ValidateOptions {
+        threads: 1,
+        ..Default::default()
+    };
+    assert_eq!(validate_with(&bad, &one), v);
+    let shallow = ValidateOptions {
+        images: ImageCheck::Header,
+        ..Default::default()
+    };
+    assert_eq!(validate_with(&bad, &shallow), vec![]);
 }

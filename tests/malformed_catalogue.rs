@@ -4,8 +4,12 @@
 //! byte-identical, and end up in the quarantine with a correct reason file. Plus: a truncated
 //! recording is ingested, not quarantined; `quarantine retry` takes back a fixed file.
 
-use collab_ingest::schema::{self, episode_event::Event, CompressedImage, EpisodeEvent, RecordingSchema, Step};
-use collab_ingest::{Actor, CameraSpec, EpisodeMeta, ImageFormat, RecordingWriter, StepInput, WriterOptions};
+use collab_ingest::schema::{
+    self, episode_event::Event, CompressedImage, EpisodeEvent, RecordingSchema, Step,
+};
+use collab_ingest::{
+    Actor, CameraSpec, EpisodeMeta, ImageFormat, RecordingWriter, StepInput, WriterOptions,
+};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::io::Cursor;
@@ -24,30 +28,61 @@ fn collab_data(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
 }
 
 fn stdout_json(out: &Output) -> Value {
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{e}: {}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{e}: {}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
 }
 
-const QUARANTINE: &str = "_collab/quarantine";
+/// The dataset's quarantine folder (in its store once the dataset exists).
+fn quarantine(ds: &Path) -> PathBuf {
+    collab_curate::pipeline::default_quarantine_dir(ds)
+}
 
-/// Every file under `root` but the quarantine folder, with its bytes.
-fn snapshot(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<PathBuf, Vec<u8>>) {
-        for e in std::fs::read_dir(dir).unwrap() {
+/// Every file of the dataset, what LeRobot sees (the live path) and its store beside it, but
+/// the quarantine folder, with its bytes (and every link with its target).
+fn snapshot(ds: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    fn walk(root: &Path, dir: &Path, skip: &Path, out: &mut BTreeMap<PathBuf, Vec<u8>>) {
+        let Ok(rd) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in rd {
             let p = e.unwrap().path();
-            let rel = p.strip_prefix(root).unwrap().to_path_buf();
-            if rel == Path::new(QUARANTINE) {
+            if p == skip {
                 continue;
             }
-            if p.is_dir() {
-                walk(root, &p, out);
+            let rel = root
+                .file_name()
+                .map(PathBuf::from)
+                .unwrap()
+                .join(p.strip_prefix(root).unwrap());
+            let meta = p.symlink_metadata().unwrap();
+            if meta.file_type().is_symlink() {
+                out.insert(
+                    rel,
+                    std::fs::read_link(&p)
+                        .unwrap()
+                        .into_os_string()
+                        .into_encoded_bytes(),
+                );
+            } else if meta.is_dir() {
+                walk(root, &p, skip, out);
             } else {
                 out.insert(rel, std::fs::read(&p).unwrap());
             }
         }
     }
+    let skip = quarantine(ds);
     let mut out = BTreeMap::new();
-    walk(root, root, &mut out);
+    let live = ds.canonicalize().unwrap();
+    walk(&live, &live, &skip, &mut out);
+    let store = collab_curate::Layout::resolve(ds).unwrap().store;
+    if store != ds {
+        walk(&store, &store, &skip, &mut out);
+    }
     out
 }
 
@@ -60,7 +95,11 @@ fn dataset(dir: &Path) -> PathBuf {
     std::fs::write(&good, done(w)).unwrap();
     let ds = dir.join("ds");
     let out = collab_data(&[&"ingest", &good, &"--dataset", &ds, &"--quiet"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     ds
 }
 
@@ -84,7 +123,12 @@ fn meta() -> EpisodeMeta {
         schedule: "fixed-interval:4".into(),
         state_dim: STATE,
         action_dim: ACTION,
-        cameras: vec![CameraSpec { name: "main".into(), width: 16, height: 12, format: ImageFormat::Png }],
+        cameras: vec![CameraSpec {
+            name: "main".into(),
+            width: 16,
+            height: 12,
+            format: ImageFormat::Png,
+        }],
         state_names: vec![],
         extra: serde_json::json!({}),
         success: false,
@@ -141,7 +185,7 @@ fn episode(w: &mut RecordingWriter<Cursor<Vec<u8>>>, uid: &str, steps: usize) {
     for k in 0..steps {
         step(w, k, |_| {});
     }
-    w.end_episode(true, "success").unwrap();
+    w.end_episode(false, "timeout").unwrap();
 }
 
 /// A good episode, then episode `uid` with `good` good steps, then one step changed by `edit`.
@@ -153,7 +197,7 @@ fn bad_step(uid: &str, good: usize, edit: impl FnOnce(&mut S)) -> Vec<u8> {
         step(&mut w, k, |_| {});
     }
     step(&mut w, good, edit);
-    w.end_episode(true, "success").unwrap();
+    w.end_episode(false, "timeout").unwrap();
     done(w)
 }
 
@@ -166,13 +210,21 @@ fn raw(body: impl FnOnce(&mut RecordingWriter<Cursor<Vec<u8>>>)) -> Vec<u8> {
 }
 
 fn start_event(uid: &str, m: &EpisodeMeta) -> EpisodeEvent {
-    EpisodeEvent { episode_uid: uid.into(), event: Some(Event::Start(collab_ingest::writer::start_message(m))) }
+    EpisodeEvent {
+        episode_uid: uid.into(),
+        event: Some(Event::Start(collab_ingest::writer::start_message(m))),
+    }
 }
 
 fn end_event(uid: &str, steps: u32) -> EpisodeEvent {
     EpisodeEvent {
         episode_uid: uid.into(),
-        event: Some(Event::End(schema::EpisodeEnd { success: false, steps, expert_steps: 0, reason: "x".into() })),
+        event: Some(Event::End(schema::EpisodeEnd {
+            success: false,
+            steps,
+            expert_steps: 0,
+            reason: "x".into(),
+        })),
     }
 }
 
@@ -201,13 +253,19 @@ fn raw_step(uid: &str, k: u32) -> Step {
 }
 
 fn image_msg(camera: &str, data: &[u8]) -> CompressedImage {
-    CompressedImage { data: data.to_vec(), format: "png".into(), frame_id: camera.into(), ..Default::default() }
+    CompressedImage {
+        data: data.to_vec(),
+        format: "png".into(),
+        frame_id: camera.into(),
+        ..Default::default()
+    }
 }
 
 /// Writes step `k` of `uid` with its frame on `/camera/main`, both at one fresh log_time.
 fn raw_step_with_frame(w: &mut RecordingWriter<Cursor<Vec<u8>>>, uid: &str, k: u32) {
     let t = w.next_log_time();
-    w.write_image_message("main", &image_msg("main", PNG), t).unwrap();
+    w.write_image_message("main", &image_msg("main", PNG), t)
+        .unwrap();
     w.write_step_message(&raw_step(uid, k), t).unwrap();
 }
 
@@ -232,8 +290,11 @@ fn records(bytes: &[u8]) -> Vec<(usize, u8, usize, usize)> {
 
 /// The largest chunk (the one holding an episode's steps and frames).
 fn largest_chunk(bytes: &[u8]) -> (usize, usize, usize) {
-    let (pos, _, body, len) =
-        records(bytes).into_iter().filter(|r| r.1 == OP_CHUNK).max_by_key(|r| r.3).expect("a chunk");
+    let (pos, _, body, len) = records(bytes)
+        .into_iter()
+        .filter(|r| r.1 == OP_CHUNK)
+        .max_by_key(|r| r.3)
+        .expect("a chunk");
     (pos, body, len)
 }
 
@@ -248,9 +309,17 @@ fn good_recording(options: WriterOptions) -> Vec<u8> {
 fn step_descriptor_with_double_action() -> Vec<u8> {
     let mut set = RecordingSchema::Step.file_descriptor_set().to_vec();
     let name = b"\x0a\x06action";
-    let at = set.windows(name.len()).position(|w| w == name).expect("the action field") + name.len();
+    let at = set
+        .windows(name.len())
+        .position(|w| w == name)
+        .expect("the action field")
+        + name.len();
     // In FieldDescriptorProto, `type` is field 5 (tag 0x28); TYPE_FLOAT = 2, TYPE_DOUBLE = 1.
-    let ty = at + set[at..at + 12].windows(2).position(|w| w == [0x28, 0x02]).expect("type float");
+    let ty = at
+        + set[at..at + 12]
+            .windows(2)
+            .position(|w| w == [0x28, 0x02])
+            .expect("type float");
     set[ty + 1] = 0x01;
     set
 }
@@ -275,7 +344,15 @@ struct Case {
 }
 
 fn case(name: &'static str, input: Vec<u8>, kind: &'static str, text: &'static str) -> Case {
-    Case { name, input: Input::Bytes(input), kind, text, channel: None, episode: None, step: None }
+    Case {
+        name,
+        input: Input::Bytes(input),
+        kind,
+        text,
+        channel: None,
+        episode: None,
+        step: None,
+    }
 }
 
 impl Case {
@@ -462,7 +539,7 @@ fn catalogue() -> Vec<Case> {
                 for k in 0..3 {
                     step(w, k, |_| {});
                 }
-                w.end_episode_with_counts(true, "success", 4, 0).unwrap();
+                w.end_episode_with_counts(false, "timeout", 4, 0).unwrap();
             }),
             "end_count_mismatch",
             "episode end says steps = 4, but 3 were recorded",
@@ -501,8 +578,8 @@ fn catalogue() -> Vec<Case> {
         case(
             "episode-uid-not-printable",
             raw(|w| event(w, &start_event("ep bad\u{1b}", &meta()))),
-            "invalid_field",
-            "episode_uid: \"ep bad\\u{1b}\" has characters other than printable ASCII",
+            "invalid_uid",
+            "episode_uid \"ep bad\\u{1b}\" is not a valid uid: has characters other than A-Z a-z 0-9 _ -",
         )
         .at(EPISODE, "ep bad\u{1b}", None),
         case(
@@ -555,17 +632,103 @@ fn catalogue() -> Vec<Case> {
             "camera \"side\" is not in the episode's start event",
         )
         .at("/camera/side", "ep-side", Some(0)),
+        case(
+            "empty-episode",
+            raw(|w| {
+                event(w, &start_event("ep-empty", &meta()));
+                event(w, &end_event("ep-empty", 0));
+            }),
+            "empty_episode",
+            "episode has no steps",
+        )
+        .at(EPISODE, "ep-empty", None),
+        case(
+            "fractional-fps",
+            raw(|w| event(w, &start_event("ep-fps", &EpisodeMeta { fps: 7.5, ..meta() }))),
+            "bad_fps",
+            "fps is 7.5, must be a whole number",
+        )
+        .at(EPISODE, "ep-fps", None),
+        // -- well-formed, but not what the dataset holds (refused by the dataset, quarantined
+        //    the same way)
+        case(
+            "dataset-state-size",
+            raw(|w| episode_with(w, "ep-wide", &EpisodeMeta { state_dim: STATE + 1, ..meta() }, 2)),
+            "bad_episode_start",
+            "bad episode start: does not fit the dataset (meta/info.json): `observation.state` shape [4] (dataset) vs [5] (episode)",
+        )
+        .at(EPISODE, "ep-wide", None),
+        case(
+            "dataset-action-size",
+            raw(|w| episode_with(w, "ep-act", &EpisodeMeta { action_dim: 1, ..meta() }, 2)),
+            "bad_episode_start",
+            "`action` shape [2] (dataset) vs [1] (episode)",
+        )
+        .at(EPISODE, "ep-act", None),
+        case(
+            "dataset-camera-set",
+            raw(|w| {
+                let mut m = meta();
+                m.cameras.push(CameraSpec { name: "wrist".into(), ..m.cameras[0].clone() });
+                episode_with(w, "ep-wrist", &m, 2);
+            }),
+            "bad_episode_start",
+            "`observation.images.wrist` not in the dataset",
+        )
+        .at(EPISODE, "ep-wrist", None),
+        case(
+            "dataset-fps",
+            raw(|w| episode_with(w, "ep-20hz", &EpisodeMeta { fps: 20.0, ..meta() }, 2)),
+            "bad_episode_start",
+            "fps 10 (dataset) vs 20 (episode)",
+        )
+        .at(EPISODE, "ep-20hz", None),
     ]
+}
+
+/// A complete episode with metadata `m` (every camera shows the fixture frame).
+fn episode_with(
+    w: &mut RecordingWriter<Cursor<Vec<u8>>>,
+    uid: &str,
+    m: &EpisodeMeta,
+    steps: usize,
+) {
+    w.start_episode_with_uid(uid, m).unwrap();
+    for k in 0..steps {
+        let state: Vec<f32> = (0..m.state_dim).map(|i| (k * 10 + i) as f32).collect();
+        let images: Vec<&[u8]> = m.cameras.iter().map(|_| PNG).collect();
+        w.step(&StepInput {
+            timestamp_s: k as f64 / m.fps,
+            observation_state: &state,
+            action: &vec![0.5; m.action_dim],
+            actor: Actor::Policy,
+            expert_kind: "",
+            expert_latency_s: 0.0,
+            reward: 0.0,
+            success: false,
+            images: &images,
+            log_time: None,
+        })
+        .unwrap();
+    }
+    w.end_episode(false, "timeout").unwrap();
 }
 
 /// A good episode, then episode `ep-channel` whose third step arrives on a new `/collab/step`
 /// channel with the given schema.
-fn bad_channel(schema_name: &str, schema_encoding: &str, data: &[u8], message_encoding: &str) -> Vec<u8> {
+fn bad_channel(
+    schema_name: &str,
+    schema_encoding: &str,
+    data: &[u8],
+    message_encoding: &str,
+) -> Vec<u8> {
     raw(|w| {
         w.start_episode_with_uid("ep-channel", &meta()).unwrap();
         step(w, 0, |_| {});
         step(w, 1, |_| {});
-        let id = w.add_channel(STEP, schema_name, schema_encoding, data, message_encoding).unwrap();
+        let id = w
+            .add_channel(STEP, schema_name, schema_encoding, data, message_encoding)
+            .unwrap();
         let t = w.next_log_time();
         w.write_to_channel(id, t, b"").unwrap();
     })
@@ -587,9 +750,19 @@ fn every_malformed_input_is_rejected_quarantined_and_leaves_the_dataset_byte_ide
     let failures: Vec<String> = cases
         .iter()
         .enumerate()
-        .filter_map(|(i, c)| check_case(&ds, &incoming, i, c).err().map(|e| format!("{}: {e}", c.name)))
+        .filter_map(|(i, c)| {
+            check_case(&ds, &incoming, i, c)
+                .err()
+                .map(|e| format!("{}: {e}", c.name))
+        })
         .collect();
-    assert!(failures.is_empty(), "{} of {} cases failed:\n{}", failures.len(), cases.len(), failures.join("\n\n"));
+    assert!(
+        failures.is_empty(),
+        "{} of {} cases failed:\n{}",
+        failures.len(),
+        cases.len(),
+        failures.join("\n\n")
+    );
 
     // Every case is listed once, with its kind; the dataset is still valid with the quarantine in it.
     let ls = collab_data(&[&"quarantine", &"ls", &ds, &"--json"]);
@@ -597,15 +770,30 @@ fn every_malformed_input_is_rejected_quarantined_and_leaves_the_dataset_byte_ide
     let listed = listed.as_array().unwrap();
     assert_eq!(listed.len(), cases.len());
     for c in &cases {
-        let e = listed.iter().find(|e| e["name"].as_str().unwrap().ends_with(&format!("-{}.mcap", c.name))).unwrap();
+        let e = listed
+            .iter()
+            .find(|e| {
+                e["name"]
+                    .as_str()
+                    .unwrap()
+                    .ends_with(&format!("-{}.mcap", c.name))
+            })
+            .unwrap();
         assert_eq!(e["reason"]["kind"], c.kind);
         assert_eq!(e["present"], true);
     }
     let table = collab_data(&[&"quarantine", &"ls", &ds]);
     let table = String::from_utf8(table.stdout).unwrap();
-    assert!(table.contains("07-bad-chunk-crc-field.mcap") && table.contains("Chunk CRC failed"), "{table}");
+    assert!(
+        table.contains("07-bad-chunk-crc-field.mcap") && table.contains("Chunk CRC failed"),
+        "{table}"
+    );
     let validate = collab_data(&[&"validate", &ds]);
-    assert!(validate.status.success(), "{}", String::from_utf8_lossy(&validate.stdout));
+    assert!(
+        validate.status.success(),
+        "{}",
+        String::from_utf8_lossy(&validate.stdout)
+    );
 }
 
 /// Runs one case; `Err` says what was wrong.
@@ -620,7 +808,10 @@ fn check_case(ds: &Path, incoming: &Path, i: usize, c: &Case) -> Result<(), Stri
     let out = collab_data(&[&"ingest", &path, &"--dataset", &ds, &"--json", &"--quiet"]);
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     if out.status.code() != Some(1) {
-        return Err(format!("exit {:?}, expected 1; stderr: {stderr}", out.status.code()));
+        return Err(format!(
+            "exit {:?}, expected 1; stderr: {stderr}",
+            out.status.code()
+        ));
     }
     let report = stdout_json(&out);
     let rec = &report["recordings"][0];
@@ -629,14 +820,21 @@ fn check_case(ds: &Path, incoming: &Path, i: usize, c: &Case) -> Result<(), Stri
     let mut want = vec![format!("{}: ", path.display()), c.text.to_string()];
     want.extend(c.channel.map(|x| format!("channel {x}")));
     // A uid with control characters is shown quoted and escaped (never raw on a terminal).
-    want.extend(c.episode.map(|x| if x.contains(char::is_control) { format!("episode {x:?}") } else { format!("episode {x}") }));
+    want.extend(c.episode.map(|x| {
+        if x.contains(char::is_control) {
+            format!("episode {x:?}")
+        } else {
+            format!("episode {x}")
+        }
+    }));
     want.extend(c.step.map(|x| format!("step {x}")));
     for w in &want {
         if !message.contains(w.as_str()) {
             return Err(format!("message {message:?} lacks {w:?}"));
         }
     }
-    if !message.starts_with(&want[0]) || rec["error_kind"] != c.kind || rec["status"] != "rejected" {
+    if !message.starts_with(&want[0]) || rec["error_kind"] != c.kind || rec["status"] != "rejected"
+    {
         return Err(format!("got {rec}, expected kind {}", c.kind));
     }
     if !stderr.contains(message) {
@@ -646,9 +844,13 @@ fn check_case(ds: &Path, incoming: &Path, i: usize, c: &Case) -> Result<(), Stri
         return Err("the dataset changed".into());
     }
     // The recording moved, whole, into the quarantine, beside a correct reason file.
-    let quarantined = ds.join(QUARANTINE).join(&file_name);
+    let quarantined = quarantine(ds).join(&file_name);
     if rec["quarantined"].as_str() != Some(quarantined.to_str().unwrap()) {
-        return Err(format!("reported quarantined as {}, expected {}", rec["quarantined"], quarantined.display()));
+        return Err(format!(
+            "reported quarantined as {}, expected {}",
+            rec["quarantined"],
+            quarantined.display()
+        ));
     }
     if path.symlink_metadata().is_ok() {
         return Err("the rejected recording is still where it was".into());
@@ -668,9 +870,11 @@ fn check_case(ds: &Path, incoming: &Path, i: usize, c: &Case) -> Result<(), Stri
             (Value::Null, Value::Null)
         }
     };
-    let reason_path = ds.join(QUARANTINE).join(format!("{file_name}.reason.json"));
-    let reason: Value = serde_json::from_slice(&std::fs::read(&reason_path).map_err(|e| format!("reason file: {e}"))?)
-        .map_err(|e| format!("reason file: {e}"))?;
+    let reason_path = quarantine(ds).join(format!("{file_name}.reason.json"));
+    let reason: Value = serde_json::from_slice(
+        &std::fs::read(&reason_path).map_err(|e| format!("reason file: {e}"))?,
+    )
+    .map_err(|e| format!("reason file: {e}"))?;
     let expect = [
         ("format", Value::from("collab.quarantine.v1")),
         ("name", Value::from(file_name.as_str())),
@@ -684,19 +888,30 @@ fn check_case(ds: &Path, incoming: &Path, i: usize, c: &Case) -> Result<(), Stri
         ("episode", c.episode.map_or(Value::Null, Value::from)),
         ("step", c.step.map_or(Value::Null, Value::from)),
         ("checks", Value::from(1)),
-        ("tool", Value::from(concat!("collab-data ", env!("CARGO_PKG_VERSION")))),
+        (
+            "tool",
+            Value::from(concat!("collab-data ", env!("CARGO_PKG_VERSION"))),
+        ),
     ];
     for (k, v) in expect {
         if reason[k] != v {
             return Err(format!("reason {k} is {}, expected {v}", reason[k]));
         }
     }
-    if !message.ends_with(reason["detail"].as_str().unwrap_or("?")) || !reason["detail"].as_str().unwrap().contains(c.text) {
-        return Err(format!("reason detail {} is not the end of the message", reason["detail"]));
+    if !message.ends_with(reason["detail"].as_str().unwrap_or("?"))
+        || !reason["detail"].as_str().unwrap().contains(c.text)
+    {
+        return Err(format!(
+            "reason detail {} is not the end of the message",
+            reason["detail"]
+        ));
     }
     let when = reason["quarantined_at"].as_str().unwrap_or_default();
     if when.len() != 20 || !when.ends_with('Z') || reason["checked_at"] != when {
-        return Err(format!("quarantined_at {when:?} / checked_at {} are not RFC 3339 UTC", reason["checked_at"]));
+        return Err(format!(
+            "quarantined_at {when:?} / checked_at {} are not RFC 3339 UTC",
+            reason["checked_at"]
+        ));
     }
     Ok(())
 }
@@ -717,16 +932,23 @@ fn a_truncated_recording_is_ingested_and_reported_not_quarantined() {
     std::fs::write(&cut, w.abandon().into_inner()).unwrap();
 
     let out = collab_data(&[&"ingest", &cut, &"--dataset", &ds, &"--json", &"--quiet"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let report = stdout_json(&out);
     assert_eq!(report["recordings"][0]["status"], "truncated");
     assert_eq!(report["recordings"][0]["error_kind"], "truncated");
     assert!(report["recordings"][0]["quarantined"].is_null());
     assert_eq!(report["episodes_added"], 2);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("truncated") && stderr.contains("episode ep-cut"), "{stderr}");
+    assert!(
+        stderr.contains("truncated") && stderr.contains("episode ep-cut"),
+        "{stderr}"
+    );
     assert!(cut.exists(), "a truncated recording stays where it is");
-    assert!(!ds.join(QUARANTINE).exists());
+    assert!(!quarantine(&ds).exists());
 }
 
 #[test]
@@ -739,16 +961,32 @@ fn retry_ingests_a_fixed_recording_and_records_a_new_reason_for_a_still_bad_one(
     std::fs::write(&late, bad_step("ep-late", 1, |s| s.timestamp_s = 0.0)).unwrap();
     let out = collab_data(&[&"ingest", &nan, &late, &"--dataset", &ds, &"--quiet"]);
     assert_eq!(out.status.code(), Some(1));
-    let q = ds.join(QUARANTINE);
+    let q = quarantine(&ds);
 
     // Fixed in place (as a re-exported recording would be); the other one is still bad.
     let mut w = writer();
     episode(&mut w, "ep-fixed", 4);
     std::fs::write(q.join("nan.mcap"), done(w)).unwrap();
-    let shown = stdout_json(&collab_data(&[&"quarantine", &"show", &ds, &"nan.mcap", &"--json"]));
-    assert_eq!(shown["intact"], false, "show notices the file changed: {shown}");
+    let shown = stdout_json(&collab_data(&[
+        &"quarantine",
+        &"show",
+        &ds,
+        &"nan.mcap",
+        &"--json",
+    ]));
+    assert_eq!(
+        shown["intact"], false,
+        "show notices the file changed: {shown}"
+    );
 
-    let out = collab_data(&[&"quarantine", &"retry", &ds, &"--all", &"--json", &"--quiet"]);
+    let out = collab_data(&[
+        &"quarantine",
+        &"retry",
+        &ds,
+        &"--all",
+        &"--json",
+        &"--quiet",
+    ]);
     assert_eq!(out.status.code(), Some(1), "one is still rejected");
     let report = stdout_json(&out);
     let rows = report["recordings"].as_array().unwrap();
@@ -761,12 +999,27 @@ fn retry_ingests_a_fixed_recording_and_records_a_new_reason_for_a_still_bad_one(
     assert!(!q.join("nan.mcap").exists() && !q.join("nan.mcap.reason.json").exists());
 
     let episodes = stdout_json(&collab_data(&[&"episodes", &ds, &"--json"]));
-    assert_eq!(episodes.as_array().unwrap().last().unwrap()["episode_uid"], "ep-fixed");
-    let late_reason = stdout_json(&collab_data(&[&"quarantine", &"show", &ds, &"late.mcap", &"--json"]));
+    assert_eq!(
+        episodes.as_array().unwrap().last().unwrap()["episode_uid"],
+        "ep-fixed"
+    );
+    let late_reason = stdout_json(&collab_data(&[
+        &"quarantine",
+        &"show",
+        &ds,
+        &"late.mcap",
+        &"--json",
+    ]));
     assert_eq!(late_reason["reason"]["checks"], 2);
     assert_eq!(late_reason["intact"], true);
-    assert_eq!(late_reason["reason"]["original_path"], late.to_str().unwrap());
-    assert!(late_reason["reason"]["message"].as_str().unwrap().starts_with(q.join("late.mcap").to_str().unwrap()));
+    assert_eq!(
+        late_reason["reason"]["original_path"],
+        late.to_str().unwrap()
+    );
+    assert!(late_reason["reason"]["message"]
+        .as_str()
+        .unwrap()
+        .starts_with(q.join("late.mcap").to_str().unwrap()));
 
     // Names that are not entries (or try to leave the folder) are refused before anything runs.
     for bad in ["nope.mcap", "../ds", "gap.mcap.reason.json"] {
@@ -775,7 +1028,11 @@ fn retry_ingests_a_fixed_recording_and_records_a_new_reason_for_a_still_bad_one(
     }
     assert!(q.join("late.mcap").exists());
     let validate = collab_data(&[&"validate", &ds]);
-    assert!(validate.status.success(), "{}", String::from_utf8_lossy(&validate.stdout));
+    assert!(
+        validate.status.success(),
+        "{}",
+        String::from_utf8_lossy(&validate.stdout)
+    );
 }
 
 #[test]
@@ -789,12 +1046,18 @@ fn an_earlier_quarantined_file_of_the_same_name_is_never_overwritten() {
         let out = collab_data(&[&"ingest", &bad, &"--dataset", &ds, &"--quiet"]);
         assert_eq!(out.status.code(), Some(1));
     }
-    let q = ds.join(QUARANTINE);
-    for (name, bytes) in ["bad.mcap", "bad.1.mcap", "bad.2.mcap"].iter().zip(&contents) {
+    let q = quarantine(&ds);
+    for (name, bytes) in ["bad.mcap", "bad.1.mcap", "bad.2.mcap"]
+        .iter()
+        .zip(&contents)
+    {
         assert_eq!(&std::fs::read(q.join(name)).unwrap(), bytes, "{name}");
     }
     let ls = String::from_utf8(collab_data(&[&"quarantine", &"ls", &ds]).stdout).unwrap();
-    assert!(ls.contains("bad.2.mcap") && ls.contains("empty_file") && ls.contains("not_mcap"), "{ls}");
+    assert!(
+        ls.contains("bad.2.mcap") && ls.contains("empty_file") && ls.contains("not_mcap"),
+        "{ls}"
+    );
 }
 
 #[test]
@@ -803,21 +1066,50 @@ fn no_quarantine_leaves_the_file_and_quarantine_dir_chooses_the_folder() {
     let ds = dataset(dir.path());
     let bad = dir.path().join("bad.mcap");
     std::fs::write(&bad, b"not mcap").unwrap();
-    let out = collab_data(&[&"ingest", &bad, &"--dataset", &ds, &"--no-quarantine", &"--json"]);
+    let out = collab_data(&[
+        &"ingest",
+        &bad,
+        &"--dataset",
+        &ds,
+        &"--no-quarantine",
+        &"--json",
+    ]);
     assert_eq!(out.status.code(), Some(1));
-    assert!(bad.exists() && !ds.join(QUARANTINE).exists());
+    assert!(bad.exists() && !quarantine(&ds).exists());
     assert!(stdout_json(&out)["quarantine"].is_null());
 
     // Elsewhere, on another file system where there is one (/dev/shm): copied, then removed.
     let shm = Path::new("/dev/shm");
-    let elsewhere = if shm.is_dir() { tempfile::tempdir_in(shm).unwrap() } else { tempfile::tempdir().unwrap() };
-    let out = collab_data(&[&"ingest", &bad, &"--dataset", &ds, &"--quarantine", &elsewhere.path(), &"--quiet"]);
+    let elsewhere = if shm.is_dir() {
+        tempfile::tempdir_in(shm).unwrap()
+    } else {
+        tempfile::tempdir().unwrap()
+    };
+    let out = collab_data(&[
+        &"ingest",
+        &bad,
+        &"--dataset",
+        &ds,
+        &"--quarantine",
+        &elsewhere.path(),
+        &"--quiet",
+    ]);
     assert_eq!(out.status.code(), Some(1));
     assert!(!bad.exists());
-    assert_eq!(std::fs::read(elsewhere.path().join("bad.mcap")).unwrap(), b"not mcap");
+    assert_eq!(
+        std::fs::read(elsewhere.path().join("bad.mcap")).unwrap(),
+        b"not mcap"
+    );
     assert!(elsewhere.path().join("bad.mcap.reason.json").exists());
-    assert!(!ds.join(QUARANTINE).exists());
-    let ls = stdout_json(&collab_data(&[&"quarantine", &"ls", &ds, &"--quarantine", &elsewhere.path(), &"--json"]));
+    assert!(!quarantine(&ds).exists());
+    let ls = stdout_json(&collab_data(&[
+        &"quarantine",
+        &"ls",
+        &ds,
+        &"--quarantine",
+        &elsewhere.path(),
+        &"--json",
+    ]));
     assert_eq!(ls[0]["reason"]["kind"], "not_mcap");
 }
 
@@ -827,17 +1119,26 @@ fn a_quarantine_made_before_the_dataset_does_not_stop_its_creation() {
     let ds = dir.path().join("new-ds");
     let bad = dir.path().join("bad.mcap");
     std::fs::write(&bad, b"").unwrap();
-    assert_eq!(collab_data(&[&"ingest", &bad, &"--dataset", &ds, &"--quiet"]).status.code(), Some(1));
-    assert!(ds.join(QUARANTINE).join("bad.mcap").exists());
+    assert_eq!(
+        collab_data(&[&"ingest", &bad, &"--dataset", &ds, &"--quiet"])
+            .status
+            .code(),
+        Some(1)
+    );
+    assert!(quarantine(&ds).join("bad.mcap").exists());
 
     let good = dir.path().join("good.mcap");
     let mut w = writer();
     episode(&mut w, "ep-0", 2);
     std::fs::write(&good, done(w)).unwrap();
     let out = collab_data(&[&"ingest", &good, &"--dataset", &ds, &"--json", &"--quiet"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert_eq!(stdout_json(&out)["total_episodes"], 1);
-    assert!(ds.join(QUARANTINE).join("bad.mcap.reason.json").exists());
+    assert!(quarantine(&ds).join("bad.mcap.reason.json").exists());
     assert!(collab_data(&[&"validate", &ds]).status.success());
 }
 
@@ -845,44 +1146,116 @@ fn a_quarantine_made_before_the_dataset_does_not_stop_its_creation() {
 fn quarantine_edges_devices_repeats_hand_ingest_and_folder_walks() {
     let dir = tempfile::tempdir().unwrap();
     let ds = dataset(dir.path());
-    let q = ds.join(QUARANTINE);
+    let q = quarantine(&ds);
     let bad = dir.path().join("bad.mcap");
     std::fs::write(&bad, bad_step("ep-nan", 0, |s| s.state[0] = f32::NAN)).unwrap();
 
     // Given twice: moved once, the second is reported; a device is never moved.
-    let out = collab_data(&[&"ingest", &bad, &bad, &"/dev/null", &"--dataset", &ds, &"--json", &"--quiet"]);
+    let out = collab_data(&[
+        &"ingest",
+        &bad,
+        &bad,
+        &"/dev/null",
+        &"--dataset",
+        &ds,
+        &"--json",
+        &"--quiet",
+    ]);
     assert_eq!(out.status.code(), Some(1));
     let report = stdout_json(&out);
     let recs = report["recordings"].as_array().unwrap();
     assert_eq!(recs[0]["quarantined"], q.join("bad.mcap").to_str().unwrap());
-    assert!(recs[1]["quarantine_error"].as_str().unwrap().contains("given twice"), "{}", recs[1]);
+    assert!(
+        recs[1]["quarantine_error"]
+            .as_str()
+            .unwrap()
+            .contains("given twice"),
+        "{}",
+        recs[1]
+    );
     assert_eq!(recs[2]["error_kind"], "not_a_file");
-    assert!(recs[2]["quarantine_error"].as_str().unwrap().contains("left in place"), "{}", recs[2]);
+    assert!(
+        recs[2]["quarantine_error"]
+            .as_str()
+            .unwrap()
+            .contains("left in place"),
+        "{}",
+        recs[2]
+    );
     assert!(Path::new("/dev/null").exists());
-    assert_eq!(stdout_json(&collab_data(&[&"quarantine", &"ls", &ds, &"--json"])).as_array().unwrap().len(), 1);
+    assert_eq!(
+        stdout_json(&collab_data(&[&"quarantine", &"ls", &ds, &"--json"]))
+            .as_array()
+            .unwrap()
+            .len(),
+        1
+    );
 
     // A folder holding the dataset: its _collab/ is not searched for recordings.
     let mut w = writer();
     episode(&mut w, "ep-walk", 2);
     std::fs::write(dir.path().join("walk.mcap"), done(w)).unwrap();
-    let out = collab_data(&[&"ingest", &dir.path(), &"--dataset", &ds, &"--json", &"--quiet"]);
+    let out = collab_data(&[
+        &"ingest",
+        &dir.path(),
+        &"--dataset",
+        &ds,
+        &"--json",
+        &"--quiet",
+    ]);
     let report = stdout_json(&out);
-    let read: Vec<&str> = report["recordings"].as_array().unwrap().iter().map(|r| r["path"].as_str().unwrap()).collect();
+    let read: Vec<&str> = report["recordings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["path"].as_str().unwrap())
+        .collect();
     assert!(read.iter().all(|p| !p.contains("_collab")), "{read:?}");
-    let shown = stdout_json(&collab_data(&[&"quarantine", &"show", &ds, &"bad.mcap", &"--json"]));
+    let shown = stdout_json(&collab_data(&[
+        &"quarantine",
+        &"show",
+        &ds,
+        &"bad.mcap",
+        &"--json",
+    ]));
     assert_eq!(shown["reason"]["checks"], 1);
 
     // Fixed in place and ingested by hand: it leaves the quarantine (a retry would double it).
     let mut w = writer();
     episode(&mut w, "ep-by-hand", 2);
     std::fs::write(q.join("bad.mcap"), done(w)).unwrap();
-    let out = collab_data(&[&"ingest", &q.join("bad.mcap"), &"--dataset", &ds, &"--quiet"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = collab_data(&[
+        &"ingest",
+        &q.join("bad.mcap"),
+        &"--dataset",
+        &ds,
+        &"--quiet",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(!q.join("bad.mcap").exists() && !q.join("bad.mcap.reason.json").exists());
     // ... and a still-bad one ingested by hand only gets its reason updated, in place.
     std::fs::write(q.join("again.mcap"), b"junk").unwrap();
-    let out = collab_data(&[&"ingest", &q.join("again.mcap"), &"--dataset", &ds, &"--quiet"]);
+    let out = collab_data(&[
+        &"ingest",
+        &q.join("again.mcap"),
+        &"--dataset",
+        &ds,
+        &"--quiet",
+    ]);
     assert_eq!(out.status.code(), Some(1));
-    let shown = stdout_json(&collab_data(&[&"quarantine", &"show", &ds, &"again.mcap", &"--json"]));
-    assert_eq!((shown["reason"]["kind"].as_str(), shown["present"].as_bool()), (Some("not_mcap"), Some(true)));
+    let shown = stdout_json(&collab_data(&[
+        &"quarantine",
+        &"show",
+        &ds,
+        &"again.mcap",
+        &"--json",
+    ]));
+    assert_eq!(
+        (shown["reason"]["kind"].as_str(), shown["present"].as_bool()),
+        (Some("not_mcap"), Some(true))
+    );
 }

@@ -1,13 +1,13 @@
 //! `collab-data quarantine ls | show | retry`: the recordings ingest rejected, kept aside with
 //! their reasons (collab_ingest::quarantine), and a way to take them back once fixed.
 
-use super::ingest::{append, read_all};
-use super::output::{print_json, table};
+use super::ingest::{print_failure, status_name, versions_phrase, Ui};
+use super::output::{outln, print_json, table};
 use super::{DatasetArg, TOOL};
-use anyhow::Context;
 use clap::Subcommand;
+use collab_curate::pipeline::{self, QuarantinePolicy, Report, Selection, Settings, Status};
 use collab_ingest::quarantine::{file_digest, Entry};
-use collab_ingest::{IngestError, Quarantine, Reason};
+use collab_ingest::{Quarantine, Reason};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -40,8 +40,19 @@ pub struct Where {
 }
 
 impl Where {
-    fn folder(&self) -> Quarantine {
-        folder(&self.ds.dataset, self.quarantine.as_deref())
+    /// The dataset folder (a quarantine belongs to the dataset, not to one of its versions).
+    fn dataset(&self) -> anyhow::Result<&Path> {
+        if self.ds.dataset.is_pinned() {
+            anyhow::bail!(
+                "{}: the quarantine belongs to the dataset, not to a version: give the dataset without @VERSION",
+                self.ds.dataset
+            );
+        }
+        Ok(self.ds.dataset.path())
+    }
+
+    fn folder(&self) -> anyhow::Result<Quarantine> {
+        Ok(folder(self.dataset()?, self.quarantine.as_deref()))
     }
 }
 
@@ -85,49 +96,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
 }
 
-/// The quarantine of `dataset`: `custom`, else `<dataset>/_collab/quarantine`.
-pub(super) fn folder(dataset: &Path, custom: Option<&Path>) -> Quarantine {
+/// The quarantine of `dataset`: `custom`, else the dataset's own (in its store).
+fn folder(dataset: &Path, custom: Option<&Path>) -> Quarantine {
     match custom {
         Some(dir) => Quarantine::new(dir),
-        None => Quarantine::of_dataset(dataset),
+        None => Quarantine::new(pipeline::default_quarantine_dir(dataset)),
     }
-}
-
-/// What became of one rejected recording.
-pub(super) enum Quarantined {
-    /// Moved to this path.
-    Moved(PathBuf),
-    /// Not moved, and why.
-    LeftInPlace(String),
-}
-
-/// Moves each rejected recording into `q`, telling stderr where it went. A failure leaves that
-/// recording in place and is reported, never fatal: the dataset is already settled.
-pub(super) fn quarantine_rejected(q: &Quarantine, rejected: &[(&Path, &IngestError)]) -> Vec<Quarantined> {
-    let mut done: Vec<&Path> = Vec::new();
-    rejected
-        .iter()
-        .map(|(path, err)| {
-            if !Quarantine::applies_to(err) {
-                return Quarantined::LeftInPlace(format!("{} errors are not quarantined", err.kind()));
-            }
-            if done.contains(path) {
-                return Quarantined::LeftInPlace("given twice; quarantined once".into());
-            }
-            match q.admit(path, err, TOOL) {
-                Ok(reason) => {
-                    done.push(path);
-                    let to = q.path_of(&reason.name);
-                    eprintln!("quarantined: {} -> {}", path.display(), to.display());
-                    Quarantined::Moved(to)
-                }
-                Err(e) => {
-                    eprintln!("warning: not quarantined: {e}");
-                    Quarantined::LeftInPlace(e.to_string())
-                }
-            }
-        })
-        .collect()
 }
 
 /// An entry as `--json` prints it.
@@ -160,14 +134,22 @@ fn entry_json<'a>(q: &Quarantine, e: &'a Entry) -> EntryJson<'a> {
 fn intact(q: &Quarantine, e: &Entry) -> Option<bool> {
     let r = e.reason.as_ref().ok()?;
     let want = r.blake3.as_ref()?;
-    Some(file_digest(&q.path_of(&e.name)).is_ok_and(|(size, hash)| Some(size) == r.size && &hash == want))
+    Some(
+        file_digest(&q.path_of(&e.name))
+            .is_ok_and(|(size, hash)| Some(size) == r.size && &hash == want),
+    )
 }
 
 fn ls(a: LsArgs) -> anyhow::Result<ExitCode> {
-    let q = a.at.folder();
+    let q = a.at.folder()?;
     let entries = q.entries()?;
     if a.at.ds.json {
-        print_json(&entries.iter().map(|e| entry_json(&q, e)).collect::<Vec<_>>())?;
+        print_json(
+            &entries
+                .iter()
+                .map(|e| entry_json(&q, e))
+                .collect::<Vec<_>>(),
+        )?;
         return Ok(ExitCode::SUCCESS);
     }
     let mut t = table(["name", "kind", "reason", "when"]);
@@ -181,20 +163,31 @@ fn ls(a: LsArgs) -> anyhow::Result<ExitCode> {
         }
         t.add_row(vec![e.name.clone(), kind, summary, when]);
     }
-    println!("{t}");
-    println!("{}: {} quarantined recording(s)", q.dir().display(), entries.len());
+    outln!("{t}")?;
+    outln!(
+        "{}: {} quarantined recording(s)",
+        q.dir().display(),
+        entries.len()
+    )?;
     Ok(ExitCode::SUCCESS)
 }
 
 fn show(a: ShowArgs) -> anyhow::Result<ExitCode> {
-    let q = a.at.folder();
+    let q = a.at.folder()?;
     let e = q.entry(&a.name)?;
     let intact = intact(&q, &e);
     if a.at.ds.json {
-        print_json(&EntryJson { intact, ..entry_json(&q, &e) })?;
+        print_json(&EntryJson {
+            intact,
+            ..entry_json(&q, &e)
+        })?;
         return Ok(ExitCode::SUCCESS);
     }
-    println!("{}{}", q.path_of(&e.name).display(), if e.present { "" } else { " (missing)" });
+    outln!(
+        "{}{}",
+        q.path_of(&e.name).display(),
+        if e.present { "" } else { " (missing)" }
+    )?;
     match &e.reason {
         Ok(r) => {
             let opt = |v: Option<String>| v.unwrap_or_else(|| "-".into());
@@ -207,108 +200,85 @@ fn show(a: ShowArgs) -> anyhow::Result<ExitCode> {
                 ("original path", r.original_path.display().to_string()),
                 ("size", opt(r.size.map(|s| format!("{s} bytes")))),
                 ("blake3", opt(r.blake3.clone())),
-                ("intact", opt(intact.map(|ok| if ok { "yes".into() } else { "NO: the file changed since".into() }))),
+                (
+                    "intact",
+                    opt(intact.map(|ok| {
+                        if ok {
+                            "yes".into()
+                        } else {
+                            "NO: the file changed since".into()
+                        }
+                    })),
+                ),
                 ("quarantined at", r.quarantined_at.clone()),
-                ("last checked", format!("{} ({} check(s), {})", r.checked_at, r.checks, r.tool)),
+                (
+                    "last checked",
+                    format!("{} ({} check(s), {})", r.checked_at, r.checks, r.tool),
+                ),
             ];
             let mut t = table(["field", "value"]);
             for (k, v) in rows {
                 t.add_row(vec![k.to_string(), v]);
             }
-            println!("{t}");
+            outln!("{t}")?;
         }
-        Err(problem) => println!("{problem}"),
+        Err(problem) => outln!("{problem}")?,
     }
     Ok(ExitCode::SUCCESS)
 }
 
-#[derive(Serialize)]
-struct RetryRow {
-    name: String,
-    /// `ingested`, `truncated` (its complete episodes ingested), `rejected` or `missing`.
-    status: &'static str,
-    episodes: usize,
-    frames: usize,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    error_kind: Option<String>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    error: Option<String>,
-}
-
 fn retry(a: RetryArgs) -> anyhow::Result<ExitCode> {
-    let q = a.at.folder();
-    let names: Vec<String> = if a.all {
-        q.entries()?.into_iter().map(|e| e.name).collect()
-    } else {
-        // Every name must exist before anything is read or changed.
-        a.names.iter().map(|n| q.entry(n).map(|e| e.name)).collect::<Result<_, _>>()?
+    let quarantine = match &a.at.quarantine {
+        Some(dir) => QuarantinePolicy::Folder(dir.clone()),
+        None => QuarantinePolicy::Dataset,
     };
-    let present: Vec<PathBuf> = names.iter().map(|n| q.path_of(n)).filter(|p| p.symlink_metadata().is_ok()).collect();
-    let mut results = read_all(&present, a.quiet).into_iter();
-
-    let (mut rows, mut episodes, mut accepted) = (Vec::new(), Vec::new(), Vec::new());
-    for name in &names {
-        let row = |status, episodes, frames, err: Option<&IngestError>| RetryRow {
-            name: name.clone(),
-            status,
-            episodes,
-            frames,
-            error_kind: err.map(|e| e.kind().to_string()),
-            error: err.map(|e| e.to_string()),
-        };
-        if q.path_of(name).symlink_metadata().is_err() {
-            rows.push(RetryRow { error: Some("the recording is not in the quarantine folder".into()), ..row("missing", 0, 0, None) });
-            continue;
-        }
-        let (_, result) = results.next().expect("one result per present entry");
-        match result {
-            Ok(rec) => {
-                let cut = rec.truncated.as_ref().map(|t| t.to_error(&rec.path));
-                if let Some(e) = &cut {
-                    eprintln!("warning: {e}");
-                }
-                let status = if cut.is_some() { "truncated" } else { "ingested" };
-                rows.push(row(status, rec.episodes.len(), rec.frames(), cut.as_ref()));
-                episodes.extend(rec.episodes);
-                accepted.push(name.clone());
-            }
-            Err(e) => {
-                eprintln!("error: {e}");
-                q.recheck(name, &e, TOOL)?;
-                rows.push(row("rejected", 0, 0, Some(&e)));
-            }
-        }
-    }
-    // Released only once their episodes are in the dataset: a crash in between leaves them in
-    // quarantine, never lost (a second retry would append them again until the commit log's
-    // idempotency key turns re-sent recordings away).
-    let appended = append(&a.at.ds.dataset, a.repo_id.as_deref(), &episodes)?;
-    let (total_episodes, total_frames) = (appended.total_episodes, appended.total_frames);
-    for name in &accepted {
-        q.release(name).with_context(|| format!("removing {name} from {}", q.dir().display()))?;
-    }
-    let still = rows.iter().filter(|r| matches!(r.status, "rejected" | "missing")).count();
-    if a.at.ds.json {
-        print_json(&serde_json::json!({
-            "dataset": a.at.ds.dataset,
-            "quarantine": q.dir(),
-            "recordings": rows,
-            "episodes_added": episodes.len(),
-            "frames_added": episodes.iter().map(|e| e.len()).sum::<usize>(),
-            "total_episodes": total_episodes,
-            "total_frames": total_frames,
-        }))?;
+    let settings = Settings {
+        repo_id: a.repo_id,
+        quarantine,
+        tool: TOOL.into(),
+        ..Settings::default()
+    };
+    let which = if a.all {
+        Selection::All
     } else {
-        print_retry_table(&rows, accepted.len(), still);
+        Selection::Names(a.names)
+    };
+    let mut ui = Ui::new(a.quiet);
+    // Every name must exist before anything is read or changed (else exit 2).
+    let report = pipeline::retry(a.at.dataset()?, which, &settings, &mut ui)?;
+    ui.finish();
+    if a.at.ds.json {
+        print_json(&report)?;
+    } else {
+        print_retry_table(&report)?;
     }
-    Ok(if still == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(ExitCode::from(report.exit_code()))
 }
 
-fn print_retry_table(rows: &[RetryRow], released: usize, still: usize) {
-    let mut t = table(["name", "status", "episodes", "frames", "kind"]);
-    for r in rows {
-        t.add_row(vec![r.name.clone(), r.status.into(), r.episodes.to_string(), r.frames.to_string(), r.error_kind.clone().unwrap_or_default()]);
+fn print_retry_table(r: &Report) -> anyhow::Result<()> {
+    let mut t = table(["name", "status", "episodes", "added", "frames", "kind"]);
+    for row in &r.recordings {
+        t.add_row(vec![
+            row.name.clone().unwrap_or_default(),
+            status_name(row.status).into(),
+            row.episodes.to_string(),
+            row.episodes_added.to_string(),
+            row.frames.to_string(),
+            row.error_kind.clone().unwrap_or_default(),
+        ]);
     }
-    println!("{t}");
-    println!("{released} ingested and removed from quarantine, {still} still quarantined");
+    outln!("{t}")?;
+    let released = r.recordings.iter().filter(|x| x.released).count();
+    let still = r
+        .recordings
+        .iter()
+        .filter(|x| !x.released && x.quarantined.is_some() || x.status == Status::Missing)
+        .count();
+    outln!(
+        "{released} accepted and removed from quarantine (+{} episodes, {} already present{}), {still} still quarantined",
+        r.episodes_added,
+        r.skipped.len(),
+        versions_phrase(r),
+    )?;
+    print_failure(r)
 }

@@ -17,9 +17,14 @@ from collab.record import CameraSpec, Recorder
 from conftest import COLLAB_DATA, collab_data, collab_data_json, synthetic_frames
 
 FPS = 10.0
-# Every kill point of the commit protocol; from `after-commit` on, the version is committed.
-POINTS = ["stage", "before-commit", "after-commit", "mid-publish", "after-publish", "mid-meta", "after-meta"]
+# Every kill point of the commit protocol (curate/src/versions/fault.rs, in order); from
+# `after-commit` on the version is committed; from `before-checkpoint` on the live link shows it.
+POINTS = [
+    "stage", "before-commit", "after-commit", "mid-publish", "after-publish", "mid-meta", "after-meta",
+    "before-checkpoint",
+]
 COMMITTED_FROM = POINTS.index("after-commit")
+SWITCHED_FROM = POINTS.index("before-checkpoint")
 
 
 def record(path: Path, rng, lengths, recording_uid: str):
@@ -122,18 +127,28 @@ def test_a_kill_at_any_point_never_shows_uncommitted_data_and_every_version_load
     b = record(tmp_path / "b.mcap", rng, [3, 5], "rec-b")
     ingest(root, tmp_path / "a.mcap")
 
-    proc = ingest(root, tmp_path / "b.mcap", env={"COLLAB_FAULT": point}, check=False)
+    # A checkpoint is due at version 2 only with an interval of 2 (so `before-checkpoint` fires).
+    env = {"COLLAB_FAULT": point, "COLLAB_CHECKPOINT_INTERVAL": "2"}
+    proc = ingest(root, tmp_path / "b.mcap", env=env, check=False)
     assert proc.returncode < 0, f"{point}: expected the process to abort, got {proc.returncode}: {proc.stderr}"
     committed = POINTS.index(point) >= COMMITTED_FROM
-    if not committed:
-        # Nothing to repair: LeRobot loads the root as the crash left it, without b.
-        assert_holds(root, a)
+    switched = POINTS.index(point) >= SWITCHED_FROM
+    # Before anything repairs it, a plain LeRobot reader of the live root sees one whole
+    # version: the old one until the link switched, the new one after. Never a mix.
+    assert_holds(root, a + b if switched else a)
 
-    # verify rolls the root forward (finishing the committed append), then checks it all.
+    # verify only reads: it checks HEAD as the log says and says what is unfinished.
     report = collab_data_json("verify", root)
     assert report["problems"] == [], report
-    assert report["repaired"] == committed
+    assert report["repaired"] is False
     assert report["head"] == (2 if committed else 1)
+    unfinished = [n for n in report["notes"] if "interrupted after its commit" in n]
+    assert bool(unfinished) == (committed and not switched), report["notes"]
+    assert_holds(root, a + b if switched else a)
+    # repair (or the next writer) finishes a committed append.
+    fixed = collab_data_json("repair", root)
+    assert fixed["found"] == [] and fixed["unrepaired"] == [], fixed
+    assert fixed["version"] == (2 if committed else 1)
     assert_holds(root, a + b if committed else a)
     # Every version loads with LeRobot and is exactly what it held.
     out = tmp_path / "v1"
@@ -153,20 +168,25 @@ def test_sigkill_at_random_moments_then_rerun_keeps_every_episode_exactly_once(t
     ingest(root, tmp_path / "s0.mcap")
     span = time.monotonic() - t0
     chooser = random.Random(20261212)
+    landed = 0
     for i in range(1, 6):
         p = subprocess.Popen(
             [str(COLLAB_DATA), "ingest", str(tmp_path / f"s{i}.mcap"), "--dataset", str(root), "--quiet", "--no-quarantine"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )
-        time.sleep(chooser.uniform(0, span * 1.5))
+        time.sleep(chooser.uniform(0, span))
+        running = p.poll() is None
         p.kill()
         p.wait()
+        # A kill counts only if it hit a running ingest (SIGKILL, not a finished exit).
+        landed += running and p.returncode == -9
         report = collab_data_json("verify", root)
         assert report["problems"] == [], report
         # The newest version loads with LeRobot: whole recordings only, each once, in order.
         uids = list(lerobot(root).meta.episodes["collab/episode_uid"])
         held = [s for s in sessions if s[0][0] in uids]
         assert uids == [uid for s in held for uid, _, _ in s]
+    assert landed >= 2, f"only {landed} of 5 kills hit a running ingest: the test checked too little"
     ingest(root, *(tmp_path / f"s{i}.mcap" for i in range(6)))
     got = list(lerobot(root).meta.episodes["collab/episode_uid"])
     assert sorted(got) == sorted(uid for s in sessions for uid, _, _ in s)

@@ -328,6 +328,26 @@ pub(crate) fn stage(
     episodes: &[Episode],
     cache: &mut StatsCache,
 ) -> Result<StagedAppend> {
+    let txn = collab_ingest::writer::new_uid();
+    match stage_files(root, snap, base_stats, episodes, cache, &txn) {
+        // A failed (not killed) stage removes its own files, so a retry after, say, a full
+        // disk does not need the space twice.
+        Err(e) if !e.is_injected_fault() => {
+            let _ = std::fs::remove_dir_all(root.join(STAGING_DIR).join(&txn));
+            Err(e)
+        }
+        r => r,
+    }
+}
+
+fn stage_files(
+    root: &Path,
+    snap: &Snapshot,
+    base_stats: Option<&Stats>,
+    episodes: &[Episode],
+    cache: &mut StatsCache,
+    txn: &str,
+) -> Result<StagedAppend> {
     let (new, skipped) = classify(snap, episodes)?;
     let info: &DatasetInfo = &snap.info;
     let mut staged = StagedAppend {
@@ -395,7 +415,7 @@ pub(crate) fn stage(
         }
     }
 
-    staged.txn = collab_ingest::writer::new_uid();
+    staged.txn = txn.to_string();
     staged.staging = format!("{STAGING_DIR}/{}", staged.txn);
     let staging_root = root.join(&staged.staging);
     let schema = features.data_schema()?;

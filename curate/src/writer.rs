@@ -30,7 +30,7 @@ use crate::versions::adopt;
 use crate::versions::consistency;
 use crate::versions::commit::{Commit, Operation};
 use crate::versions::fault;
-use crate::versions::log::Log;
+use crate::versions::log::{commit_path, Log};
 use crate::versions::meta::CollabMeta;
 use crate::versions::repair;
 use crate::versions::snapshot::Snapshot;
@@ -211,6 +211,9 @@ impl Dataset {
     ) -> Result<Dataset> {
         let found = Layout::resolve(path.as_ref())?;
         match found.kind {
+            // A store whose version 0 is not there yet is another creator's, mid-way (or a
+            // quarantine made first): the put-if-absent of version 0 below decides.
+            LayoutKind::Linked if !found.store.join(commit_path(0)).exists() => {}
             LayoutKind::Linked | LayoutKind::InPlace => {
                 return Self::join_creation(&found.live, repo_id, spec, opts)
             }
@@ -230,7 +233,7 @@ impl Dataset {
         }
         check_spec(spec)?;
         let layout = Layout::linked(&found.live)?;
-        if found.kind == LayoutKind::Plain {
+        if found.kind == LayoutKind::Plain && !layout.store.exists() {
             // Empty, or only a quarantine: it becomes the store (one rename).
             std::fs::rename(&found.live, &layout.store)
                 .map_err(|e| CurateError::io(&found.live, "move into its store", e))?;

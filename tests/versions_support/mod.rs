@@ -111,11 +111,27 @@ pub fn lerobot_visible(root: &Path) -> BTreeSet<String> {
     out
 }
 
-/// Checks the dataset end to end: it opens (rolling forward whatever a crash left), every
-/// version opens and is a prefix of the next with every episode whole and once, HEAD passes
-/// `validate` and `verify`, and LeRobot would see exactly HEAD's files.
+/// What the live path shows is exactly one version's files (whatever a crash left).
+pub fn assert_one_version_visible(root: &Path) {
+    let layout = collab_curate::Layout::resolve(root).unwrap();
+    let Some(shown) = layout.live_version() else { return };
+    let snap = versions::open_log(root).unwrap().snapshot(shown).unwrap();
+    let files: BTreeSet<String> =
+        snap.files.iter().filter(|f| f.kind != FileKind::Video).map(|f| f.path.clone()).collect();
+    assert_eq!(lerobot_visible(root), files, "the live path shows a mix of versions");
+}
+
+/// Checks the dataset end to end: the live path shows one version; readers see HEAD without
+/// writing; after `repair` (what the next writer does first) every version opens and is a
+/// prefix of the next with every episode whole and once, HEAD passes `validate` and `verify`,
+/// and LeRobot would see exactly HEAD's files.
 pub fn check(root: &Path) -> Checked {
+    assert_one_version_visible(root);
+    let head_v = DatasetReader::open(root).unwrap().version();
+    let rep = collab_curate::repair(root, &Default::default()).unwrap();
+    assert!(rep.found.is_empty() && rep.unrepaired.is_empty(), "a crash is not damage: {rep:#?}");
     let head_reader = DatasetReader::open(root).unwrap();
+    assert_eq!(head_reader.version(), head_v, "repair changed what readers see");
     let head = head_reader.version().expect("a versioned dataset");
     let log = versions::open_log(root).unwrap();
     let mut prev: Vec<String> = Vec::new();

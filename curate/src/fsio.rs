@@ -1,46 +1,17 @@
-//! File-system primitives: atomic replace (temp file + rename) for meta/, and
-//! put-if-absent publication (temp file + hard link) for immutable files.
+//! File-system primitives with the crate's errors: atomic replace (temp file + rename) for
+//! meta/, and put-if-absent publication (temp file + hard link) for immutable files. The
+//! shared helpers underneath (temporary siblings, directory fsync, hashing) are
+//! `collab_ingest::fsio`'s.
 
 use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::Serialize;
 
 use crate::error::{CurateError, Result};
 
-static COUNTER: AtomicU64 = AtomicU64::new(0);
-
-/// A temporary sibling of `final_path`, hidden and not ending in `.parquet`/`.json`, so
-/// LeRobot's `*/*.parquet` globs never see it.
-fn temp_sibling(final_path: &Path) -> PathBuf {
-    let name = final_path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    final_path.with_file_name(format!(".{name}.tmp-{}-{n}", std::process::id()))
-}
-
-/// Best effort: makes renames and links in `dir` durable (not every file system can).
-pub(crate) fn sync_dir(dir: &Path) {
-    if let Ok(d) = File::open(dir) {
-        let _ = d.sync_all();
-    }
-}
-
-/// [`sync_dir`] on every folder under `root` (and itself): a tree of new links is durable.
-pub(crate) fn sync_tree(root: &Path) {
-    if let Ok(rd) = std::fs::read_dir(root) {
-        for e in rd.flatten() {
-            if e.file_type().is_ok_and(|t| t.is_dir()) {
-                sync_tree(&e.path());
-            }
-        }
-    }
-    sync_dir(root);
-}
+pub(crate) use collab_ingest::fsio::{sync_dir, sync_tree, temp_sibling};
 
 pub(crate) fn create_parent(path: &Path) -> Result<()> {
     if let Some(parent) = path.parent() {

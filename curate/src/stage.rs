@@ -218,11 +218,7 @@ fn estimated_bytes(ep: &Episode) -> u64 {
 
 /// Size and hex BLAKE3 of a written file.
 pub(crate) fn file_digest(path: &Path) -> Result<(u64, String)> {
-    let mut h = blake3::Hasher::new();
-    let f = std::fs::File::open(path).map_err(|e| CurateError::io(path, "open", e))?;
-    let n = std::io::copy(&mut std::io::BufReader::new(f), &mut h)
-        .map_err(|e| CurateError::io(path, "read", e))?;
-    Ok((n, h.finalize().to_hex().to_string()))
+    collab_ingest::fsio::file_digest(path).map_err(|e| CurateError::io(path, "read", e))
 }
 
 pub(crate) fn collab_of(ep: &Episode) -> CollabEpisode {

@@ -8,6 +8,7 @@
 
 pub mod episode;
 pub mod error;
+pub mod fsio;
 pub mod quarantine;
 pub mod reader;
 pub mod schema;

@@ -138,10 +138,7 @@ fn io_err(path: &Path, op: &'static str) -> impl FnOnce(io::Error) -> Quarantine
 
 /// Size and BLAKE3 (hex) of a file's bytes, as a reason file records them (so a quarantined
 /// file can be checked against its reason).
-pub fn file_digest(path: &Path) -> io::Result<(u64, String)> {
-    let (size, hash) = fsmove::hash_file(path)?;
-    Ok((size, hash.to_hex().to_string()))
-}
+pub use crate::fsio::file_digest;
 
 /// A quarantine folder.
 #[derive(Debug, Clone)]

@@ -7,26 +7,9 @@
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, Read, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-/// Size and BLAKE3 of a file's bytes.
-pub(crate) fn hash_file(path: &Path) -> io::Result<(u64, blake3::Hash)> {
-    let mut hasher = blake3::Hasher::new();
-    let mut file = File::open(path)?;
-    let mut buf = vec![0u8; 1 << 20];
-    let mut size = 0u64;
-    loop {
-        let n = match file.read(&mut buf) {
-            Ok(0) => break,
-            Ok(n) => n,
-            Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
-            Err(e) => return Err(e),
-        };
-        hasher.update(&buf[..n]);
-        size += n as u64;
-    }
-    Ok((size, hasher.finalize()))
-}
+pub(crate) use crate::fsio::{hash_file, parent, sync_dir, temp_sibling};
 
 /// Moves `src` (a regular file or a folder) to `dst`, which must not exist. `expect` is the
 /// hash the source had when it was judged: a cross-device copy that differs (the file changed
@@ -157,35 +140,11 @@ pub(crate) fn remove_tree(path: &Path) -> io::Result<()> {
     }
 }
 
-/// Best effort: makes a rename or removal in `dir` durable (not every file system can).
-pub(crate) fn sync_dir(dir: &Path) {
-    if let Ok(d) = File::open(dir) {
-        let _ = d.sync_all();
-    }
-}
-
-/// The folder holding `path` (`.` for a bare name).
-pub(crate) fn parent(path: &Path) -> &Path {
-    match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    }
-}
-
 /// `rename` failed because source and destination are on different file systems.
 fn crosses_devices(e: &io::Error) -> bool {
     // EXDEV on Unix, ERROR_NOT_SAME_DEVICE on Windows (ErrorKind::CrossesDevices needs 1.85).
     const CODE: i32 = if cfg!(windows) { 17 } else { 18 };
     e.raw_os_error() == Some(CODE)
-}
-
-/// A sibling of `path` for an atomic replace: hidden, unique to this process.
-pub(crate) fn temp_sibling(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
 }
 
 #[cfg(test)]

@@ -61,8 +61,11 @@ impl VersionSpec {
         let head = log
             .head()?
             .ok_or_else(|| CurateError::log(LOG_DIR, "the dataset has no log (no version yet)"))?;
+        // Named as users name the dataset (its live path, not the store).
+        let store = log.store().root();
+        let path = crate::layout::Layout::resolve(store).map_or(store.to_path_buf(), |l| l.live);
         let no_such = |version: u64| CurateError::NoSuchVersion {
-            path: log.store().root().to_path_buf(),
+            path: path.clone(),
             version,
             head: head.to_string(),
         };

@@ -5,7 +5,7 @@ use super::ingest::{print_failure, status_name, versions_phrase, Ui};
 use super::output::{outln, print_json, table};
 use super::{DatasetArg, TOOL};
 use clap::Subcommand;
-use collab_curate::pipeline::{self, QuarantinePolicy, Report, Selection, Settings, Status};
+use collab_curate::pipeline::{self, QuarantinePolicy, Report, Selection, Settings};
 use collab_ingest::quarantine::{file_digest, Entry};
 use collab_ingest::{Quarantine, Reason};
 use serde::Serialize;
@@ -269,16 +269,13 @@ fn print_retry_table(r: &Report) -> anyhow::Result<()> {
     }
     outln!("{t}")?;
     let released = r.recordings.iter().filter(|x| x.released).count();
-    let still = r
-        .recordings
-        .iter()
-        .filter(|x| !x.released && x.quarantined.is_some() || x.status == Status::Missing)
-        .count();
+    // Every row of a retry is a quarantine entry: those not released are still there.
+    let still = r.recordings.iter().filter(|x| !x.released).count();
     outln!(
-        "{released} accepted and removed from quarantine (+{} episodes, {} already present{}), {still} still quarantined",
+        "{released} accepted and removed from quarantine: +{} episodes{}, {} already present; {still} still quarantined",
         r.episodes_added,
-        r.skipped.len(),
         versions_phrase(r),
+        r.skipped.len(),
     )?;
     print_failure(r)
 }

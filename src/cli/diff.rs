@@ -1,14 +1,14 @@
 //! `collab-data diff DATASET A B`: what version B holds that A does not (episodes, frames,
 //! tasks, who acted on the added frames).
 
-use super::output::{fmt_share, print_json, table};
+use super::output::{fmt_share, outln, print_json, table};
 use collab_curate::versions::{self, diff::Share};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Dataset root.
+    /// The dataset (the folder LeRobot opens).
     pub dataset: PathBuf,
     /// From this version (a number, HEAD, HEAD~N).
     pub a: String,
@@ -39,35 +39,47 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         print_json(&d)?;
         return Ok(ExitCode::SUCCESS);
     }
-    println!("{}: version {a} -> {b}", args.dataset.display());
-    println!(
+    outln!("{}: version {a} -> {b}", args.dataset.display())?;
+    outln!(
         "episodes     +{} (+{} frames), -{} (-{} frames)",
         d.episodes_added.len(),
         d.added.frames,
         d.episodes_removed.len(),
         d.episodes_removed.iter().map(|e| e.length).sum::<i64>()
-    );
-    println!("tasks        +{} {:?}", d.tasks_added.len(), d.tasks_added);
-    println!("added frames {}", shares(&d.added));
-    println!(
+    )?;
+    outln!("tasks        +{} {:?}", d.tasks_added.len(), d.tasks_added)?;
+    outln!("added frames {}", shares(&d.added))?;
+    outln!(
         "expert share {} -> {}",
-        d.at_from.expert_share.map_or("-".into(), |s| format!("{:.1}%", 100.0 * s)),
-        d.at_to.expert_share.map_or("-".into(), |s| format!("{:.1}%", 100.0 * s))
-    );
-    println!("files        +{} ({} bytes)", d.files_added, d.bytes_added);
+        d.at_from
+            .expert_share
+            .map_or("-".into(), |s| format!("{:.1}%", 100.0 * s)),
+        d.at_to
+            .expert_share
+            .map_or("-".into(), |s| format!("{:.1}%", 100.0 * s))
+    )?;
+    outln!("files        +{} ({} bytes)", d.files_added, d.bytes_added)?;
     if !d.episodes_added.is_empty() {
-        let mut t = table(["+episode", "recording", "episode uid", "frames", "expert", "task"]);
+        let mut t = table([
+            "+episode",
+            "recording",
+            "episode uid",
+            "frames",
+            "expert",
+            "task",
+        ]);
         for e in &d.episodes_added {
             t.add_row(vec![
                 e.episode_index.to_string(),
                 e.recording_uid.clone(),
                 e.episode_uid.clone(),
                 e.length.to_string(),
-                e.expert_frames.map_or("-".into(), |x| fmt_share(x as usize, e.length as usize)),
+                e.expert_frames
+                    .map_or("-".into(), |x| fmt_share(x as usize, e.length as usize)),
                 e.task.clone(),
             ]);
         }
-        println!("{t}");
+        outln!("{t}")?;
     }
     Ok(ExitCode::SUCCESS)
 }

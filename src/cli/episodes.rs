@@ -1,6 +1,6 @@
 //! `collab-data episodes`: one row per episode, filtered by task, actor share, success, source.
 
-use super::output::{fmt_share, print_json, table};
+use super::output::{fmt_share, outln, print_json, table};
 use super::DatasetArg;
 use collab_curate::{DatasetReader, EpisodeRecord};
 use serde_json::{json, Value};
@@ -31,11 +31,22 @@ impl Args {
     fn keeps(&self, ep: &EpisodeRecord) -> bool {
         let c = ep.collab.as_ref();
         let share = expert_share(ep);
-        self.task.as_ref().is_none_or(|t| ep.tasks.contains(t) || c.is_some_and(|c| &c.task_name == t))
-            && self.source.as_ref().is_none_or(|s| c.is_some_and(|c| &c.source == s))
-            && self.success.is_none_or(|s| c.is_some_and(|c| c.success == s))
-            && self.min_expert_share.is_none_or(|m| share.is_some_and(|x| x >= m))
-            && self.max_expert_share.is_none_or(|m| share.is_some_and(|x| x <= m))
+        self.task
+            .as_ref()
+            .is_none_or(|t| ep.tasks.contains(t) || c.is_some_and(|c| &c.task_name == t))
+            && self
+                .source
+                .as_ref()
+                .is_none_or(|s| c.is_some_and(|c| &c.source == s))
+            && self
+                .success
+                .is_none_or(|s| c.is_some_and(|c| c.success == s))
+            && self
+                .min_expert_share
+                .is_none_or(|m| share.is_some_and(|x| x >= m))
+            && self
+                .max_expert_share
+                .is_none_or(|m| share.is_some_and(|x| x <= m))
     }
 }
 
@@ -71,27 +82,45 @@ pub fn episode_json(ep: &EpisodeRecord) -> Value {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let reader = DatasetReader::open(&args.ds.dataset)?;
+    let reader = DatasetReader::open_ref(&args.ds.dataset)?;
     let kept: Vec<&EpisodeRecord> = reader.episodes().iter().filter(|e| args.keeps(e)).collect();
     if args.ds.json {
         print_json(&kept.iter().map(|e| episode_json(e)).collect::<Vec<_>>())?;
         return Ok(ExitCode::SUCCESS);
     }
-    let mut t = table(["#", "task", "frames", "expert", "share", "success", "source", "episode uid"]);
+    let mut t = table([
+        "#",
+        "task",
+        "frames",
+        "expert",
+        "share",
+        "success",
+        "source",
+        "episode uid",
+    ]);
     for ep in &kept {
         let c = ep.collab.as_ref();
         t.add_row(vec![
             ep.episode_index.to_string(),
-            c.map(|c| c.task_name.clone()).unwrap_or_else(|| ep.tasks.join("; ")),
+            c.map(|c| c.task_name.clone())
+                .unwrap_or_else(|| ep.tasks.join("; ")),
             ep.length.to_string(),
             c.map_or("-".into(), |c| c.expert_steps.to_string()),
-            c.map_or("-".into(), |c| fmt_share(c.expert_steps as usize, ep.length as usize)),
-            c.map_or("-".into(), |c| if c.success { "yes".into() } else { "no".into() }),
+            c.map_or("-".into(), |c| {
+                fmt_share(c.expert_steps as usize, ep.length as usize)
+            }),
+            c.map_or("-".into(), |c| {
+                if c.success {
+                    "yes".into()
+                } else {
+                    "no".into()
+                }
+            }),
             c.map_or("-".into(), |c| c.source.clone()),
             c.map_or("-".into(), |c| c.episode_uid.clone()),
         ]);
     }
-    println!("{t}");
-    println!("{} of {} episodes", kept.len(), reader.episodes().len());
+    outln!("{t}")?;
+    outln!("{} of {} episodes", kept.len(), reader.episodes().len())?;
     Ok(ExitCode::SUCCESS)
 }

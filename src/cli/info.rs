@@ -1,6 +1,6 @@
 //! `collab-data info`: what a dataset is, at a glance.
 
-use super::output::{fmt_share, print_json, table};
+use super::output::{fmt_share, outln, print_json, table};
 use super::DatasetArg;
 use collab_curate::DatasetReader;
 use serde_json::{json, Value};
@@ -14,12 +14,12 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let reader = DatasetReader::open(&args.ds.dataset)?;
+    let reader = DatasetReader::open_ref(&args.ds.dataset)?;
     let summary = summary(&reader);
     if args.ds.json {
         print_json(&summary)?;
     } else {
-        print_human(&reader, &summary);
+        print_human(&reader, &summary)?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -32,7 +32,11 @@ struct Collab {
 }
 
 fn collab_totals(reader: &DatasetReader) -> Option<Collab> {
-    let mut c = Collab { expert_frames: 0, successes: 0, sources: BTreeMap::new() };
+    let mut c = Collab {
+        expert_frames: 0,
+        successes: 0,
+        sources: BTreeMap::new(),
+    };
     for ep in reader.episodes() {
         let meta = ep.collab.as_ref()?;
         c.expert_frames += meta.expert_steps;
@@ -58,29 +62,42 @@ fn summary(reader: &DatasetReader) -> Value {
     v
 }
 
-fn print_human(reader: &DatasetReader, summary: &Value) {
+fn print_human(reader: &DatasetReader, summary: &Value) -> anyhow::Result<()> {
     let info = reader.info();
-    println!("dataset      {}", reader.root().display());
-    println!("format       LeRobot {}", info.codebase_version);
-    println!("robot        {}", info.robot_type.as_deref().unwrap_or("-"));
-    println!("fps          {}", info.fps);
-    println!("episodes     {}", info.total_episodes);
-    println!("frames       {}", info.total_frames);
-    println!("tasks        {}", info.total_tasks);
+    outln!("dataset      {}", reader.root().display())?;
+    outln!("format       LeRobot {}", info.codebase_version)?;
+    outln!("robot        {}", info.robot_type.as_deref().unwrap_or("-"))?;
+    outln!("fps          {}", info.fps)?;
+    outln!("episodes     {}", info.total_episodes)?;
+    outln!("frames       {}", info.total_frames)?;
+    outln!("tasks        {}", info.total_tasks)?;
     if let Some(c) = summary.get("collab") {
         let expert = c["expert_frames"].as_i64().unwrap_or(0) as usize;
         let ok = c["successes"].as_u64().unwrap_or(0) as usize;
-        println!("expert share {} ({} expert frames)", fmt_share(expert, info.total_frames as usize), expert);
-        println!("success      {} ({} of {} episodes)", fmt_share(ok, info.total_episodes as usize), ok, info.total_episodes);
+        outln!(
+            "expert share {} ({} expert frames)",
+            fmt_share(expert, info.total_frames as usize),
+            expert
+        )?;
+        outln!(
+            "success      {} ({} of {} episodes)",
+            fmt_share(ok, info.total_episodes as usize),
+            ok,
+            info.total_episodes
+        )?;
         let sources: Vec<String> = c["sources"]
             .as_object()
             .map(|m| m.iter().map(|(k, n)| format!("{k} ({n})")).collect())
             .unwrap_or_default();
-        println!("sources      {}", sources.join(", "));
+        outln!("sources      {}", sources.join(", "))?;
     }
     let mut t = table(["feature", "dtype", "shape"]);
     for (key, f) in info.features.iter() {
-        t.add_row(vec![key.to_string(), f.dtype.clone(), format!("{:?}", f.shape)]);
+        t.add_row(vec![
+            key.to_string(),
+            f.dtype.clone(),
+            format!("{:?}", f.shape),
+        ]);
     }
-    println!("{t}");
+    outln!("{t}")
 }

@@ -1,6 +1,6 @@
 //! `collab-data log`: the dataset's versions, newest first.
 
-use super::output::{print_json, table};
+use super::output::{outln, print_json, table};
 use super::DatasetArg;
 use collab_curate::versions::{self, Commit};
 use serde_json::{json, Value};
@@ -37,18 +37,36 @@ fn commit_json(c: &Commit) -> Value {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let root = &args.ds.dataset;
+    let root = &super::unpinned(&args.ds.dataset, "log")?;
     let log = versions::open_log(root)?;
     let Some(head) = log.head()? else {
-        anyhow::bail!("{}: no versions yet (a dataset's log starts with its first append)", root.display());
+        anyhow::bail!(
+            "{}: no versions yet (a dataset's log starts with its first append)",
+            root.display()
+        );
     };
-    let oldest = args.limit.map_or(0, |n| head.saturating_sub(n.saturating_sub(1)));
-    let commits = (oldest..=head).rev().map(|v| log.get(v)).collect::<Result<Vec<_>, _>>()?;
+    let oldest = args
+        .limit
+        .map_or(0, |n| head.saturating_sub(n.saturating_sub(1)));
+    let commits = (oldest..=head)
+        .rev()
+        .map(|v| log.get(v))
+        .collect::<Result<Vec<_>, _>>()?;
     if args.ds.json {
         print_json(&commits.iter().map(commit_json).collect::<Vec<_>>())?;
         return Ok(ExitCode::SUCCESS);
     }
-    let mut t = table(["version", "time", "operation", "+episodes", "+frames", "+files", "episodes", "frames", "new tasks"]);
+    let mut t = table([
+        "version",
+        "time",
+        "operation",
+        "+episodes",
+        "+frames",
+        "+files",
+        "episodes",
+        "frames",
+        "new tasks",
+    ]);
     for c in &commits {
         t.add_row(vec![
             c.version.to_string(),
@@ -62,6 +80,6 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             c.meta.tasks_added.join("; "),
         ]);
     }
-    println!("{t}");
+    outln!("{t}")?;
     Ok(ExitCode::SUCCESS)
 }

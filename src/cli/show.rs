@@ -1,7 +1,7 @@
 //! `collab-data show`: the frames of one episode.
 
 use super::episodes::episode_json;
-use super::output::{fmt_vec, print_json, table};
+use super::output::{fmt_vec, outln, print_json, table};
 use super::DatasetArg;
 use collab_curate::{DatasetReader, EpisodeFrames};
 use serde_json::{json, Value};
@@ -44,12 +44,17 @@ fn frame_json(f: &EpisodeFrames, i: usize, tasks: &[String]) -> Value {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let reader = DatasetReader::open(&args.ds.dataset)?;
+    let reader = DatasetReader::open_ref(&args.ds.dataset)?;
     let episode = reader.episode(args.episode)?;
     let frames = reader.frames(args.episode)?;
-    let n = args.limit.unwrap_or(if args.ds.json { usize::MAX } else { 40 }).min(frames.len());
+    let n = args
+        .limit
+        .unwrap_or(if args.ds.json { usize::MAX } else { 40 })
+        .min(frames.len());
     if args.ds.json {
-        let rows: Vec<Value> = (0..n).map(|i| frame_json(&frames, i, reader.tasks())).collect();
+        let rows: Vec<Value> = (0..n)
+            .map(|i| frame_json(&frames, i, reader.tasks()))
+            .collect();
         print_json(&json!({ "episode": episode_json(episode), "frames": rows }))?;
         return Ok(ExitCode::SUCCESS);
     }
@@ -58,16 +63,37 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         t.add_row(vec![
             frames.frame_index[i].to_string(),
             format!("{:.4}", frames.timestamp[i]),
-            frames.actor.as_ref().map_or("-", |a| actor_name(a[i])).to_string(),
-            frames.action.as_ref().map_or("-".into(), |c| fmt_vec(c.row(i), 4)),
-            frames.reward.as_ref().map_or("-".into(), |r| format!("{:.3}", r[i])),
-            frames.state.as_ref().map_or("-".into(), |c| fmt_vec(c.row(i), 4)),
+            frames
+                .actor
+                .as_ref()
+                .map_or("-", |a| actor_name(a[i]))
+                .to_string(),
+            frames
+                .action
+                .as_ref()
+                .map_or("-".into(), |c| fmt_vec(c.row(i), 4)),
+            frames
+                .reward
+                .as_ref()
+                .map_or("-".into(), |r| format!("{:.3}", r[i])),
+            frames
+                .state
+                .as_ref()
+                .map_or("-".into(), |c| fmt_vec(c.row(i), 4)),
         ]);
     }
-    println!("episode {} · {} · {} frames", episode.episode_index, episode.tasks.join("; "), frames.len());
-    println!("{t}");
+    outln!(
+        "episode {} · {} · {} frames",
+        episode.episode_index,
+        episode.tasks.join("; "),
+        frames.len()
+    )?;
+    outln!("{t}")?;
     if n < frames.len() {
-        println!("… {} more frames (--limit, or --json for all)", frames.len() - n);
+        outln!(
+            "… {} more frames (--limit, or --json for all)",
+            frames.len() - n
+        )?;
     }
     Ok(ExitCode::SUCCESS)
 }

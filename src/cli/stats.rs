@@ -1,6 +1,6 @@
 //! `collab-data stats`: meta/stats.json, as a table or as JSON.
 
-use super::output::{print_json, table};
+use super::output::{outln, print_json, table};
 use super::DatasetArg;
 use collab_curate::DatasetReader;
 use std::process::ExitCode;
@@ -16,17 +16,25 @@ pub struct Args {
 
 fn compact(v: &[f64]) -> String {
     let shown: Vec<String> = v.iter().take(4).map(|x| format!("{x:.4}")).collect();
-    if v.len() > 4 { format!("[{}, …]", shown.join(", ")) } else { format!("[{}]", shown.join(", ")) }
+    if v.len() > 4 {
+        format!("[{}, …]", shown.join(", "))
+    } else {
+        format!("[{}]", shown.join(", "))
+    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let reader = DatasetReader::open(&args.ds.dataset)?;
+    let reader = DatasetReader::open_ref(&args.ds.dataset)?;
     let stats = reader
         .stats()?
-        .ok_or_else(|| anyhow::anyhow!("{}: meta/stats.json is missing", args.ds.dataset.display()))?;
+        .ok_or_else(|| anyhow::anyhow!("{}: meta/stats.json is missing", args.ds.dataset))?;
     let wanted = |k: &str| args.feature.as_deref().is_none_or(|f| f == k);
     if let Some(f) = &args.feature {
-        anyhow::ensure!(stats.get(f).is_some(), "{}: meta/stats.json has no feature `{f}`", args.ds.dataset.display());
+        anyhow::ensure!(
+            stats.get(f).is_some(),
+            "{}: meta/stats.json has no feature `{f}`",
+            args.ds.dataset
+        );
     }
     if args.ds.json {
         let mut all = stats.to_json();
@@ -38,8 +46,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     let mut t = table(["feature", "count", "min", "max", "mean", "std"]);
     for (key, s) in stats.0.iter().filter(|(k, _)| wanted(k)) {
-        t.add_row(vec![key.clone(), s.count.to_string(), compact(&s.min), compact(&s.max), compact(&s.mean), compact(&s.std)]);
+        t.add_row(vec![
+            key.clone(),
+            s.count.to_string(),
+            compact(&s.min),
+            compact(&s.max),
+            compact(&s.mean),
+            compact(&s.std),
+        ]);
     }
-    println!("{t}");
+    outln!("{t}")?;
     Ok(ExitCode::SUCCESS)
 }

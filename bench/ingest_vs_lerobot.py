@@ -80,11 +80,12 @@ def write_recording(path: Path, episodes) -> float:
             rec.start_episode(task=task, instruction=task, fps=80.0, robot_type="sawyer", source="bench",
                               policy="", expert_kind="scripted", operator_id="", schedule="fixed-interval:4",
                               state_dim=39, action_dim=4, cameras=[CameraSpec("main", 64, 64, "png")])
-            for k in range(len(states)):
+            n = len(states)
+            for k in range(n):
                 actor = "expert" if k % 5 == 4 else "policy"
                 rec.step(states[k], actions[k], actor=actor, images={"main": images[k]},
-                         expert_kind="scripted" if actor == "expert" else "")
-            rec.end_episode(success=True, reason="success")
+                         expert_kind="scripted" if actor == "expert" else "", success=k == n - 1)
+            rec.end_episode(success=True, reason="success")  # the last step succeeded (the reader checks)
     return time.perf_counter() - t0
 
 

@@ -28,8 +28,6 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
 
-import numpy as np  # noqa: E402
-
 
 def bench_render(sizes, frames: int, default_frames: int) -> dict:
     import metaworld.env_dict as d
@@ -63,9 +61,10 @@ def bench_render(sizes, frames: int, default_frames: int) -> dict:
 
 
 def bench_encode(n: int) -> dict:
+    import io
+
     import cv2
     from PIL import Image
-    import io
 
     from collab.envs import MetaWorldEnv, suite_for
     from collab.record import images as I
@@ -83,7 +82,8 @@ def bench_encode(n: int) -> dict:
 
     res = {}
     res["recorder_png (native fast)"] = t(lambda: I.encode_png(img, compression=1))
-    res["cv2_png_level1"] = t(lambda: cv2.imencode(".png", img[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 1])[1].tobytes())
+    bgr = img[..., ::-1]
+    res["cv2_png_level1"] = t(lambda: cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])[1].tobytes())
     res["cv2_png_level3"] = t(lambda: I.encode_png(img, compression=3))
     res["cv2_jpeg_q90"] = t(lambda: I.encode_jpeg(img, quality=90))
 
@@ -94,7 +94,6 @@ def bench_encode(n: int) -> dict:
 
     res["pillow_png_default"] = t(lambda: pil("PNG"))
     res["pillow_png_level1"] = t(lambda: pil("PNG", compress_level=1))
-    del cv2
     return {k: {"us": round(v[0], 1), "bytes": v[1]} for k, v in res.items()}
 
 
@@ -120,7 +119,7 @@ def bench_overhead(tasks, episodes_per_task: int, repeats: int = 3) -> dict:
 
     def bare() -> int:
         n = 0
-        for s, v in zip(specs, variants):
+        for s, v in zip(specs, variants, strict=True):
             env, r = bare_envs[s.task]
             env.set_task(v)
             obs, _ = env.reset()
@@ -153,7 +152,7 @@ def bench_overhead(tasks, episodes_per_task: int, repeats: int = 3) -> dict:
         workers[label] = w
 
     def runner(w) -> int:
-        return sum(w.run_episode(s, v).steps for s, v in zip(specs, variants))
+        return sum(w.run_episode(s, v).steps for s, v in zip(specs, variants, strict=True))
 
     best = {"bare": float("inf"), "runner_no_recording": float("inf"), "runner_recording": float("inf")}
     steps = {}
@@ -164,7 +163,7 @@ def bench_overhead(tasks, episodes_per_task: int, repeats: int = 3) -> dict:
             best[label] = min(best[label], time.perf_counter() - t0)
             steps[label] = n
     size = 0
-    for label, w in workers.items():
+    for w in workers.values():
         w.close()
         if w.recording_path:
             size = os.path.getsize(w.recording_path)
@@ -220,13 +219,16 @@ def main(argv=None) -> int:
     ap.add_argument("--collect-episodes-per-task", type=int, default=50, help="demos per MT10 task (0: skip)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--skip", nargs="*", default=[], choices=["render", "encode", "overhead", "collect"])
-    ap.add_argument("--json", default=None, help="also write the figures to this JSON file (e.g. bench/out/runtime.json)")
+    ap.add_argument(
+        "--json", default=None, help="also write the figures to this JSON file (e.g. bench/out/runtime.json)"
+    )
     a = ap.parse_args(argv)
 
     res: dict = {"cpus": os.cpu_count(), "load_avg_1m": os.getloadavg()[0]}
     if "render" not in a.skip:
         r = res["render_fps"] = bench_render([64, 96, 128, 224], a.render_frames, a.default_quality_frames)
-        print("render fps (paper camera, fast settings):", ", ".join(f"{s}px {r[f'fast_{s}']:.0f}" for s in (64, 96, 128, 224)))
+        fast = ", ".join(f"{s}px {r[f'fast_{s}']:.0f}" for s in (64, 96, 128, 224))
+        print("render fps (paper camera, fast settings):", fast)
         print(f"render fps at 64px with MuJoCo's default quality: {r['default_64']:.1f}")
     if "encode" not in a.skip:
         e = res["encode_64x64"] = bench_encode(a.encode_n)
@@ -242,11 +244,15 @@ def main(argv=None) -> int:
         )
     if a.collect_episodes_per_task and "collect" not in a.skip:
         c = res["collect"] = bench_collect(a.collect_episodes_per_task, a.workers)
+        extrapolated = (
+            ""
+            if c["episodes"] >= 500
+            else f"; extrapolated to 50/task (500 episodes): {c['extrapolated_500_episodes_s'] / 60:.1f} min"
+        )
         print(
             f"collect {c['episodes']} MT10 demos ({a.collect_episodes_per_task}/task, {c['workers']} workers): "
             f"{c['seconds']:.1f} s, {c['steps_per_s']:.0f} steps/s, success {c['success_rate']:.1%}, "
-            f"{c['bytes'] / 1e6:.1f} MB"
-            + ("" if c["episodes"] >= 500 else f"; extrapolated to 50/task (500 episodes): {c['extrapolated_500_episodes_s'] / 60:.1f} min")
+            f"{c['bytes'] / 1e6:.1f} MB{extrapolated}"
         )
     res["load_avg_1m_end"] = os.getloadavg()[0]
     print(f"(load average {res['load_avg_1m']:.2f} -> {res['load_avg_1m_end']:.2f} on {res['cpus']} CPUs)")

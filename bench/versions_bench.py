@@ -58,7 +58,7 @@ def record(path: Path, rng, n_episodes: int, uid: str) -> list[str]:
 
     uids = []
     with Recorder(path, recording_uid=uid) as rec:
-        for e in range(n_episodes):
+        for _ in range(n_episodes):
             uids.append(rec.start_episode(
                 task="reach-v3", instruction="reach the goal", fps=10.0, robot_type="sawyer", source="bench/soak",
                 policy="p@0", expert_kind="scripted", operator_id="", schedule="fixed-interval:4", state_dim=4,

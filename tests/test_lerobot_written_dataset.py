@@ -30,7 +30,8 @@ def lerobot_dataset(tmp_path, rng):
             a = rng.uniform(-1, 1, 4).astype(np.float32)
             ds.add_frame({"observation.state": s, "action": a, "observation.images.main": img,
                           "task": f"task number {e}"})
-            states.append(s); actions.append(a)
+            states.append(s)
+            actions.append(a)
         ds.save_episode()
         recorded.append((states, actions))
     ds.finalize()

@@ -29,7 +29,7 @@ def record_session(path: Path, rng: np.random.Generator, lengths, tasks) -> list
     """Writes one session; returns what was recorded, to compare against what loads back."""
     episodes = []
     with Recorder(path) as rec:
-        for n, (task, instruction) in zip(lengths, tasks):
+        for n, (task, instruction) in zip(lengths, tasks, strict=True):
             ep = RecordedEpisode(task, instruction)
             rec.start_episode(
                 task=task, instruction=instruction, fps=FPS, robot_type="sawyer",
@@ -44,7 +44,10 @@ def record_session(path: Path, rng: np.random.Generator, lengths, tasks) -> list
                 rec.step(state, action, actor=actor, images={"main": img}, reward=float(k),
                          success=k == n - 1, expert_kind="scripted" if actor == "expert" else "",
                          expert_latency_s=0.01 if actor == "expert" else 0.0)
-                ep.states.append(state); ep.actions.append(action); ep.actors.append(actor); ep.images.append(img)
+                ep.states.append(state)
+                ep.actions.append(action)
+                ep.actors.append(actor)
+                ep.images.append(img)
             ep.success = True
             rec.end_episode(success=True, reason="success")
             episodes.append(ep)

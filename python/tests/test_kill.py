@@ -41,7 +41,7 @@ with MetaWorldEnv("reach-v3", image_size=64) as env, Recorder(path, chunk_size=c
             rec.step(obs.state, a, actor="expert", images=obs.images, reward=r.reward, success=r.success)
             obs = r.observation
         if ep < k:
-            rec.end_episode(success=False, reason="max_steps")
+            rec.end_episode(reason="max_steps")  # success: whether some step succeeded
             print("ended", uid, 40, flush=True)
         else:
             print("mid", uid, flush=True)
@@ -135,8 +135,9 @@ def test_killed_recorder_keeps_finished_episodes(tmp_path, subprocess_env, chunk
         counts, end = eps[uid]
         assert counts == {"steps": n, "images": n} and end.steps == n
     assert mid not in eps
+    # the start event's chunk is closed at the first step, so the cut file names the open episode
     if chunk_size == 4 << 20:
-        assert mid not in open_  # the open episode was still in memory: lost whole
+        assert open_[mid] == {"steps": 0, "images": 0}  # its steps were still in memory: only the start is left
     else:
         assert open_[mid]["steps"] > 0  # chunks of the open episode reached the disk: a cut episode
     assert cut  # no footer: the file ends at a cut
@@ -144,7 +145,7 @@ def test_killed_recorder_keeps_finished_episodes(tmp_path, subprocess_env, chunk
     rec = read_recording(path)
     assert rec.truncated
     assert [e.uid for e in rec.complete_episodes] == [u for u, _ in ended]
-    assert all(e.uid == mid and not e.complete for e in rec.episodes[k:])
+    assert [(e.uid, e.complete) for e in rec.episodes[k:]] == [(mid, False)]
 
 
 def test_killed_parallel_run_keeps_finished_episodes(tmp_path, subprocess_env):

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from collab import _core
 from collab.record import CameraSpec, Recorder, RecordingError, read_recording
 from collab.record import images as I
 from collab.record import schema as S
@@ -73,7 +75,9 @@ def test_round_trip_with_the_official_mcap_reader(tmp_path):
         header = reader.get_header()
         assert header.profile == "collab.v1" and header.library.startswith("collab-record ")
         summary = reader.get_summary()
-        assert summary.statistics.chunk_count == 3  # one chunk per episode
+        # two chunks per episode: the start event's (closed at once, so a cut file names the
+        # open episode) and the steps' (closed at the end)
+        assert summary.statistics.chunk_count == 6
         assert {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()} == {
             "/collab/episode": "collab.v1.EpisodeEvent",
             "/collab/step": "collab.v1.Step",
@@ -202,6 +206,7 @@ def test_episode_validation(tmp_path):
         uid = _start(rec)
         with pytest.raises(RecordingError, match="still open"):
             _start(rec)
+        rec.step(np.zeros(5), np.zeros(4), images={"main": _frame(0)})
         with pytest.raises(RecordingError, match="end counts"):
             rec.end_episode(steps=3)
         rec.end_episode()
@@ -303,3 +308,227 @@ def test_png_frames_go_through_the_native_encoder_and_round_trip_exactly(tmp_pat
     (ep,) = read_recording(tmp_path / "p.mcap").episodes
     for step, f in zip(ep.steps, frames, strict=True):
         assert np.array_equal(I.decode(step.images["main"]), f)
+
+
+# ------------------------------------------------------------------ the reader's rules, at record time
+# Each rule the Rust reader applies (docs/recording-format.md) is refused when written, with
+# the field named; a file the recorder accepts is one the reader accepts.
+
+
+def _one_step(rec, success=False, **kw):
+    return rec.step(np.zeros(5), np.zeros(4), images={"main": _frame(0)}, success=success, **kw)
+
+
+@pytest.mark.parametrize(
+    "uid, why",
+    [
+        ("../../etc/x", "has characters other than A-Z a-z 0-9 _ -"),
+        ("a/b", "has characters other than A-Z a-z 0-9 _ -"),
+        ("a.b", "has characters other than A-Z a-z 0-9 _ -"),
+        ("with space", "has characters other than A-Z a-z 0-9 _ -"),
+        ("tab\t", "has characters other than A-Z a-z 0-9 _ -"),
+        ("é", "has characters other than A-Z a-z 0-9 _ -"),
+        ("x" * 65, r"is 65 bytes long \(at most 64\)"),
+        ("", "is empty"),
+    ],
+)
+def test_uids_must_be_safe(tmp_path, uid, why):
+    rule = r"\(a uid must match \^\[A-Za-z0-9_-\]\{1,64\}\$\)"
+    named = re.escape(repr(uid))
+    with Recorder(tmp_path / "e.mcap") as rec:
+        with pytest.raises(RecordingError, match=rf"start_episode: episode_uid {named} {why} {rule}"):
+            _start(rec, episode_uid=uid)
+        assert not rec.in_episode
+    if uid:  # an empty recording_uid means "make one"
+        with pytest.raises(RecordingError, match=rf"r\.mcap: recording_uid {named} {why} {rule}"):
+            Recorder(tmp_path / "r.mcap", recording_uid=uid)
+        assert not (tmp_path / "r.mcap").exists()  # refused before the file is made
+
+
+def test_longest_uids_and_the_alphabet_pass(tmp_path):
+    ruid, euid = "R" * 64, "aZ09_-" + "x" * 58
+    with Recorder(tmp_path / "ok.mcap", recording_uid=ruid) as rec:
+        _start(rec, episode_uid=euid)
+        _one_step(rec)
+        rec.end_episode()
+    summary = _core.read_recording(tmp_path / "ok.mcap")
+    assert summary["recording_uid"] == ruid and [e["uid"] for e in summary["episodes"]] == [euid]
+
+
+@pytest.mark.parametrize("fps", [12.5, 0, 0.5, -80, 10001, 1e9, float("nan"), float("inf"), True, "80"])
+def test_fps_must_be_a_whole_number_in_range(tmp_path, fps):
+    with Recorder(tmp_path / "f.mcap") as rec:
+        with pytest.raises(
+            RecordingError, match=rf"fps must be a whole number in 1\.\.=10000 .*, got {re.escape(repr(fps))}"
+        ):
+            _start(rec, fps=fps)
+
+
+@pytest.mark.parametrize("fps", [1, 80, 80.0, 10000])
+def test_whole_fps_pass(tmp_path, fps):
+    with Recorder(tmp_path / "f.mcap") as rec:
+        _start(rec, fps=fps)
+        _one_step(rec)
+        rec.end_episode()
+    (ep,) = _core.read_recording(tmp_path / "f.mcap")["episodes"]
+    assert ep["fps"] == float(fps)
+
+
+LIMITS = [  # (start_episode keyword, field named in the message, limit in bytes)
+    ("task", "task", 256),
+    ("instruction", "instruction", 4096),
+    ("robot_type", "robot_type", 256),
+    ("source", "source", 256),
+    ("policy", "policy", 256),
+    ("expert_kind", "expert_kind", 256),
+    ("operator_id", "operator_id", 256),
+    ("schedule", "schedule", 256),
+]
+
+
+@pytest.mark.parametrize("kw, field, limit", LIMITS, ids=[f for _, f, _ in LIMITS])
+def test_start_strings_have_the_readers_limits(tmp_path, kw, field, limit):
+    with Recorder(tmp_path / "s.mcap") as rec:
+        too_long = rf"start_episode: {field} is {limit + 1} bytes long \(at most {limit}\)"
+        with pytest.raises(RecordingError, match=too_long):
+            _start(rec, **{kw: "x" * (limit + 1)})
+        # bytes of UTF-8, not characters: "é" is two
+        with pytest.raises(RecordingError, match=rf"{field} is {limit + 2} bytes long"):
+            _start(rec, **{kw: "é" * (limit // 2 + 1)})
+        _start(rec, **{kw: "é" * (limit // 2)})  # exactly at the limit: accepted, here and by the reader
+        _one_step(rec)
+        rec.end_episode()
+    _core.read_recording(tmp_path / "s.mcap")
+
+
+def test_other_strings_have_the_readers_limits(tmp_path):
+    with Recorder(tmp_path / "o.mcap") as rec:
+        with pytest.raises(RecordingError, match=r"state_names\[3\] is 257 bytes long \(at most 256\)"):
+            _start(rec, state_names=["a", "b", "c", "x" * 257, "e"])
+        with pytest.raises(RecordingError, match=r"cameras\[1\]\.name is 65 bytes long \(at most 64\)"):
+            _start(rec, cameras=[CameraSpec("main", 16, 12), CameraSpec("w" * 65, 16, 12)])
+        with pytest.raises(RecordingError, match=r"extra_json is 65544 bytes long \(at most 65536\)"):
+            _start(rec, extra={"k": "x" * 65536})
+        longest_extra = '{"k":"' + "x" * (65536 - 8) + '"}'
+        _start(rec, state_names=["x" * 256] * 5, cameras=[CameraSpec("m" * 64, 16, 12)], extra=longest_extra)
+        with pytest.raises(RecordingError, match=r"step 0: expert_kind is 257 bytes long \(at most 256\)"):
+            rec.step(np.zeros(5), np.zeros(4), actor="expert", expert_kind="k" * 257, images={"m" * 64: _frame(0)})
+        rec.step(np.zeros(5), np.zeros(4), actor="expert", expert_kind="k" * 256, images={"m" * 64: _frame(0)})
+        with pytest.raises(RecordingError, match=r"reason is 1025 bytes long \(at most 1024\)"):
+            rec.end_episode(reason="r" * 1025)
+        rec.end_episode(reason="r" * 1024)
+        _start(rec, cameras=[])
+        rec.step(np.zeros(5), np.zeros(4))
+        assert rec.abort_episode("a" * 2000).reason == "a" * 1024  # an abort cuts its reason, never raises
+    _core.read_recording(tmp_path / "o.mcap")
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(cameras=[CameraSpec("a.b", 16, 12)]), r"bad camera name 'a\.b'"),
+        (dict(cameras=[CameraSpec("a b", 16, 12)]), r"bad camera name 'a b'"),
+        (dict(cameras=[CameraSpec("", 16, 12)]), r"bad camera name ''"),
+        (dict(cameras=[CameraSpec("main", 16385, 12)]), r"camera main: width is 16385, must be in 1\.\.=16384"),
+        (dict(cameras=[CameraSpec("main", 16, 0)]), r"camera main: height is 0, must be in 1\.\.=16384"),
+        (dict(state_dim=0, state_names=None), r"state_dim is 0, must be in 1\.\.=65536"),
+        (dict(action_dim=65537), r"action_dim is 65537, must be in 1\.\.=65536"),
+    ],
+)
+def test_start_shapes_have_the_readers_limits(tmp_path, kw, match):
+    with Recorder(tmp_path / "d.mcap") as rec:
+        with pytest.raises(RecordingError, match=match):
+            _start(rec, **kw)
+
+
+def test_an_episode_without_steps_is_refused_or_dropped(tmp_path):
+    path = tmp_path / "z.mcap"
+    with Recorder(path) as rec:
+        kept = _start(rec)
+        _one_step(rec)
+        rec.end_episode()
+        dropped = _start(rec)
+        with pytest.raises(RecordingError, match=rf"episode {dropped}: end_episode with no steps: .*empty_episode"):
+            rec.end_episode()
+        assert rec.in_episode and rec.episode_uid == dropped  # still open: a step may follow
+        assert rec.abort_episode("aborted") is None  # dropped: nothing of it was written
+        assert not rec.in_episode
+        _start(rec, episode_uid=dropped)  # its uid is free again
+        with pytest.warns(RuntimeWarning, match=rf"episode {dropped} was still open without steps at close; .*dropped"):
+            rec.close()
+    summary = _core.read_recording(path)
+    assert [e["uid"] for e in summary["episodes"]] == [kept] and summary["truncated"] is None
+    assert [e.uid for e in read_recording(path).episodes] == [kept]  # no start event of the dropped one either
+
+
+def test_end_success_is_whether_some_step_succeeded(tmp_path):
+    path = tmp_path / "s.mcap"
+    with Recorder(path) as rec:
+        none = _start(rec)
+        _one_step(rec)
+        assert not rec.episode_success
+        with pytest.raises(RecordingError, match=rf"episode {none}: end success=True, but no step was recorded with "
+                                                 r"success=True \(the end's success must be true exactly when"):
+            rec.end_episode(success=True, reason="success")
+        assert rec.end_episode().success is False  # the default is the steps' value
+
+        dropped_again = _start(rec)  # success on step 1, then the flag drops (stop_on_success=False)
+        for k in range(4):
+            _one_step(rec, success=k == 1)
+        assert rec.episode_success
+        with pytest.raises(RecordingError, match=rf"episode {dropped_again}: end success=False, but step 1 was "
+                                                 r"recorded with success=True"):
+            rec.end_episode(success=False, reason="max_steps")
+        summary = rec.end_episode(reason="max_steps")
+        assert (summary.success, summary.reason) == (True, "max_steps")
+
+        last = _start(rec)
+        _one_step(rec)
+        _one_step(rec, success=True)
+        assert rec.end_episode(success=True).reason == "success"
+
+        aborted = _start(rec)
+        _one_step(rec, success=True)
+        _one_step(rec)
+        assert rec.abort_episode("aborted: RuntimeError").success is True  # an abort keeps the recorded success
+    eps = {e["uid"]: e for e in _core.read_recording(path)["episodes"]}  # the reader agrees with every end
+    assert [eps[u]["success"] for u in (none, dropped_again, last, aborted)] == [False, True, True, True]
+    assert eps[aborted]["end_reason"] == "aborted: RuntimeError"
+
+
+def _written_unvalidated(path, start=None, step_success=(False,), end=None):
+    with Recorder(path, validate=False) as rec:
+        _start(rec, **(start or {}))
+        for ok in step_success:
+            _one_step(rec, success=ok)
+        rec.end_episode(**(end or {}))
+
+
+@pytest.mark.parametrize(
+    "case, kind, recorder_match",
+    [
+        (dict(start=dict(fps=12.5)), "bad_fps", "fps must be a whole number"),
+        (dict(start=dict(episode_uid="a/b")), "invalid_uid", "episode_uid 'a/b' has characters"),
+        (dict(start=dict(task="t" * 257)), "too_long", "task is 257 bytes long"),
+        (dict(start=dict(instruction="i" * 4097)), "too_long", "instruction is 4097 bytes long"),
+        (dict(step_success=()), "empty_episode", "end_episode with no steps"),
+        (dict(end=dict(success=True)), "success_mismatch", "end success=True, but no step"),
+        (dict(step_success=(True, False), end=dict(success=False)), "success_mismatch", "success=False, but step 0"),
+        (dict(end=dict(reason="r" * 1025)), "too_long", "reason is 1025 bytes long"),
+    ],
+)
+def test_what_the_recorder_refuses_the_reader_refuses(tmp_path, case, kind, recorder_match):
+    """The same input written with validate=False is rejected by the Rust reader with the
+    matching kind: the two sets of rules agree."""
+    path = tmp_path / "bad.mcap"
+    _written_unvalidated(path, **case)
+    with pytest.raises(_core.IngestError, match=r"bad\.mcap") as err:
+        _core.read_recording(path)
+    assert err.value.kind == kind
+    with Recorder(tmp_path / "checked.mcap") as rec:
+        with pytest.raises(RecordingError, match=recorder_match):
+            _start(rec, **case.get("start", {}))
+            for ok in case.get("step_success", (False,)):
+                _one_step(rec, success=ok)
+            rec.end_episode(**case.get("end", {}))
+        rec.abort_episode()  # what was refused stays open (or was never opened)

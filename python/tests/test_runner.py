@@ -154,3 +154,66 @@ def test_action_chunks_and_a_slow_expert(tmp_path):
     (e,) = _episodes_by_uid(rep.recordings).values()
     assert {round(s.msg.expert_latency_s, 4) for s in e.steps if s.actor == "expert"} == {0.01}
     assert e.start.policy == "chunk@1" and len(e.start.cameras) == 0
+
+
+class CrashingPolicy:
+    """Scripted actions until it raises: at call ``crash_at_call`` of episode ``crash_in_episode``
+    (1-based, counted by resets)."""
+
+    name = "crashing@1"
+
+    def __init__(self, crash_in_episode: int, crash_at_call: int):
+        self.crash_in_episode, self.crash_at_call = crash_in_episode, crash_at_call
+        self.episode = self.calls = 0
+
+    def reset(self, **kw):
+        self.episode += 1
+        self.calls = 0
+
+    def act(self, obs):
+        from collab.experts.scripted import scripted_action
+
+        self.calls += 1
+        if self.episode == self.crash_in_episode and self.calls == self.crash_at_call:
+            raise RuntimeError(f"policy crashed at call {self.calls}")
+        return scripted_action(obs.task, obs.sim_state)
+
+
+def _crash_cfg(tmp_path, policy, episodes):
+    return _cfg(tmp_path, env=EnvConfig(image_size=64), record=RecordConfig(out=str(tmp_path), session="crash"),
+                tasks=["reach-v3"], episodes_per_task=episodes, schedule="policy-only", policy=lambda: policy,
+                expert=None, stop_on_success=False, max_steps=150)
+
+
+def test_an_abort_after_a_success_records_the_success(tmp_path):
+    """stop_on_success=False, a success, then the policy raises: the episode ends with
+    success=True (the steps' value), which the Rust reader requires."""
+    from collab import _core
+
+    policy = CrashingPolicy(crash_in_episode=1, crash_at_call=100)
+    with pytest.raises(RuntimeError, match="policy crashed at call 100"):
+        Runner(_crash_cfg(tmp_path, policy, episodes=1)).run()
+    path = tmp_path / "crash.mcap"
+    (e,) = read_recording(path).episodes
+    assert len(e.steps) == 99 and any(s.msg.success for s in e.steps)  # it did succeed before the abort
+    assert (e.end.success, e.end.reason, e.end.steps) == (True, "aborted: RuntimeError", 99)
+    (ep,) = _core.read_recording(path)["episodes"]  # accepted: no success_mismatch
+    assert (ep["uid"], ep["steps"], ep["success"], ep["end_reason"]) == (e.uid, 99, True, "aborted: RuntimeError")
+
+
+def test_an_abort_before_the_first_step_leaves_the_session_valid(tmp_path):
+    """The second episode's policy raises before its first step: that episode is dropped (an
+    episode without steps is refused at ingest), the first one stays readable."""
+    from collab import _core
+
+    policy = CrashingPolicy(crash_in_episode=2, crash_at_call=1)
+    done = []
+    with pytest.raises(RuntimeError, match="policy crashed at call 1"):
+        Runner(_crash_cfg(tmp_path, policy, episodes=2)).run(on_result=done.append)
+    (first,) = done
+    summary = _core.read_recording(tmp_path / "crash.mcap")
+    assert summary["truncated"] is None
+    assert [(e["uid"], e["steps"], e["success"]) for e in summary["episodes"]] == [
+        (first.episode_uid, first.steps, first.success)
+    ]
+    assert [e.uid for e in read_recording(tmp_path / "crash.mcap").episodes] == [first.episode_uid]

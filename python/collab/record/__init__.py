@@ -5,7 +5,7 @@ See docs/recording-format.md for the format.
 """
 
 from .reader import RecordedEpisode, RecordedStep, Recording, read_recording
-from .recorder import PROFILE, CameraSpec, EpisodeSummary, Recorder, RecordingError
+from .recorder import PROFILE, CameraSpec, EpisodeSummary, Recorder, RecordingError, check_fps, check_uid
 
 __all__ = [
     "PROFILE",
@@ -16,5 +16,7 @@ __all__ = [
     "Recorder",
     "Recording",
     "RecordingError",
+    "check_fps",
+    "check_uid",
     "read_recording",
 ]

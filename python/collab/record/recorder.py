@@ -9,10 +9,18 @@ file object is flushed to the OS) at every episode end, so a process killed mid-
 leaves a file whose finished episodes all read back; only the open episode is lost (or,
 when it outgrew ``chunk_size``, left cut, which the readers report).
 
-Inputs are validated (vector lengths, finite values, actors, image sizes, strictly
-increasing timestamps, episode bracketing) and a violation raises `RecordingError` before
-anything is written. For tests that must produce malformed recordings on purpose, pass
+Inputs are validated with the rules the Rust reader applies at ingest (vector lengths,
+finite values, actors, image sizes, strictly increasing timestamps, episode bracketing, uid
+alphabet, whole-number fps, string lengths, at least one step per episode, end success = some
+step succeeded) and a violation raises `RecordingError` (a ``ValueError``) naming the field,
+before anything is written. For tests that must produce malformed recordings on purpose, pass
 ``validate=False`` and/or use the low-level `write_raw` / `register_channel`.
+
+An episode's start event is written with its first step (then its chunk is closed, so a cut
+file still names the open episode). An episode aborted before any step (`abort_episode`,
+`close`) therefore leaves nothing in the file: an episode without steps is refused at ingest
+(``empty_episode``), and a start without an end would make the whole file fail. With
+``validate=False`` the start is written at once.
 """
 
 from __future__ import annotations
@@ -20,9 +28,12 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import numbers
 import os
+import re
 import time
 import uuid
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +49,19 @@ PROFILE = "collab.v1"
 _F32_MAX = float(np.finfo(np.float32).max)
 METADATA_NAME = "collab"
 
+# The reader's limits (ingest/src/reader.rs, docs/recording-format.md); lengths in UTF-8 bytes.
+MAX_UID_LEN = 64
+MAX_TASK_LEN = 256
+MAX_INSTRUCTION_LEN = 4096
+MAX_NAME_LEN = 256  # robot_type, source, policy, expert_kind, operator_id, schedule, state_names, Step.expert_kind
+MAX_CAMERA_NAME_LEN = 64
+MAX_EXTRA_JSON_LEN = 64 << 10
+MAX_REASON_LEN = 1024
+MAX_FPS = 10_000
+MAX_DIM = 1 << 16
+MAX_IMAGE_SIDE = 1 << 14
+_SAFE = re.compile(r"[A-Za-z0-9_-]+")
+
 
 def _library() -> str:
     from collab import __version__
@@ -47,6 +71,40 @@ def _library() -> str:
 
 class RecordingError(ValueError):
     """An input the recorder refuses to write (the message says which and why)."""
+
+
+def check_uid(value: object, field: str = "uid") -> str:
+    """``value`` if it is a valid episode / recording uid: 1 to 64 bytes of ``A-Z a-z 0-9 _ -``
+    (``^[A-Za-z0-9_-]{1,64}$``, the reader's rule), else `RecordingError` naming ``field``."""
+    if not isinstance(value, str):
+        raise RecordingError(f"{field} must be a str, got {type(value).__name__}")
+    if not value:
+        reason = "is empty"
+    elif len(value.encode()) > MAX_UID_LEN:
+        reason = f"is {len(value.encode())} bytes long (at most {MAX_UID_LEN})"
+    elif not _SAFE.fullmatch(value):
+        reason = "has characters other than A-Z a-z 0-9 _ -"
+    else:
+        return value
+    raise RecordingError(f"{field} {value!r} {reason} (a uid must match ^[A-Za-z0-9_-]{{1,{MAX_UID_LEN}}}$)")
+
+
+def check_fps(fps: object) -> None:
+    """A LeRobot dataset stores an integer fps: a whole number in 1..=10000 (else `RecordingError`)."""
+    ok = isinstance(fps, numbers.Real) and not isinstance(fps, (bool, np.bool_))
+    ok = ok and math.isfinite(fps) and 1 <= fps <= MAX_FPS and float(fps).is_integer()
+    if not ok:
+        raise RecordingError(
+            f"fps must be a whole number in 1..={MAX_FPS} (a LeRobot dataset stores an integer fps), got {fps!r}"
+        )
+
+
+def _check_len(field: str, value: str, limit: int) -> None:
+    if not isinstance(value, str):
+        raise RecordingError(f"{field} must be a str, got {type(value).__name__}")
+    n = len(value.encode())
+    if n > limit:
+        raise RecordingError(f"{field} is {n} bytes long (at most {limit})")
 
 
 @dataclass(frozen=True)
@@ -86,6 +144,8 @@ class _Episode:
     expert_steps: int = 0
     last_timestamp_s: float = -math.inf
     image_bytes: int = 0
+    first_success_step: int | None = None  # the first step recorded with success=True
+    pending_start: tuple[int, bytes] | None = None  # (log_time, message) until the first step
     extra: dict = field(default_factory=dict)
 
 
@@ -95,17 +155,18 @@ class Recorder:
     >>> with Recorder("s.mcap") as rec:                                   # doctest: +SKIP
     ...     uid = rec.start_episode(task="reach-v3", instruction="reach the goal", fps=80.0,
     ...                             state_dim=39, action_dim=4, cameras=[CameraSpec("main", 64, 64)])
-    ...     rec.step(state, action, actor="policy", images={"main": rgb})
-    ...     rec.end_episode(success=True, reason="success")
+    ...     rec.step(state, action, actor="policy", images={"main": rgb}, success=True)
+    ...     rec.end_episode(reason="success")      # success: whether some step succeeded
 
     Keyword options:
-      recording_uid  UUID4 hex by default.
+      recording_uid  UUID4 hex by default; else ``^[A-Za-z0-9_-]{1,64}$``.
       chunk_size     a chunk is also closed when it grows past this many bytes (4 MiB).
       validate       False writes whatever it is given (for bad-input tests).
       png_compression / jpeg_quality  encoder settings for ndarray frames.
       fsync          also ``os.fsync`` at each episode end (survives power loss, not only kills).
       end_open_episode_on_close  close() / an exception in the ``with`` block ends an open
-                     episode with ``reason="aborted"``; False leaves it without an end event.
+                     episode with ``reason="aborted"`` (see `abort_episode`); False leaves it
+                     without an end event.
       metadata       extra key/values for the ``collab`` metadata record.
     """
 
@@ -124,8 +185,10 @@ class Recorder:
         compression: str = "zstd",
     ) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.recording_uid = recording_uid or uuid.uuid4().hex
+        if validate:
+            check_uid(self.recording_uid, f"{self.path}: recording_uid")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.validate = validate
         self.png_compression = png_compression
         self.jpeg_quality = jpeg_quality
@@ -266,8 +329,10 @@ class Recorder:
     ) -> int:
         """Write one message as given, no validation (its channel is registered on first
         use; see `register_channel`). ``log_time=None`` takes the next log time. Returns the
-        log_time written."""
+        log_time written. An episode start still held back (see `start_episode`) is written
+        first, so the file keeps the order of the calls."""
         self._check_open()
+        self._write_pending_start()
         cid = self.register_channel(
             topic,
             schema_name,
@@ -293,8 +358,21 @@ class Recorder:
         )
         self.messages_written += 1
 
+    def _write_pending_start(self) -> None:
+        """Write the open episode's held-back start event and close its chunk (as the Rust
+        writer does), so a file cut later still names the episode."""
+        ep = self._episode
+        if ep is None or ep.pending_start is None:
+            return
+        log_time, data = ep.pending_start
+        ep.pending_start = None
+        self._add(self._episode_channel, log_time, data)
+        self._close_chunk()
+        self._file.flush()
+
     def flush(self) -> None:
-        """Close the chunk in progress, write it out and flush the file to the OS."""
+        """Close the chunk in progress, write it out and flush the file to the OS (an episode
+        start still held back until its first step stays held back)."""
         self._check_open()
         self._close_chunk()
         self._flush_to_os()
@@ -332,6 +410,12 @@ class Recorder:
     def expert_steps(self) -> int:
         return self._episode.expert_steps if self._episode else 0
 
+    @property
+    def episode_success(self) -> bool:
+        """Whether some step of the open episode was recorded with ``success=True`` (what
+        `end_episode` writes by default)."""
+        return self._episode is not None and self._episode.first_success_step is not None
+
     def start_episode(
         self,
         *,
@@ -352,9 +436,15 @@ class Recorder:
         episode_uid: str | None = None,
         log_time: int | None = None,
     ) -> str:
-        """Write the episode's start event; returns its uid (UUID4 hex unless given)."""
+        """Open an episode; returns its uid (UUID4 hex unless given; a given one must match
+        ``^[A-Za-z0-9_-]{1,64}$``).
+
+        The start event is checked now and written with the first step (`step`), so an
+        episode that gets no step leaves nothing in the file (`abort_episode`); with
+        ``validate=False`` it is written at once. ``fps`` must be a whole number in
+        1..=10000; string lengths are limited as in docs/recording-format.md."""
         self._check_open()
-        uid = episode_uid or uuid.uuid4().hex
+        uid = uuid.uuid4().hex if episode_uid is None else episode_uid
         cameras = list(cameras or ())
         if isinstance(extra, str):
             extra_json = extra
@@ -366,24 +456,52 @@ class Recorder:
             where = f"{self.path}: start_episode"
             if self._episode is not None:
                 raise RecordingError(f"{where}: episode {self._episode.uid} is still open (end it first)")
+            try:
+                check_uid(uid, "episode_uid")
+                check_fps(fps)
+            except RecordingError as e:
+                raise RecordingError(f"{where}: {e}") from None
             if uid in self._episode_uids:
                 raise RecordingError(f"{where}: duplicate episode uid {uid}")
             if not task:
                 raise RecordingError(f"{where}: task is empty")
-            if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
-                raise RecordingError(f"{where}: fps must be a finite number > 0, got {fps!r}")
-            if int(state_dim) < 0 or int(action_dim) <= 0:
-                raise RecordingError(f"{where}: state_dim must be >= 0 and action_dim > 0")
+            strings = [
+                ("task", task, MAX_TASK_LEN),
+                ("instruction", instruction, MAX_INSTRUCTION_LEN),
+                ("robot_type", robot_type, MAX_NAME_LEN),
+                ("source", source, MAX_NAME_LEN),
+                ("policy", policy, MAX_NAME_LEN),
+                ("expert_kind", expert_kind, MAX_NAME_LEN),
+                ("operator_id", operator_id, MAX_NAME_LEN),
+                ("schedule", schedule, MAX_NAME_LEN),
+                ("extra_json", extra_json, MAX_EXTRA_JSON_LEN),
+            ]
+            strings += [(f"state_names[{i}]", n, MAX_NAME_LEN) for i, n in enumerate(state_names or ())]
+            strings += [(f"cameras[{i}].name", c.name, MAX_CAMERA_NAME_LEN) for i, c in enumerate(cameras)]
+            for name, value, limit in strings:
+                try:
+                    _check_len(name, value, limit)
+                except RecordingError as e:
+                    raise RecordingError(f"{where}: {e}") from None
+            for name, v in (("state_dim", state_dim), ("action_dim", action_dim)):
+                if not 1 <= int(v) <= MAX_DIM:
+                    raise RecordingError(f"{where}: {name} is {v}, must be in 1..={MAX_DIM}")
             names = [c.name for c in cameras]
             if len(set(names)) != len(names):
                 raise RecordingError(f"{where}: duplicate camera names {names}")
             for c in cameras:
-                if not c.name or "/" in c.name:
-                    raise RecordingError(f"{where}: bad camera name {c.name!r}")
+                if not _SAFE.fullmatch(c.name):
+                    raise RecordingError(
+                        f"{where}: bad camera name {c.name!r} (must be non-empty A-Z a-z 0-9 _ -: it becomes "
+                        "a topic suffix and a LeRobot feature key)"
+                    )
                 if c.format not in _images.FORMATS:
                     raise RecordingError(f"{where}: camera {c.name}: format must be png or jpeg, got {c.format!r}")
-                if int(c.width) <= 0 or int(c.height) <= 0:
-                    raise RecordingError(f"{where}: camera {c.name}: size must be positive")
+                for side, v in (("width", c.width), ("height", c.height)):
+                    if not 1 <= int(v) <= MAX_IMAGE_SIDE:
+                        raise RecordingError(
+                            f"{where}: camera {c.name}: {side} is {v}, must be in 1..={MAX_IMAGE_SIDE}"
+                        )
             if state_names is not None and len(state_names) not in (0, int(state_dim)):
                 raise RecordingError(f"{where}: {len(state_names)} state_names for state_dim {state_dim}")
             if extra_json:
@@ -413,7 +531,6 @@ class Recorder:
         if state_names:
             st.state_names.extend(list(state_names))
         st.extra_json = extra_json
-        self._add(self._episode_channel, self._take_log_time(log_time), msg.SerializeToString())
         self._episode = _Episode(
             uid=uid,
             fps=float(fps),
@@ -421,8 +538,11 @@ class Recorder:
             action_dim=int(action_dim),
             cameras={c.name: c for c in cameras},
             expert_kind=expert_kind,
+            pending_start=(self._take_log_time(log_time), msg.SerializeToString()),
         )
         self._episode_uids.add(uid)
+        if not self.validate:
+            self._write_pending_start()
         return uid
 
     def _vector(self, name: str, value, dim: int, where: str) -> np.ndarray:
@@ -492,6 +612,11 @@ class Recorder:
         if self.validate:
             if a == S.ACTOR_EXPERT and not expert_kind:
                 raise RecordingError(f"{where}: expert_kind is empty for an expert step")
+            if a == S.ACTOR_EXPERT:
+                try:
+                    _check_len("expert_kind", expert_kind, MAX_NAME_LEN)
+                except RecordingError as e:
+                    raise RecordingError(f"{where}: {e}") from None
             for nm, v in (("reward", reward), ("expert_latency_s", expert_latency_s)):
                 fv = float(v)
                 if not (math.isfinite(fv) and abs(fv) <= _F32_MAX):
@@ -541,6 +666,7 @@ class Recorder:
                 data = _images.encode(arr, fmt, png_compression=self.png_compression, jpeg_quality=self.jpeg_quality)
             frames.append((self._camera_channel(name), name, fmt, data))
 
+        self._write_pending_start()
         lt = self._take_log_time(log_time)
         for cid, name, fmt, data in frames:
             im = self._image_cls(frame_id=name, data=data, format=fmt)
@@ -566,36 +692,71 @@ class Recorder:
             ep.steps += 1
             if a == S.ACTOR_EXPERT:
                 ep.expert_steps += 1
+            if success and ep.first_success_step is None:
+                ep.first_success_step = k
             ep.last_timestamp_s = max(ep.last_timestamp_s, timestamp_s)
         return lt
 
     def end_episode(
         self,
-        success: bool = False,
+        success: bool | None = None,
         reason: str = "",
         *,
         steps: int | None = None,
         expert_steps: int | None = None,
         log_time: int | None = None,
     ) -> EpisodeSummary:
-        """Write the end event (counts from the recorder unless overridden, which needs
-        ``validate=False`` when they disagree) and flush the chunk to disk."""
+        """Write the end event and flush the chunk to disk.
+
+        ``success`` defaults to whether some step was recorded with ``success=True``; the
+        reader requires exactly that (``success_mismatch``), so a value that contradicts the
+        steps is refused, as is an episode without steps (``empty_episode``; drop it with
+        `abort_episode`). ``reason`` defaults to ``"success"`` / ``"ended"`` (at most 1024
+        bytes). The counts come from the recorder unless overridden, which needs
+        ``validate=False`` when they disagree."""
         self._check_open()
         ep = self._episode
         if ep is None and self.validate:
             raise RecordingError(f"{self.path}: end_episode without an open episode")
+        tracked = ep is not None and ep.first_success_step is not None
+        success = tracked if success is None else bool(success)
         n = (ep.steps if ep else 0) if steps is None else int(steps)
         ne = (ep.expert_steps if ep else 0) if expert_steps is None else int(expert_steps)
-        if self.validate and (n != ep.steps or ne != ep.expert_steps):
-            raise RecordingError(
-                f"{self.path}: episode {ep.uid}: end counts ({n}, {ne}) disagree with the steps recorded "
-                f"({ep.steps}, {ep.expert_steps})"
-            )
         if not reason:
             reason = "success" if success else "ended"
+        if self.validate:
+            where = f"{self.path}: episode {ep.uid}"
+            if ep.steps == 0:
+                raise RecordingError(
+                    f"{where}: end_episode with no steps: an episode needs at least one (ingest refuses "
+                    "empty_episode); abort_episode() drops it"
+                )
+            if n != ep.steps or ne != ep.expert_steps:
+                raise RecordingError(
+                    f"{where}: end counts ({n}, {ne}) disagree with the steps recorded ({ep.steps}, {ep.expert_steps})"
+                )
+            if success != tracked:
+                why = (
+                    f"step {ep.first_success_step} was recorded with success=True"
+                    if tracked
+                    else "no step was recorded with success=True"
+                )
+                raise RecordingError(
+                    f"{where}: end success={success}, but {why} (the end's success must be true exactly when "
+                    "some step succeeded; leave success out to write the steps' value)"
+                )
+            try:
+                _check_len("reason", reason, MAX_REASON_LEN)
+            except RecordingError as e:
+                raise RecordingError(f"{where}: {e}") from None
+        return self._write_end(success, reason, n, ne, log_time)
+
+    def _write_end(self, success: bool, reason: str, n: int, ne: int, log_time: int | None) -> EpisodeSummary:
+        ep = self._episode
+        self._write_pending_start()
         uid = ep.uid if ep else ""
         msg = S.EpisodeEvent(episode_uid=uid)
-        msg.end.success = bool(success)
+        msg.end.success = success
         msg.end.steps = n
         msg.end.expert_steps = ne
         msg.end.reason = reason
@@ -603,21 +764,41 @@ class Recorder:
         self._episode = None
         self.episodes_written += 1
         self.flush()
-        return EpisodeSummary(uid, n, ne, bool(success), reason)
+        return EpisodeSummary(uid, n, ne, success, reason)
 
     def abort_episode(self, reason: str = "aborted") -> EpisodeSummary | None:
-        """End the open episode (if any) as failed with ``reason``."""
-        if self._episode is None:
+        """End the open episode early with ``reason`` (cut to 1024 bytes); its success is
+        whether some step succeeded. Returns None when no episode is open, and when the open
+        one has no step yet: it is then dropped, nothing of it having been written (an
+        episode without steps is refused at ingest). Its uid may then be used again."""
+        ep = self._episode
+        if ep is None:
             return None
-        return self.end_episode(success=False, reason=reason)
+        if ep.steps == 0 and ep.pending_start is not None:
+            self._episode = None
+            self._episode_uids.discard(ep.uid)
+            return None
+        self._check_open()
+        reason = reason.encode()[:MAX_REASON_LEN].decode(errors="ignore") or "aborted"
+        return self._write_end(ep.first_success_step is not None, reason, ep.steps, ep.expert_steps, None)
 
     def close(self) -> None:
-        """End an open episode (``reason="aborted"``, unless ``end_open_episode_on_close`` is
-        False), write the summary section and close the file. Idempotent."""
+        """End an open episode (`abort_episode` with ``reason="aborted"``, unless
+        ``end_open_episode_on_close`` is False), write the summary section and close the file.
+        An open episode without steps is dropped, with a warning. Idempotent."""
         if self._closed:
             return
         try:
-            if self._episode is not None and self.end_open_episode_on_close:
+            ep = self._episode
+            if ep is not None and ep.steps == 0 and ep.pending_start is not None:
+                self._episode = None
+                warnings.warn(
+                    f"{self.path}: episode {ep.uid} was still open without steps at close; it is dropped "
+                    "(an episode without steps is refused at ingest)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+            elif ep is not None and self.end_open_episode_on_close:
                 self.abort_episode("aborted")
             self._writer.finish()
             self._flush_to_os()
@@ -637,4 +818,4 @@ class Recorder:
             pass
 
 
-__all__ = ["CameraSpec", "EpisodeSummary", "PROFILE", "Recorder", "RecordingError"]
+__all__ = ["CameraSpec", "EpisodeSummary", "PROFILE", "Recorder", "RecordingError", "check_fps", "check_uid"]

@@ -362,9 +362,13 @@ class EpisodeWorker:
                 reason = "success" if success and not cfg.stop_on_success else "max_steps"
         except BaseException as e:
             if rec is not None and rec.in_episode:
-                rec.end_episode(success=False, reason=f"aborted: {type(e).__name__}")
+                # Ends with the recorded success (some step may have succeeded before the
+                # abort, with stop_on_success=False), or drops an episode that has no step yet
+                # (ingest refuses empty episodes): the session's other episodes stay valid.
+                rec.abort_episode(reason=f"aborted: {type(e).__name__}")
             raise
         if rec is not None:
+            # `success` is "some step succeeded", the value the reader requires.
             rec.end_episode(success=success, reason=reason)
         return EpisodeResult(
             index=spec.index,

@@ -171,7 +171,8 @@ def test_sigkill_at_random_moments_then_rerun_keeps_every_episode_exactly_once(t
     landed = 0
     for i in range(1, 6):
         p = subprocess.Popen(
-            [str(COLLAB_DATA), "ingest", str(tmp_path / f"s{i}.mcap"), "--dataset", str(root), "--quiet", "--no-quarantine"],
+            [str(COLLAB_DATA), "ingest", str(tmp_path / f"s{i}.mcap"), "--dataset", str(root),
+             "--quiet", "--no-quarantine"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )
         time.sleep(chooser.uniform(0, span))

@@ -658,3 +658,72 @@ fn a_damaged_dataset_stops_the_run_with_the_repair_command_and_quarantines_nothi
     );
     let _ = uids;
 }
+
+#[test]
+fn a_commit_whose_publish_fails_is_reported_as_committed_with_publishing_pending() {
+    let dir = tempfile::tempdir().unwrap();
+    let (ds, mut want) = dataset(dir.path());
+    let second = dir.path().join("second.mcap");
+    want.extend(write(&second, "rec-second", &Spec::default()));
+    // Publishing takes the store's publish lock after the commit; a folder where the lock file
+    // belongs makes exactly that step fail (as a full disk would), after version 2 is durable.
+    let lock = collab_curate::Layout::resolve(&ds)
+        .unwrap()
+        .store
+        .join("_collab/meta.lock");
+    let _ = std::fs::remove_file(&lock);
+    std::fs::create_dir(&lock).unwrap();
+
+    let out = collab_data(&[&"ingest", &second, &"--dataset", &ds, &"--quiet", &"--json"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let r = json(&out);
+    assert_eq!(
+        r["version"], 2,
+        "the committed version is reported, not 'nothing happened': {r}"
+    );
+    assert_eq!(r["failure"]["kind"], "publish_pending");
+    assert_eq!(r["failure"]["version"], 2);
+    assert_eq!(
+        r["failure"]["repair"],
+        format!("collab-data repair {}", ds.display())
+    );
+    assert!(r["failure"]["message"]
+        .as_str()
+        .unwrap()
+        .starts_with("version 2 is committed, but publishing it failed"));
+    assert_eq!(r["commits"][0]["version"], 2);
+    assert_eq!(r["commits"][0]["published"], false);
+    assert_eq!(r["recordings"][0]["status"], "publish_pending");
+    assert_eq!(r["recordings"][0]["version"], 2);
+    assert!(
+        r["recordings"][0]["quarantined"].is_null() && second.exists(),
+        "a committed recording is not quarantined"
+    );
+    let err = stderr(&out);
+    assert!(
+        err.contains(&format!(
+            "hint: repair with `collab-data repair {}`",
+            ds.display()
+        )),
+        "{err}"
+    );
+
+    // The table says the same; once the cause is gone, repair makes version 2 visible.
+    std::fs::remove_dir(&lock).unwrap();
+    std::fs::create_dir(&lock).unwrap();
+    let third = dir.path().join("third.mcap");
+    write(&third, "rec-third", &Spec::default());
+    let out = collab_data(&[&"ingest", &third, &"--dataset", &ds, &"--quiet"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        table.contains("version 3 is committed, but publishing it is pending")
+            && table.contains("repair with: collab-data repair"),
+        "{table}"
+    );
+    std::fs::remove_dir(&lock).unwrap();
+    let out = collab_data(&[&"repair", &ds]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    want.extend(["rec-third-ep0".to_string(), "rec-third-ep1".to_string()]);
+    assert_eq!(episode_uids(&ds), want);
+}

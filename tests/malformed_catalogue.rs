@@ -1022,9 +1022,19 @@ fn retry_ingests_a_fixed_recording_and_records_a_new_reason_for_a_still_bad_one(
         .starts_with(q.join("late.mcap").to_str().unwrap()));
 
     // Names that are not entries (or try to leave the folder) are refused before anything runs.
-    for bad in ["nope.mcap", "../ds", "gap.mcap.reason.json"] {
+    for (bad, why) in [
+        ("nope.mcap", "no quarantined recording named \"nope.mcap\""),
+        ("../ds", "\"../ds\" is not a quarantine entry name"),
+        (
+            "gap.mcap.reason.json",
+            "\"gap.mcap.reason.json\" is not a quarantine entry name",
+        ),
+    ] {
         let out = collab_data(&[&"quarantine", &"retry", &ds, &bad]);
         assert_eq!(out.status.code(), Some(2), "{bad}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(why), "{bad}: {stderr}");
+        assert!(out.stdout.is_empty(), "{bad}: nothing ran");
     }
     assert!(q.join("late.mcap").exists());
     let validate = collab_data(&[&"validate", &ds]);
@@ -1041,12 +1051,20 @@ fn an_earlier_quarantined_file_of_the_same_name_is_never_overwritten() {
     let ds = dataset(dir.path());
     let bad = dir.path().join("bad.mcap");
     let contents = [b"first".to_vec(), b"second".to_vec(), vec![]];
-    for bytes in &contents {
-        std::fs::write(&bad, bytes).unwrap();
-        let out = collab_data(&[&"ingest", &bad, &"--dataset", &ds, &"--quiet"]);
-        assert_eq!(out.status.code(), Some(1));
-    }
     let q = quarantine(&ds);
+    let names = ["bad.mcap", "bad.1.mcap", "bad.2.mcap"];
+    for ((bytes, kind), name) in contents
+        .iter()
+        .zip(["not_mcap", "not_mcap", "empty_file"])
+        .zip(names)
+    {
+        std::fs::write(&bad, bytes).unwrap();
+        let out = collab_data(&[&"ingest", &bad, &"--dataset", &ds, &"--quiet", &"--json"]);
+        assert_eq!(out.status.code(), Some(1));
+        let rec = &stdout_json(&out)["recordings"][0];
+        assert_eq!(rec["error_kind"], kind, "{rec}");
+        assert_eq!(rec["quarantined"], q.join(name).to_str().unwrap(), "{rec}");
+    }
     for (name, bytes) in ["bad.mcap", "bad.1.mcap", "bad.2.mcap"]
         .iter()
         .zip(&contents)
@@ -1076,7 +1094,22 @@ fn no_quarantine_leaves_the_file_and_quarantine_dir_chooses_the_folder() {
     ]);
     assert_eq!(out.status.code(), Some(1));
     assert!(bad.exists() && !quarantine(&ds).exists());
-    assert!(stdout_json(&out)["quarantine"].is_null());
+    let report = stdout_json(&out);
+    assert!(report["quarantine"].is_null());
+    let rec = &report["recordings"][0];
+    assert_eq!(
+        (rec["status"].as_str(), rec["error_kind"].as_str()),
+        (Some("rejected"), Some("not_mcap")),
+        "{rec}"
+    );
+    assert!(rec["error"]
+        .as_str()
+        .unwrap()
+        .starts_with(&format!("{}: not an MCAP file", bad.display())));
+    assert!(
+        rec["quarantined"].is_null() && rec["quarantine_error"].is_null(),
+        "{rec}"
+    );
 
     // Elsewhere, on another file system where there is one (/dev/shm): copied, then removed.
     let shm = Path::new("/dev/shm");
@@ -1119,11 +1152,11 @@ fn a_quarantine_made_before_the_dataset_does_not_stop_its_creation() {
     let ds = dir.path().join("new-ds");
     let bad = dir.path().join("bad.mcap");
     std::fs::write(&bad, b"").unwrap();
+    let out = collab_data(&[&"ingest", &bad, &"--dataset", &ds, &"--quiet", &"--json"]);
+    assert_eq!(out.status.code(), Some(1));
     assert_eq!(
-        collab_data(&[&"ingest", &bad, &"--dataset", &ds, &"--quiet"])
-            .status
-            .code(),
-        Some(1)
+        stdout_json(&out)["recordings"][0]["error_kind"],
+        "empty_file"
     );
     assert!(quarantine(&ds).join("bad.mcap").exists());
 
@@ -1138,6 +1171,13 @@ fn a_quarantine_made_before_the_dataset_does_not_stop_its_creation() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(stdout_json(&out)["total_episodes"], 1);
+    // The quarantine moved into the new dataset's store with it, its reason intact.
+    let ls = stdout_json(&collab_data(&[&"quarantine", &"ls", &ds, &"--json"]));
+    assert_eq!(ls.as_array().unwrap().len(), 1);
+    assert_eq!(
+        (ls[0]["name"].as_str(), ls[0]["reason"]["kind"].as_str()),
+        (Some("bad.mcap"), Some("empty_file"))
+    );
     assert!(quarantine(&ds).join("bad.mcap.reason.json").exists());
     assert!(collab_data(&[&"validate", &ds]).status.success());
 }

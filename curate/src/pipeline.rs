@@ -29,7 +29,9 @@
 //!    a re-sent uid with other content) rejects that recording and appends the rest.
 //! 6. **Quarantine** and **release**: a rejected recording is moved into the quarantine as soon
 //!    as it is judged (`Quarantine::admit`; one already in the quarantine gets its reason
-//!    updated in place). An accepted recording that was in the quarantine (a retry, or a fixed
+//!    updated in place). The dataset's own quarantine is in its store
+//!    ([`default_quarantine_dir`]); one made before the dataset existed moves into the store when
+//!    the dataset is created, and the report gives the paths where the files are at the end. An accepted recording that was in the quarantine (a retry, or a fixed
 //!    file ingested by hand) is released once its episodes are committed, never before: a crash
 //!    in between leaves it in quarantine, and a second try skips its episodes as already present.
 //!
@@ -37,7 +39,10 @@
 //! of at most `batch_bytes` of recording files (on-disk size) read but not yet judged, plus one
 //! recording larger than either; the append itself holds its batch while it writes. Peak is
 //! therefore about 3 × `batch_bytes` plus the largest recording, however many recordings a run
-//! is given.
+//! is given. Measured on 1.6 GB of recordings (120 files, 120k incompressible 96×96 frames, two
+//! cores): peak RSS 294 MiB with a 64 MiB batch (40 commits, 11.0 s), 858 MiB with 256 MiB
+//! (12 commits, 13.4 s), 3.2 GiB with 4 GiB (one commit, 13.8 s: what holding every recording
+//! for one append costs).
 //!
 //! A run that stops part way ([`Report::failure`]: the dataset needs repair, the store failed,
 //! a publish is pending, cancelled) keeps what it committed before, says so, and marks the

@@ -234,6 +234,9 @@ fn a_closed_stdout_ends_output_quietly_with_the_commands_own_status() {
         .collect();
     let ds = dataset(dir.path(), "big", &lengths);
     let png = dir.path().join("frame.png");
+    // checkout writes a new folder each run; the command list runs each twice.
+    let co_ref = format!("{}@1", ds.display());
+    let co_out = dir.path().join("co");
     let commands: Vec<(&str, Vec<&dyn AsRef<std::ffi::OsStr>>)> = vec![
         ("info", vec![&"info", &ds]),
         ("info --json", vec![&"info", &ds, &"--json"]),
@@ -249,6 +252,11 @@ fn a_closed_stdout_ends_output_quietly_with_the_commands_own_status() {
         ("log --json", vec![&"log", &ds, &"--json"]),
         ("diff", vec![&"diff", &ds, &"0", &"HEAD"]),
         ("diff --json", vec![&"diff", &ds, &"0", &"HEAD", &"--json"]),
+        ("verify", vec![&"verify", &ds]),
+        ("verify --json", vec![&"verify", &ds, &"--json"]),
+        ("gc --dry-run", vec![&"gc", &ds, &"--dry-run"]),
+        ("repair", vec![&"repair", &ds]),
+        ("checkout", vec![&"checkout", &co_ref, &"--out", &co_out]),
         (
             "frame",
             vec![
@@ -265,6 +273,7 @@ fn a_closed_stdout_ends_output_quietly_with_the_commands_own_status() {
     ];
     for (name, args) in &commands {
         // Each runs with its stdout readable first, so it is known to succeed and print.
+        let _ = std::fs::remove_dir_all(&co_out);
         let out = run(args);
         assert!(
             out.status.success(),
@@ -273,6 +282,7 @@ fn a_closed_stdout_ends_output_quietly_with_the_commands_own_status() {
             text(&out.stderr)
         );
         assert!(!out.stdout.is_empty(), "{name} printed nothing");
+        let _ = std::fs::remove_dir_all(&co_out);
         let (code, stderr) = with_stdout_closed(args, 0);
         assert!(
             !stderr.contains("panicked"),

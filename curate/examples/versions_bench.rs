@@ -81,12 +81,13 @@ fn main() {
         "appending {commits} commits of {per} episodes x {steps} steps ({size}x{size} PNG camera, 39-d state)"
     );
     println!(
-        "{:>8} {:>11} {:>9} {:>9} {:>10} {:>10} {:>11} {:>11} {:>11} {:>12}",
+        "{:>8} {:>11} {:>9} {:>9} {:>10} {:>9} {:>10} {:>11} {:>11} {:>11} {:>12}",
         "commits",
         "commit ms",
         "stage ms",
         "put ms",
         "refresh ms",
+        "check ms",
         "frames/s",
         "HEAD ms",
         "open ms",
@@ -126,17 +127,23 @@ fn main() {
         let head_s = time(20, || log.head().unwrap());
         let open_s = time(5, || Dataset::open(&root).unwrap());
         let reader_s = time(5, || DatasetReader::open(&root).unwrap());
+        // The check every append runs first (stats every file, lists the store and the tree).
+        let check_s = time(5, || {
+            let p = versions::consistency::check(ds.layout(), ds.log(), ds.snapshot()).unwrap();
+            assert!(p.is_empty(), "{p:?}");
+        });
         let replay_s = time(3, || {
             let mut s = Snapshot::from_first(&log.get(0).unwrap()).unwrap();
             log.advance(&mut s, n as u64).unwrap();
             s
         });
         println!(
-            "{n:>8} {:>11.2} {:>9.2} {:>9.2} {:>10.2} {:>10.0} {:>11.3} {:>11.2} {:>11.2} {:>12.2}",
+            "{n:>8} {:>11.2} {:>9.2} {:>9.2} {:>10.2} {:>9.2} {:>10.0} {:>11.3} {:>11.2} {:>11.2} {:>12.2}",
             (st + pt + rt) * 1e3,
             st * 1e3,
             pt * 1e3,
             rt * 1e3,
+            check_s * 1e3,
             fps,
             head_s * 1e3,
             open_s * 1e3,
@@ -145,7 +152,7 @@ fn main() {
         );
         rows.push(serde_json::json!({
             "commits": n, "commit_ms": (st + pt + rt) * 1e3, "stage_ms": st * 1e3, "put_ms": pt * 1e3,
-            "refresh_ms": rt * 1e3, "frames_per_s": fps, "resolve_head_ms": head_s * 1e3,
+            "refresh_ms": rt * 1e3, "check_ms": check_s * 1e3, "frames_per_s": fps, "resolve_head_ms": head_s * 1e3,
             "open_ms": open_s * 1e3, "reader_open_ms": reader_s * 1e3, "replay_from_0_ms": replay_s * 1e3,
         }));
         frames = 0;
@@ -153,14 +160,15 @@ fn main() {
         put_s.clear();
         refresh_s.clear();
     }
-    let log_bytes: u64 = std::fs::read_dir(root.join("_collab/log"))
+    let log_dir = ds.store().join("_collab/log");
+    let log_bytes: u64 = std::fs::read_dir(&log_dir)
         .unwrap()
         .flatten()
         .map(|e| e.metadata().unwrap().len())
         .sum();
     println!(
         "log: {} files, {:.1} MB (commits carry their stats.json); frames/s is over the commits since the previous mark",
-        std::fs::read_dir(root.join("_collab/log")).unwrap().count(),
+        std::fs::read_dir(&log_dir).unwrap().count(),
         log_bytes as f64 / 1e6
     );
     if let Some(p) = json_out {

@@ -1,7 +1,7 @@
 //! `collab-data checkout DATASET@VERSION --out DIR`: one version as a plain LeRobot root
 //! (hard links to the dataset's files, meta/ rebuilt for that version).
 
-use super::output::print_json;
+use super::output::{outln, print_json};
 use collab_curate::{versions, DatasetRef};
 use serde_json::json;
 use std::path::PathBuf;
@@ -36,7 +36,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "bytes": r.bytes,
         }))?;
     } else {
-        println!(
+        outln!(
             "{}@{} -> {}: {} episodes, {} frames ({} files linked, {} copied)",
             root.display(),
             r.version,
@@ -45,7 +45,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             r.frames,
             r.linked,
             r.copied
-        );
+        )?;
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -1,7 +1,7 @@
 //! `collab-data gc`: removes files no commit names (uncommitted staging, strays, temporary
 //! files) once older than the grace period.
 
-use super::output::{print_json, table};
+use super::output::{outln, print_json, table};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -49,15 +49,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         for i in &r.removed {
             t.add_row(vec![i.path.clone(), i.bytes.to_string(), format!("{}s", i.age_s), i.why.to_string()]);
         }
-        println!("{t}");
+        outln!("{t}")?;
     }
-    println!(
+    outln!(
         "{}: {verb} {} item(s), {} bytes freed; kept {} younger than {}s",
         args.dataset.display(),
         r.removed.len(),
         r.bytes_freed,
         r.kept.len(),
         r.grace_period_s
-    );
+    )?;
     Ok(ExitCode::SUCCESS)
 }

@@ -2,7 +2,7 @@
 //! backup (strays moved to `_collab/lost+found/`, the live tree rebuilt); exit 1 when a
 //! problem only a backup can fix remains.
 
-use super::output::print_json;
+use super::output::{outln, print_json};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -22,19 +22,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     } else {
         let name = args.dataset.display();
         for p in &r.found {
-            println!("{name}: found: {}: {}", p.path, p.reason);
+            outln!("{name}: found: {}: {}", p.path, p.reason)?;
         }
         for a in &r.actions {
-            println!("{name}: {a}");
+            outln!("{name}: {a}")?;
         }
         for p in &r.unrepaired {
-            println!("{name}: NOT repaired: {}: {} (restore it from a backup)", p.path, p.reason);
+            outln!("{name}: NOT repaired: {}: {} (restore it from a backup)", p.path, p.reason)?;
         }
-        println!(
+        outln!(
             "{name}: {} — the live path shows version {}",
             if r.unrepaired.is_empty() { "ok" } else { "still damaged" },
             r.version
-        );
+        )?;
     }
     Ok(if r.unrepaired.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }

@@ -1,7 +1,7 @@
 //! `collab-data verify`: every version's commit, every file's checksum, every invariant;
 //! exit 1 on any problem.
 
-use super::output::print_json;
+use super::output::{outln, print_json};
 use super::DatasetArg;
 use std::process::ExitCode;
 
@@ -18,13 +18,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         print_json(&r)?;
     } else {
         for n in &r.notes {
-            println!("{}: note: {n}", root.display());
+            outln!("{}: note: {n}", root.display())?;
         }
         for p in &r.problems {
-            println!("{}: {p}", root.display());
+            outln!("{}: {p}", root.display())?;
         }
         let head = r.head.map_or("-".into(), |h| h.to_string());
-        println!(
+        outln!(
             "{}: {} — HEAD {head}, {} versions, {} checkpoints, {} files ({:.1} MB) checked, {} problem(s)",
             root.display(),
             if r.ok() { "ok" } else { "BROKEN" },
@@ -33,7 +33,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             r.files_checked,
             r.bytes_checked as f64 / 1e6,
             r.problems.len()
-        );
+        )?;
     }
     Ok(if r.ok() { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }

@@ -571,6 +571,11 @@ impl Dataset {
         for ep in episodes {
             let f = Features::for_episode(&ep.meta);
             let mut diffs = info.features.differences(&f);
+            // Datasets written before `recorded_timestamp_s` existed keep their columns: the
+            // recorded time is then simply not stored (columns follow the dataset's schema).
+            if !info.features.contains(features::RECORDED_TIMESTAMP) {
+                diffs.retain(|d| !d.contains(features::RECORDED_TIMESTAMP));
+            }
             let fps = frames::episode_fps(ep)?;
             if fps != info.fps {
                 diffs.push(format!("fps {} (dataset) vs {fps} (episode)", info.fps));

@@ -215,3 +215,21 @@ fn fractional_fps_is_refused() {
     let err = DatasetSpec::for_episode(&e).unwrap_err();
     assert!(err.to_string().contains("meta.fps"), "{err}");
 }
+
+#[test]
+fn a_dataset_from_before_the_recorded_time_column_still_accepts_new_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let e0 = episode("old", 3, &EpisodeOpts::default());
+    let mut spec = DatasetSpec::for_episode(&e0).unwrap();
+    spec.features
+        .0
+        .retain(|(k, _)| k != collab_curate::features::RECORDED_TIMESTAMP);
+    let mut ds = Dataset::create(dir.path().join("ds"), "local/old", &spec).unwrap();
+    let rep = ds.append(&[e0]).unwrap();
+    assert_eq!(rep.episodes.len(), 1);
+    assert!(!ds.info().features.contains(collab_curate::features::RECORDED_TIMESTAMP));
+    assert!(collab_curate::validate(ds.root()).is_empty());
+    // Any other difference is still refused.
+    let other = episode("o", 2, &EpisodeOpts { state_dim: 3, ..Default::default() });
+    assert_refused(&mut ds, &[other], "observation.state");
+}

@@ -155,7 +155,12 @@ pub fn check_frame(
     Ok(())
 }
 
+/// A vector column: `fixed_size_list<float>[dim]`, or a plain float column for `dim` 1 (LeRobot
+/// stores shape-[1] features as scalars).
 fn f32_list(values: &[f32], dim: usize) -> ArrayRef {
+    if dim == 1 {
+        return Arc::new(Float32Array::from(values.to_vec()));
+    }
     let field = Arc::new(arrow_schema::Field::new("element", DataType::Float32, true));
     Arc::new(FixedSizeListArray::new(
         field,

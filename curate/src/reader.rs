@@ -124,8 +124,18 @@ pub struct DatasetReader {
     staged: HashMap<String, PathBuf>,
 }
 
-/// Numbers of a (fixed-size) list column, as f32, with the list length.
+/// Numbers of a (fixed-size) list column, as f32, with the list length; a plain numeric
+/// column (a shape-[1] feature) is a vector of length 1.
 fn vector_column(col: &dyn Array, rows: &[usize], rel: &str, name: &str) -> Result<VectorColumn> {
+    if col.data_type().is_numeric() {
+        return Ok(VectorColumn {
+            dim: 1,
+            values: rows
+                .iter()
+                .map(|&i| f64_at(col, i).unwrap_or(f64::NAN) as f32)
+                .collect(),
+        });
+    }
     let mut values = Vec::new();
     let mut dim = None;
     for &i in rows {

@@ -387,3 +387,24 @@ fn jpeg_cameras_and_several_cameras() {
         vec![3, 1, 1]
     );
 }
+
+#[test]
+fn one_dimensional_state_and_action_are_scalar_columns_as_in_lerobot() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    let o = EpisodeOpts {
+        state_dim: 1,
+        action_dim: 1,
+        ..opts(5, "grip")
+    };
+    let e = episode("one", 1, &o);
+    let mut ds = Dataset::create(&root, "local/one", &DatasetSpec::for_episode(&e).unwrap()).unwrap();
+    ds.append(std::slice::from_ref(&e)).unwrap();
+    assert!(validate(&root).is_empty(), "{:#?}", validate(&root));
+    let r = DatasetReader::open(&root).unwrap();
+    let f = r.frames(0).unwrap();
+    let state = f.state.unwrap();
+    assert_eq!(state.dim, 1);
+    assert_eq!(state.values, e.states);
+    assert_eq!(f.action.unwrap().values, e.actions);
+}

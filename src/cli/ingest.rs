@@ -55,6 +55,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         quarantine,
         batch_bytes: args.batch_mib << 20,
         tool: TOOL.into(),
+        store: super::store_options(),
         ..Settings::default()
     };
     let mut ui = Ui::new(args.quiet);

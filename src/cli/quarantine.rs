@@ -236,6 +236,7 @@ fn retry(a: RetryArgs) -> anyhow::Result<ExitCode> {
         repo_id: a.repo_id,
         quarantine,
         tool: TOOL.into(),
+        store: super::store_options(),
         ..Settings::default()
     };
     let which = if a.all {

@@ -31,7 +31,7 @@ pub struct Args {
     /// No progress bar (it is hidden anyway when stderr is not a terminal).
     #[arg(long)]
     pub quiet: bool,
-    /// Move rejected recordings here (default: <dataset>/_collab/quarantine).
+    /// Move rejected recordings here (default: the dataset's own, <dataset>.collab/_collab/quarantine).
     #[arg(long, value_name = "DIR")]
     pub quarantine: Option<PathBuf>,
     /// Leave rejected recordings where they are.

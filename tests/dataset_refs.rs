@@ -8,12 +8,17 @@ use std::process::Command;
 use versions_support::*;
 
 fn out(args: &[String]) -> std::process::Output {
-    Command::new(BIN).args(args).env_remove("COLLAB_FAULT").output().unwrap()
+    Command::new(BIN)
+        .args(args)
+        .env_remove("COLLAB_FAULT")
+        .output()
+        .unwrap()
 }
 
 fn json(args: &[String]) -> serde_json::Value {
     let o = ok(out(args));
-    serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{args:?}: {e}: {}", String::from_utf8_lossy(&o.stdout)))
+    serde_json::from_slice(&o.stdout)
+        .unwrap_or_else(|e| panic!("{args:?}: {e}: {}", String::from_utf8_lossy(&o.stdout)))
 }
 
 #[test]
@@ -27,7 +32,12 @@ fn every_command_reads_the_version_a_reference_names() {
     }
     let d = ds.display().to_string();
     // Version 2 of 3, in every spelling.
-    let forms = [format!("{d}@2"), format!("{d}@HEAD~1"), format!("{d}@head~1"), format!("{d}@Head~1")];
+    let forms = [
+        format!("{d}@2"),
+        format!("{d}@HEAD~1"),
+        format!("{d}@head~1"),
+        format!("{d}@Head~1"),
+    ];
     let mut seen = Vec::new();
     for f in &forms {
         let info = json(&["info".into(), f.clone(), "--json".into()]);
@@ -37,20 +47,46 @@ fn every_command_reads_the_version_a_reference_names() {
         let stats = json(&["stats".into(), f.clone(), "--json".into()]);
         let shown = json(&["show".into(), f.clone(), "1".into(), "--json".into()]);
         let v = out(&["validate".into(), f.clone()]);
-        assert!(v.status.success(), "{f}: {}", String::from_utf8_lossy(&v.stderr));
+        assert!(
+            v.status.success(),
+            "{f}: {}",
+            String::from_utf8_lossy(&v.stderr)
+        );
         let png = dir.path().join(format!("frame-{}.png", seen.len()));
-        ok(out(&["frame".into(), f.clone(), "--episode".into(), "1".into(), "--frame".into(), "0".into(), "--out".into(), png.display().to_string()]));
+        ok(out(&[
+            "frame".into(),
+            f.clone(),
+            "--episode".into(),
+            "1".into(),
+            "--frame".into(),
+            "0".into(),
+            "--out".into(),
+            png.display().to_string(),
+        ]));
         let co = dir.path().join(format!("co-{}", seen.len()));
-        let c = json(&["checkout".into(), f.clone(), "--out".into(), co.display().to_string(), "--json".into()]);
+        let c = json(&[
+            "checkout".into(),
+            f.clone(),
+            "--out".into(),
+            co.display().to_string(),
+            "--json".into(),
+        ]);
         assert_eq!(c["version"], 2, "{f}");
         seen.push((info, eps, stats, shown, std::fs::read(&png).unwrap()));
     }
-    assert!(seen.windows(2).all(|w| w[0] == w[1]), "the spellings of one version disagree");
+    assert!(
+        seen.windows(2).all(|w| w[0] == w[1]),
+        "the spellings of one version disagree"
+    );
     // HEAD (no suffix) is version 3, and differs.
     let head = json(&["info".into(), d.clone(), "--json".into()]);
     assert_eq!(head["total_episodes"], 3);
     // A version past HEAD, or a malformed one, is refused with what is wrong.
-    for (bad, says) in [(format!("{d}@9"), "no version 9"), (format!("{d}@HEAD~7"), "only 4 version(s)"), (format!("{d}@HEAD~x"), "not a version")] {
+    for (bad, says) in [
+        (format!("{d}@9"), "no version 9"),
+        (format!("{d}@HEAD~7"), "only 4 version(s)"),
+        (format!("{d}@HEAD~x"), "not a version"),
+    ] {
         let o = out(&["info".into(), bad.clone()]);
         assert!(!o.status.success(), "{bad}");
         let msg = String::from_utf8_lossy(&o.stderr);

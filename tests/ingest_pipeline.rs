@@ -244,19 +244,19 @@ fn recordings_the_dataset_refuses_are_quarantined_with_located_reasons_and_the_g
     let cases = [
         (
             "state.mcap",
-            "bad_episode_start",
+            "incompatible_episode",
             "dataset",
             Some("feature_mismatch"),
             "rec-state-ep0",
-            "bad episode start: does not fit the dataset (meta/info.json): `observation.state` shape [4] (dataset) vs [7] (episode)",
+            "episode does not fit the dataset: `observation.state` shape [4] (dataset) vs [7] (episode) (meta/info.json)",
         ),
         (
             "cameras.mcap",
-            "bad_episode_start",
+            "incompatible_episode",
             "dataset",
             Some("feature_mismatch"),
             "rec-cameras-ep0",
-            "bad episode start: does not fit the dataset (meta/info.json): `observation.images.wrist` not in the dataset",
+            "episode does not fit the dataset: `observation.images.wrist` not in the dataset (meta/info.json)",
         ),
         ("zero.mcap", "empty_episode", "read", None, "rec-zero-ep0", "episode has no steps"),
         ("frac.mcap", "bad_fps", "read", None, "rec-frac-ep0", "fps is 12.5, must be a whole number"),

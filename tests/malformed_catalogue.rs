@@ -654,14 +654,14 @@ fn catalogue() -> Vec<Case> {
         case(
             "dataset-state-size",
             raw(|w| episode_with(w, "ep-wide", &EpisodeMeta { state_dim: STATE + 1, ..meta() }, 2)),
-            "bad_episode_start",
-            "bad episode start: does not fit the dataset (meta/info.json): `observation.state` shape [4] (dataset) vs [5] (episode)",
+            "incompatible_episode",
+            "episode does not fit the dataset: `observation.state` shape [4] (dataset) vs [5] (episode) (meta/info.json)",
         )
         .at(EPISODE, "ep-wide", None),
         case(
             "dataset-action-size",
             raw(|w| episode_with(w, "ep-act", &EpisodeMeta { action_dim: 1, ..meta() }, 2)),
-            "bad_episode_start",
+            "incompatible_episode",
             "`action` shape [2] (dataset) vs [1] (episode)",
         )
         .at(EPISODE, "ep-act", None),
@@ -672,14 +672,14 @@ fn catalogue() -> Vec<Case> {
                 m.cameras.push(CameraSpec { name: "wrist".into(), ..m.cameras[0].clone() });
                 episode_with(w, "ep-wrist", &m, 2);
             }),
-            "bad_episode_start",
+            "incompatible_episode",
             "`observation.images.wrist` not in the dataset",
         )
         .at(EPISODE, "ep-wrist", None),
         case(
             "dataset-fps",
             raw(|w| episode_with(w, "ep-20hz", &EpisodeMeta { fps: 20.0, ..meta() }, 2)),
-            "bad_episode_start",
+            "incompatible_episode",
             "fps 10 (dataset) vs 20 (episode)",
         )
         .at(EPISODE, "ep-20hz", None),

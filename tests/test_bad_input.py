@@ -237,15 +237,15 @@ def test_recordings_the_dataset_refuses_are_quarantined_and_the_good_one_ingests
     good = write_one(inbox / "a-good.mcap", rng)
     refused = {
         # file: (episode uid, kind, stage, dataset error kind, message text)
-        "b-state.mcap": (write_one(inbox / "b-state.mcap", rng, state_dim=12), "bad_episode_start", "dataset",
+        "b-state.mcap": (write_one(inbox / "b-state.mcap", rng, state_dim=12), "incompatible_episode", "dataset",
                          "feature_mismatch", "`observation.state` shape [39] (dataset) vs [12] (episode)"),
         "c-cameras.mcap": (write_one(inbox / "c-cameras.mcap", rng, cameras={"main": (64, 64), "wrist": (64, 64)}),
-                           "bad_episode_start", "dataset", "feature_mismatch",
+                           "incompatible_episode", "dataset", "feature_mismatch",
                            "`observation.images.wrist` not in the dataset"),
-        "d-shape.mcap": (write_one(inbox / "d-shape.mcap", rng, cameras={"main": (32, 32)}), "bad_episode_start",
+        "d-shape.mcap": (write_one(inbox / "d-shape.mcap", rng, cameras={"main": (32, 32)}), "incompatible_episode",
                          "dataset", "feature_mismatch",
                          "`observation.images.main` shape [64, 64, 3] (dataset) vs [32, 32, 3] (episode)"),
-        "e-fps.mcap": (write_one(inbox / "e-fps.mcap", rng, fps=40.0), "bad_episode_start", "dataset",
+        "e-fps.mcap": (write_one(inbox / "e-fps.mcap", rng, fps=40.0), "incompatible_episode", "dataset",
                        "feature_mismatch", "fps 80 (dataset) vs 40 (episode)"),
         "f-zero-steps.mcap": (write_one(inbox / "f-zero-steps.mcap", rng, steps=0, validate=False), "empty_episode",
                               "read", None, "episode has no steps"),

@@ -19,7 +19,11 @@ fn two_processes_ingesting_at_once_end_with_every_episode_once_in_a_linear_histo
         let mut children = Vec::new();
         for w in 0..2 {
             let p = dir.path().join(format!("r{round}-w{w}.mcap"));
-            want.extend(write_recording(&p, &format!("rec-r{round}-w{w}"), &[("a", 3 + w), ("b", 2)]));
+            want.extend(write_recording(
+                &p,
+                &format!("rec-r{round}-w{w}"),
+                &[("a", 3 + w), ("b", 2)],
+            ));
             let mut cmd = ingest_cmd(&ds, &[&p]);
             // Both stage on the same HEAD and hold before committing: one of them must lose
             // the put-if-absent and rebase.
@@ -32,7 +36,10 @@ fn two_processes_ingesting_at_once_end_with_every_episode_once_in_a_linear_histo
         }
     }
     let c = check(&ds);
-    assert_eq!(c.keys.iter().collect::<BTreeSet<_>>(), want.iter().collect::<BTreeSet<_>>());
+    assert_eq!(
+        c.keys.iter().collect::<BTreeSet<_>>(),
+        want.iter().collect::<BTreeSet<_>>()
+    );
     assert_eq!(c.keys.len(), want.len());
     // Version 0 (create) and one commit per process.
     assert_eq!(c.head, 2 * rounds);
@@ -41,8 +48,16 @@ fn two_processes_ingesting_at_once_end_with_every_episode_once_in_a_linear_histo
     for v in 1..=c.head {
         let commit = log.get(v).unwrap();
         assert_eq!(commit.parent, Some(v - 1));
-        assert_eq!(commit.episodes_added.len(), 2, "each commit is one whole recording");
+        assert_eq!(
+            commit.episodes_added.len(),
+            2,
+            "each commit is one whole recording"
+        );
         writers.insert(commit.writer.clone());
     }
-    assert_eq!(writers.len(), 2 * rounds as usize, "every process committed its own version");
+    assert_eq!(
+        writers.len(),
+        2 * rounds as usize,
+        "every process committed its own version"
+    );
 }

@@ -38,31 +38,64 @@ fn every_kill_point_leaves_a_consistent_dataset_and_a_rerun_adds_each_episode_on
         // A checkpoint is due at version 2 only with an interval of 2.
         cmd.env("COLLAB_CHECKPOINT_INTERVAL", "2");
         let out = run(cmd);
-        assert!(out.status.code().is_none(), "{point}: the process should have aborted: {:?}", out.status);
+        assert!(
+            out.status.code().is_none(),
+            "{point}: the process should have aborted: {:?}",
+            out.status
+        );
 
-        let committed = fault::POINTS.iter().position(|p| *p == "after-commit").unwrap() <= i;
+        let committed = fault::POINTS
+            .iter()
+            .position(|p| *p == "after-commit")
+            .unwrap()
+            <= i;
         // Nothing uncommitted is ever where LeRobot looks.
         if !committed {
-            assert_eq!(lerobot_visible(&ds), visible_before, "{point}: staged files became visible");
+            assert_eq!(
+                lerobot_visible(&ds),
+                visible_before,
+                "{point}: staged files became visible"
+            );
         }
         let log = versions::open_log(&ds).unwrap();
-        assert_eq!(log.head().unwrap(), Some(if committed { 2 } else { 1 }), "{point}");
+        assert_eq!(
+            log.head().unwrap(),
+            Some(if committed { 2 } else { 1 }),
+            "{point}"
+        );
 
         // Opening rolls forward: HEAD is what meta/ shows, everything checks.
         let c = check(&ds);
-        let want: Vec<String> = if committed { [&base_keys[..], &new_keys[..]].concat() } else { base_keys.clone() };
+        let want: Vec<String> = if committed {
+            [&base_keys[..], &new_keys[..]].concat()
+        } else {
+            base_keys.clone()
+        };
         assert_eq!(c.keys, want, "{point}");
 
         // The same ingest again: each episode exactly once.
         ok(run(ingest_cmd(&ds, &[&rec])));
         let c = check(&ds);
-        assert_eq!(c.keys, [&base_keys[..], &new_keys[..]].concat(), "{point} after the rerun");
-        assert_eq!(c.head, 2, "{point}: a rerun of a committed ingest commits nothing");
+        assert_eq!(
+            c.keys,
+            [&base_keys[..], &new_keys[..]].concat(),
+            "{point} after the rerun"
+        );
+        assert_eq!(
+            c.head, 2,
+            "{point}: a rerun of a committed ingest commits nothing"
+        );
         // Staging a crash left behind is removed by gc (grace 0), and nothing else is.
         let before = lerobot_visible(&ds);
         collab_curate::gc(&ds, Duration::ZERO, false).unwrap();
         assert_eq!(lerobot_visible(&ds), before);
-        assert!(!ds.join("_collab/staging").exists() || std::fs::read_dir(ds.join("_collab/staging")).unwrap().count() == 0);
+        assert!(
+            !ds.join("_collab/staging").exists()
+                || std::fs::read_dir(ds.join("_collab/staging"))
+                    .unwrap()
+                    .count()
+                    == 0
+        );
         check(&ds);
     }
 }
@@ -78,7 +111,9 @@ fn sigkill_at_random_moments_never_loses_or_doubles_an_episode() {
     let mut all_keys = Vec::new();
     for t in 0..trials {
         let p = dir.path().join(format!("rec-{t}.mcap"));
-        let eps: Vec<(String, usize)> = (0..1 + t % 3).map(|e| (format!("t{t}e{e}"), 2 + (t * 7 + e) % 9)).collect();
+        let eps: Vec<(String, usize)> = (0..1 + t % 3)
+            .map(|e| (format!("t{t}e{e}"), 2 + (t * 7 + e) % 9))
+            .collect();
         let eps_ref: Vec<(&str, usize)> = eps.iter().map(|(u, s)| (u.as_str(), *s)).collect();
         all_keys.extend(write_recording(&p, &format!("rec-{t}"), &eps_ref));
         recordings.push(p);
@@ -89,7 +124,10 @@ fn sigkill_at_random_moments_never_loses_or_doubles_an_episode() {
     let span = (0..3)
         .map(|i| {
             let t0 = Instant::now();
-            ok(run(ingest_cmd(&dir.path().join(format!("scratch-{i}")), &[&recordings[1], &recordings[0]])));
+            ok(run(ingest_cmd(
+                &dir.path().join(format!("scratch-{i}")),
+                &[&recordings[1], &recordings[0]],
+            )));
             t0.elapsed().as_micros() as u64
         })
         .min()
@@ -111,12 +149,22 @@ fn sigkill_at_random_moments_never_loses_or_doubles_an_episode() {
         assert_eq!(present.len(), c.keys.len());
         // Every earlier trial's episodes are either all there or none (a recording is one append).
         for tt in 0..t {
-            let mine: Vec<&String> = all_keys.iter().filter(|k| k.starts_with(&format!("rec-{tt}/"))).collect();
+            let mine: Vec<&String> = all_keys
+                .iter()
+                .filter(|k| k.starts_with(&format!("rec-{tt}/")))
+                .collect();
             let n = mine.iter().filter(|k| present.contains(*k)).count();
-            assert!(n == 0 || n == mine.len(), "trial {t}: recording {tt} partly ingested");
+            assert!(
+                n == 0 || n == mine.len(),
+                "trial {t}: recording {tt} partly ingested"
+            );
         }
     }
-    assert!(killed >= 5, "only {killed} of {} ingests were killed: the timing is off", trials - 1);
+    assert!(
+        killed >= 5,
+        "only {killed} of {} ingests were killed: the timing is off",
+        trials - 1
+    );
 
     // Re-running everything: each episode exactly once, in a linear history.
     let paths: Vec<&Path> = recordings.iter().map(|p| p.as_path()).collect();

@@ -28,7 +28,12 @@ struct Args {
 }
 
 fn main() {
-    let Args { episodes_per_append: per_append, appends, steps, size } = Args::parse();
+    let Args {
+        episodes_per_append: per_append,
+        appends,
+        steps,
+        size,
+    } = Args::parse();
 
     let t = Instant::now();
     let batches: Vec<Vec<_>> = (0..appends)

@@ -52,7 +52,13 @@ struct Args {
 }
 
 fn main() {
-    let Args { commits, episodes: per, steps, size, json: json_out } = Args::parse();
+    let Args {
+        commits,
+        episodes: per,
+        steps,
+        size,
+        json: json_out,
+    } = Args::parse();
     let marks: Vec<usize> = [1, 10, 100, 1000, 10_000]
         .into_iter()
         .filter(|m| *m <= commits)

@@ -25,12 +25,10 @@ impl VersionSpec {
     /// Parses `12`, `HEAD`, `HEAD~3`, `latest` (case-insensitive).
     pub fn parse(s: &str) -> Result<VersionSpec> {
         let t = s.trim();
-        let bad = || {
-            CurateError::Format {
-                path: PathBuf::from(s),
-                field: "version".into(),
-                reason: "not a version (a number, HEAD or HEAD~N)".into(),
-            }
+        let bad = || CurateError::Format {
+            path: PathBuf::from(s),
+            field: "version".into(),
+            reason: "not a version (a number, HEAD or HEAD~N)".into(),
         };
         let lower = t.to_ascii_lowercase();
         if lower == "head" || lower == "latest" {
@@ -53,7 +51,9 @@ impl VersionSpec {
     /// Whether `s` is meant as a version (so a bad one is an error, not part of a path).
     fn looks_like_version(s: &str) -> bool {
         let l = s.trim().to_ascii_lowercase();
-        l.starts_with("head") || l == "latest" || l.bytes().next().is_some_and(|b| b.is_ascii_digit())
+        l.starts_with("head")
+            || l == "latest"
+            || l.bytes().next().is_some_and(|b| b.is_ascii_digit())
     }
 
     /// The version number in `log`.

@@ -251,7 +251,11 @@ pub(crate) fn switch_live(layout: &Layout, tree: &str) -> Result<()> {
 /// Removes trees no reader should still be on: all but the newest [`TREES_KEPT`] and the live
 /// one, once older than [`TREE_GRACE`]; and temporary trees of interrupted builds as old.
 /// Returns what it removed (relative to the store). `grace` overrides the default.
-pub(crate) fn prune_trees(store: &Path, live: Option<&str>, grace: Option<Duration>) -> Vec<String> {
+pub(crate) fn prune_trees(
+    store: &Path,
+    live: Option<&str>,
+    grace: Option<Duration>,
+) -> Vec<String> {
     let grace = grace.unwrap_or(TREE_GRACE);
     let trees = store.join(TREES_DIR);
     let Ok(rd) = std::fs::read_dir(&trees) else {
@@ -269,7 +273,10 @@ pub(crate) fn prune_trees(store: &Path, live: Option<&str>, grace: Option<Durati
     for name in &names {
         let rel = format!("{TREES_DIR}/{name}");
         let newest = !name.starts_with('.')
-            && finished.iter().position(|n| *n == name).is_some_and(|p| p >= keep_from);
+            && finished
+                .iter()
+                .position(|n| *n == name)
+                .is_some_and(|p| p >= keep_from);
         if newest || Some(rel.as_str()) == live {
             continue;
         }

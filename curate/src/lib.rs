@@ -34,18 +34,18 @@ pub use episodes::{CollabEpisode, EpisodeRecord, VideoSpan};
 pub use error::{CurateError, Result};
 pub use features::{Feature, Features};
 pub use info::DatasetInfo;
+pub use layout::{Layout, LayoutKind};
+pub use options::StoreOptions;
+pub use pipeline::{Report as IngestReport, Settings as IngestSettings};
 pub use reader::{
     CameraFrame, CameraInfo, CameraStorage, DatasetReader, EpisodeFrames, VectorColumn,
 };
 pub use select::{expert_share, EpisodeFilter};
+pub use stage::{SkippedEpisode, StagedAppend};
 pub use stats::{FeatureStats, Stats};
 pub use validate::{validate, Violation};
-pub use stage::{SkippedEpisode, StagedAppend};
 pub use versions::{
     checkout, checkout_ref, diff, gc, repair, verify, Commit, Log, Problem, ProblemKind,
     RepairReport, Snapshot, VerifyReport, VersionDiff,
 };
-pub use layout::{Layout, LayoutKind};
-pub use options::StoreOptions;
-pub use pipeline::{Report as IngestReport, Settings as IngestSettings};
 pub use writer::{AppendReport, AppendedEpisode, Dataset, DatasetSpec};

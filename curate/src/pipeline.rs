@@ -1198,41 +1198,29 @@ fn rejected_field(e: &CurateError) -> Option<String> {
 // better than `bad_episode_start` / `invalid_field`; until then the store's kind is in
 // `RecordingReport::dataset_error_kind`.
 fn dataset_rejection(path: &Path, e: &CurateError) -> IngestError {
-    let mut at = Location::file(path);
+    let mut at = Location::file(path).with_channel(EPISODE_CHANNEL);
     if let Some(uid) = e.episode_uid() {
         at = at.with_episode(uid);
     }
+    let at = Box::new(at);
     match e {
-        CurateError::FeatureMismatch { path: info, differences, .. } => IngestError::BadEpisodeStart {
-            at: Box::new(at.with_channel(EPISODE_CHANNEL)),
-            reason: format!("does not fit the dataset ({}): {}", info.display(), differences.join("; ")),
+        CurateError::FeatureMismatch { path: info, differences, .. } => IngestError::IncompatibleEpisode {
+            at,
+            reason: format!("{} ({})", differences.join("; "), info.display()),
         },
-        CurateError::InvalidEpisode { field, reason, .. } if field.starts_with("meta.") => {
-            IngestError::BadEpisodeStart {
-                at: Box::new(at.with_channel(EPISODE_CHANNEL)),
-                reason: format!("{}: {reason}", &field["meta.".len()..]),
-            }
+        CurateError::InvalidEpisode { field, reason, .. } => {
+            IngestError::IncompatibleEpisode { at, reason: format!("{}: {reason}", field.trim_start_matches("meta.")) }
         }
-        CurateError::InvalidEpisode { field, reason, .. } => IngestError::InvalidField {
-            at: Box::new(at),
-            field: "episode",
-            reason: format!("{field}: {reason}"),
-        },
         CurateError::EpisodeConflict { recording_uid, committed, committed_hash, new_hash, .. } => {
-            IngestError::InvalidField {
-                at: Box::new(at),
-                field: "episode_uid",
+            IngestError::EpisodeConflict {
+                at,
                 reason: format!(
                     "recording {recording_uid} {committed} with content hash {committed_hash}, this one has \
                      {new_hash}: same uid, different content"
                 ),
             }
         }
-        other => IngestError::InvalidField {
-            at: Box::new(at),
-            field: "episode",
-            reason: format!("the dataset refuses it: {other}"),
-        },
+        other => IngestError::IncompatibleEpisode { at, reason: format!("the dataset refuses it: {other}") },
     }
 }
 

@@ -8,15 +8,15 @@ use std::path::{Path, PathBuf};
 use arrow_array::{Array, BinaryArray, BooleanArray, LargeBinaryArray, RecordBatch, StructArray};
 use collab_ingest::ImageFormat;
 
+use crate::dataset_ref::{DatasetRef, VersionSpec};
 use crate::episodes::{self, f64_at, int_at, list_at, str_at, EpisodeRecord};
 use crate::error::{CurateError, Result};
 use crate::features::{self, Feature};
 use crate::info::{DatasetInfo, INFO_PATH, TASKS_PATH};
+use crate::layout::Layout;
 use crate::parquet_io;
 use crate::stats::Stats;
 use crate::tasks;
-use crate::dataset_ref::{DatasetRef, VersionSpec};
-use crate::layout::Layout;
 use crate::versions::{self, FileKind, Snapshot};
 
 /// How a camera is stored.

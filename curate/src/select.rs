@@ -34,11 +34,23 @@ impl EpisodeFilter {
         self.task
             .as_ref()
             .is_none_or(|t| ep.tasks.contains(t) || c.is_some_and(|c| &c.task_name == t))
-            && self.source.as_ref().is_none_or(|s| c.is_some_and(|c| &c.source == s))
-            && self.success.is_none_or(|s| c.is_some_and(|c| c.success == s))
-            && self.operator.as_ref().is_none_or(|o| c.is_some_and(|c| &c.operator_id == o))
-            && self.min_expert_share.is_none_or(|m| share.is_some_and(|x| x >= m))
-            && self.max_expert_share.is_none_or(|m| share.is_some_and(|x| x <= m))
+            && self
+                .source
+                .as_ref()
+                .is_none_or(|s| c.is_some_and(|c| &c.source == s))
+            && self
+                .success
+                .is_none_or(|s| c.is_some_and(|c| c.success == s))
+            && self
+                .operator
+                .as_ref()
+                .is_none_or(|o| c.is_some_and(|c| &c.operator_id == o))
+            && self
+                .min_expert_share
+                .is_none_or(|m| share.is_some_and(|x| x >= m))
+            && self
+                .max_expert_share
+                .is_none_or(|m| share.is_some_and(|x| x <= m))
     }
 
     /// The episodes of `all` this filter keeps, in order.

@@ -61,7 +61,8 @@ pub fn to_bytes(tasks: &[String]) -> Result<Vec<u8>> {
         path: TASKS_PATH.into(),
         source,
     };
-    let mut w = parquet::arrow::ArrowWriter::try_new(Vec::new(), schema, Some(props)).map_err(perr)?;
+    let mut w =
+        parquet::arrow::ArrowWriter::try_new(Vec::new(), schema, Some(props)).map_err(perr)?;
     w.write(&batch).map_err(perr)?;
     w.into_inner().map_err(perr)
 }

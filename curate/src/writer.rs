@@ -22,20 +22,20 @@ use crate::error::{CurateError, Result};
 use crate::features::{self, Features};
 use crate::frames;
 use crate::info::{self, DatasetInfo, INFO_PATH, TASKS_PATH};
-use crate::stage::{self, SkippedEpisode, StagedAppend, StatsCache};
-use crate::stats::Stats;
 use crate::layout::{Layout, LayoutKind};
 use crate::options::StoreOptions;
+use crate::stage::{self, SkippedEpisode, StagedAppend, StatsCache};
+use crate::stats::Stats;
+use crate::tasks;
 use crate::versions::adopt;
-use crate::versions::consistency;
 use crate::versions::commit::{Commit, Operation};
+use crate::versions::consistency;
 use crate::versions::fault;
 use crate::versions::log::{commit_path, Log};
 use crate::versions::meta::CollabMeta;
 use crate::versions::repair;
 use crate::versions::snapshot::Snapshot;
 use crate::versions::store::{Put, Store};
-use crate::tasks;
 
 pub use crate::versions::meta::COLLAB_META_PATH;
 
@@ -167,7 +167,12 @@ pub(crate) fn migrate(layout: &Layout) -> Result<Layout> {
     }
     std::fs::rename(&layout.live, &linked.store)
         .map_err(|e| CurateError::io(&layout.live, "move into its store", e))?;
-    for rel in [INFO_PATH, crate::info::STATS_PATH, TASKS_PATH, COLLAB_META_PATH] {
+    for rel in [
+        INFO_PATH,
+        crate::info::STATS_PATH,
+        TASKS_PATH,
+        COLLAB_META_PATH,
+    ] {
         let _ = std::fs::remove_file(linked.store.join(rel));
     }
     tracing::info!(dataset = %layout.live.display(), store = %linked.store.display(), "moved to the versioned layout");

@@ -52,7 +52,10 @@ fn the_forms_people_type() {
         let r: DatasetRef = s.parse().unwrap();
         assert_eq!((r.path().to_str().unwrap(), r.version()), (path, &v), "{s}");
     }
-    assert_eq!(DatasetRef::new("ds", VersionSpec::HeadMinus(3)).to_string(), "ds@HEAD~3");
+    assert_eq!(
+        DatasetRef::new("ds", VersionSpec::HeadMinus(3)).to_string(),
+        "ds@HEAD~3"
+    );
     // A path whose own `@…` looks like a version keeps an explicit `@HEAD` when printed.
     assert_eq!(DatasetRef::head("runs@5").to_string(), "runs@5@HEAD");
 }
@@ -62,7 +65,14 @@ fn a_bad_version_is_an_error_that_says_what_a_version_is() {
     for s in ["ds@HEAD~x", "ds@head~-1", "ds@1x", "ds@headless"] {
         let e = s.parse::<DatasetRef>().unwrap_err();
         assert_eq!(e.kind(), "format", "{s}");
-        assert!(e.to_string().contains("a number, HEAD or HEAD~N"), "{s}: {e}");
+        assert!(
+            e.to_string().contains("a number, HEAD or HEAD~N"),
+            "{s}: {e}"
+        );
     }
-    assert!("".parse::<DatasetRef>().unwrap_err().to_string().contains("empty"));
+    assert!(""
+        .parse::<DatasetRef>()
+        .unwrap_err()
+        .to_string()
+        .contains("empty"));
 }

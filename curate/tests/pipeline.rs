@@ -293,7 +293,11 @@ fn recordings_the_dataset_refuses_are_rejected_located_and_quarantined_and_the_o
             (Status::Rejected, Some(Stage::Dataset), 0),
             "{file}"
         );
-        assert_eq!(x.error_kind.as_deref(), Some("bad_episode_start"), "{file}");
+        assert_eq!(
+            x.error_kind.as_deref(),
+            Some("incompatible_episode"),
+            "{file}"
+        );
         assert_eq!(
             x.dataset_error_kind.as_deref(),
             Some("feature_mismatch"),
@@ -305,7 +309,10 @@ fn recordings_the_dataset_refuses_are_rejected_located_and_quarantined_and_the_o
         assert_eq!(loc.channel.as_deref(), Some("/collab/episode"), "{file}");
         assert_eq!(loc.field.as_deref(), Some(*field), "{file}");
         let msg = x.error.as_deref().unwrap();
-        let head = format!("{}: channel /collab/episode, episode {episode}: bad episode start: does not fit the dataset", path.display());
+        let head = format!(
+            "{}: channel /collab/episode, episode {episode}: episode does not fit the dataset",
+            path.display()
+        );
         assert!(
             msg.starts_with(&head) && msg.contains(text),
             "{file}: {msg}"
@@ -318,7 +325,7 @@ fn recordings_the_dataset_refuses_are_rejected_located_and_quarantined_and_the_o
         );
         assert!(!path.exists() && q.join(file).exists(), "{file}");
         let why = reason(&q, file);
-        assert_eq!(why["kind"], "bad_episode_start", "{file}");
+        assert_eq!(why["kind"], "incompatible_episode", "{file}");
         assert_eq!(why["message"], msg, "{file}");
         assert_eq!(why["episode"], episode.as_str(), "{file}");
         assert_eq!(why["channel"], "/collab/episode", "{file}");

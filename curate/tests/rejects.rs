@@ -227,9 +227,19 @@ fn a_dataset_from_before_the_recorded_time_column_still_accepts_new_episodes() {
     let mut ds = Dataset::create(dir.path().join("ds"), "local/old", &spec).unwrap();
     let rep = ds.append(&[e0]).unwrap();
     assert_eq!(rep.episodes.len(), 1);
-    assert!(!ds.info().features.contains(collab_curate::features::RECORDED_TIMESTAMP));
+    assert!(!ds
+        .info()
+        .features
+        .contains(collab_curate::features::RECORDED_TIMESTAMP));
     assert!(collab_curate::validate(ds.root()).is_empty());
     // Any other difference is still refused.
-    let other = episode("o", 2, &EpisodeOpts { state_dim: 3, ..Default::default() });
+    let other = episode(
+        "o",
+        2,
+        &EpisodeOpts {
+            state_dim: 3,
+            ..Default::default()
+        },
+    );
     assert_refused(&mut ds, &[other], "observation.state");
 }

@@ -116,7 +116,10 @@ fn create_append_twice_reopen_read_back() {
     let second = snapshot(&root);
     for (path, bytes) in &first {
         let p = path.to_string_lossy();
-        if p.starts_with("data/") || p.starts_with("meta/episodes/") || p.starts_with("_collab/log/0") {
+        if p.starts_with("data/")
+            || p.starts_with("meta/episodes/")
+            || p.starts_with("_collab/log/0")
+        {
             assert_eq!(second.get(path), Some(bytes), "{p} changed");
         }
     }
@@ -288,7 +291,11 @@ fn staged_append_is_invisible_until_committed_and_refreshed() {
     let r = DatasetReader::open(&root).unwrap();
     assert_eq!((r.version(), r.info().total_episodes), (Some(2), 2));
     assert_eq!(r.frames(1).unwrap().len(), 4);
-    assert_eq!(common::snapshot(&store), before, "a reader wrote to the dataset");
+    assert_eq!(
+        common::snapshot(&store),
+        before,
+        "a reader wrote to the dataset"
+    );
     ds.refresh_meta().unwrap();
     assert!(root.join(&staged.data_files[0]).is_file());
     assert!(!store.join(&staged.staging).exists());
@@ -398,7 +405,8 @@ fn one_dimensional_state_and_action_are_scalar_columns_as_in_lerobot() {
         ..opts(5, "grip")
     };
     let e = episode("one", 1, &o);
-    let mut ds = Dataset::create(&root, "local/one", &DatasetSpec::for_episode(&e).unwrap()).unwrap();
+    let mut ds =
+        Dataset::create(&root, "local/one", &DatasetSpec::for_episode(&e).unwrap()).unwrap();
     ds.append(std::slice::from_ref(&e)).unwrap();
     assert!(validate(&root).is_empty(), "{:#?}", validate(&root));
     let r = DatasetReader::open(&root).unwrap();

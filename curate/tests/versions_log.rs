@@ -347,26 +347,43 @@ fn verify_finds_corruption_and_gc_removes_only_what_no_commit_names() {
     );
 
     // An append refuses to build on it, naming the file and the command that repairs it.
-    let err = Dataset::open(&root).unwrap().append(&[ep("c", 3, 2)]).unwrap_err();
+    let err = Dataset::open(&root)
+        .unwrap()
+        .append(&[ep("c", 3, 2)])
+        .unwrap_err();
     assert_eq!(err.kind(), "needs_repair");
     let msg = err.to_string();
-    assert!(msg.contains("file-009.parquet") && msg.contains("collab-data repair"), "{msg}");
+    assert!(
+        msg.contains("file-009.parquet") && msg.contains("collab-data repair"),
+        "{msg}"
+    );
 
     // gc deletes only what no commit needs (the uncommitted staging), never the stray: it
     // could be the only copy of something. Young: kept by default; a dry run removes nothing.
     // (Older versions' trees, hard links only, are gc's to remove too.)
     let staging = |items: &[collab_curate::versions::GcItem]| {
-        items.iter().filter(|i| i.path.starts_with("_collab/staging/")).count()
+        items
+            .iter()
+            .filter(|i| i.path.starts_with("_collab/staging/"))
+            .count()
     };
     let only_staging_and_trees = |items: &[collab_curate::versions::GcItem]| {
-        items.iter().all(|i| i.path.starts_with("_collab/staging/") || i.path.starts_with("_collab/trees/"))
+        items
+            .iter()
+            .all(|i| i.path.starts_with("_collab/staging/") || i.path.starts_with("_collab/trees/"))
     };
     let g = collab_curate::gc(&root, Duration::from_secs(3600), false).unwrap();
     assert!(g.removed.is_empty() && staging(&g.kept) == 1, "{g:#?}");
     let g = collab_curate::gc(&root, Duration::ZERO, true).unwrap();
-    assert!(staging(&g.removed) == 1 && only_staging_and_trees(&g.removed), "{g:#?}");
+    assert!(
+        staging(&g.removed) == 1 && only_staging_and_trees(&g.removed),
+        "{g:#?}"
+    );
     let g = collab_curate::gc(&root, Duration::ZERO, false).unwrap();
-    assert!(staging(&g.removed) == 1 && only_staging_and_trees(&g.removed), "{g:#?}");
+    assert!(
+        staging(&g.removed) == 1 && only_staging_and_trees(&g.removed),
+        "{g:#?}"
+    );
     assert!(root.join("data/chunk-000/file-009.parquet").exists());
     // repair moves it aside (with the tree it was in) and rebuilds the live tree.
     let rep = collab_curate::repair(&root, &Default::default()).unwrap();
@@ -376,7 +393,11 @@ fn verify_finds_corruption_and_gc_removes_only_what_no_commit_names() {
     let aside = common::store(&root).join(rep.lost_found.as_ref().unwrap());
     let mut kept = Vec::new();
     collab_curate::versions::consistency::files_under(&aside, "trees", &mut kept);
-    assert!(kept.iter().any(|f| f.ends_with("data/chunk-000/file-009.parquet")), "{kept:?}");
+    assert!(
+        kept.iter()
+            .any(|f| f.ends_with("data/chunk-000/file-009.parquet")),
+        "{kept:?}"
+    );
     let v = collab_curate::verify(&root).unwrap();
     assert!(v.ok() && v.notes.is_empty(), "{v:#?}");
 
@@ -474,12 +495,19 @@ fn meta_files_a_power_cut_tore_are_rebuilt_from_the_log() {
         let v = collab_curate::verify(&root).unwrap();
         assert!(!v.ok(), "{f}: {v:#?}");
         assert!(
-            v.problems.iter().any(|p| p.file == *f || p.file == "meta/collab.json"),
+            v.problems
+                .iter()
+                .any(|p| p.file == *f || p.file == "meta/collab.json"),
             "{f}: {:#?}",
             v.problems
         );
         let rep = collab_curate::repair(&root, &Default::default()).unwrap();
-        assert!(rep.actions.iter().any(|a| a.contains("rebuilt the live tree")), "{rep:#?}");
+        assert!(
+            rep.actions
+                .iter()
+                .any(|a| a.contains("rebuilt the live tree")),
+            "{rep:#?}"
+        );
         assert!(collab_curate::verify(&root).unwrap().ok());
         assert_eq!(
             std::fs::read(root.join(f)).unwrap(),

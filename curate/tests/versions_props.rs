@@ -197,7 +197,10 @@ impl World<'_> {
             visible.difference(&named)
         );
         // And exactly one version's files: the one the live link shows.
-        if let Some(shown) = collab_curate::Layout::resolve(self.root).unwrap().live_version() {
+        if let Some(shown) = collab_curate::Layout::resolve(self.root)
+            .unwrap()
+            .live_version()
+        {
             let at: BTreeSet<String> = log
                 .snapshot(shown)
                 .unwrap()

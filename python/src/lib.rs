@@ -61,15 +61,13 @@ const DATASET_SUBCLASSES: [(&str, TypeFn); 4] = [
     ("no_such_version", |py| py.get_type::<NoSuchVersionError>()),
     ("version_conflict", |py| py.get_type::<LostRaceError>()),
     ("too_many_retries", |py| py.get_type::<LostRaceError>()),
-    ("episode_conflict", |py| py.get_type::<EpisodeConflictError>()),
+    ("episode_conflict", |py| {
+        py.get_type::<EpisodeConflictError>()
+    }),
 ];
 
 /// An instance of `ty` with message `msg` and the given attributes set, as a PyErr.
-fn located_err(
-    ty: Bound<'_, PyType>,
-    msg: String,
-    attrs: [(&str, Option<Py<PyAny>>); 6],
-) -> PyErr {
+fn located_err(ty: Bound<'_, PyType>, msg: String, attrs: [(&str, Option<Py<PyAny>>); 6]) -> PyErr {
     let py = ty.py();
     let build = || -> PyResult<PyErr> {
         let value = ty.call1((msg,))?;
@@ -150,7 +148,10 @@ fn read_recording(py: Python<'_>, path: PathBuf) -> PyResult<Py<PyAny>> {
             })
         })
         .collect();
-    let truncated = rec.truncated.as_ref().map(|t| t.to_error(&rec.path).to_string());
+    let truncated = rec
+        .truncated
+        .as_ref()
+        .map(|t| t.to_error(&rec.path).to_string());
     let truncation = rec.truncated.as_ref().map(|t| {
         serde_json::json!({
             "episode_uid": t.episode_uid,
@@ -173,8 +174,15 @@ fn read_recording(py: Python<'_>, path: PathBuf) -> PyResult<Py<PyAny>> {
 
 /// The dataset a Python caller names: a `DatasetRef` (`DIR`, `DIR@N`, `DIR@HEAD~k`, parsed
 /// as every `collab-data` command parses it), or `DIR` with `version=N`.
-fn dataset_ref(py: Python<'_>, dataset: &Path, version: Option<u64>) -> PyResult<collab_curate::DatasetRef> {
-    let r: collab_curate::DatasetRef = dataset.to_string_lossy().parse().map_err(|e| dataset_err(py, e))?;
+fn dataset_ref(
+    py: Python<'_>,
+    dataset: &Path,
+    version: Option<u64>,
+) -> PyResult<collab_curate::DatasetRef> {
+    let r: collab_curate::DatasetRef = dataset
+        .to_string_lossy()
+        .parse()
+        .map_err(|e| dataset_err(py, e))?;
     match version {
         None => Ok(r),
         Some(v) if !r.is_pinned() => Ok(collab_curate::DatasetRef::new(
@@ -197,21 +205,30 @@ fn dataset_info(py: Python<'_>, dataset: PathBuf, version: Option<u64>) -> PyRes
     let reader = py
         .detach(|| collab_curate::DatasetReader::open_ref(&r))
         .map_err(|e| dataset_err(py, e))?;
-    let value = serde_json::to_value(reader.info()).map_err(|e| DatasetError::new_err(e.to_string()))?;
+    let value =
+        serde_json::to_value(reader.info()).map_err(|e| DatasetError::new_err(e.to_string()))?;
     json_to_py(py, &value)
 }
 
 /// The dataset's invariant violations as `file: field: reason` strings; empty when valid.
 #[pyfunction]
 fn validate_dataset(root: PathBuf) -> Vec<String> {
-    collab_curate::validate(&root).iter().map(ToString::to_string).collect()
+    collab_curate::validate(&root)
+        .iter()
+        .map(ToString::to_string)
+        .collect()
 }
 
 /// Encodes an 8-bit RGB image (`height * width * 3` bytes, row-major) as a PNG file, with
 /// the png crate's fast mode (fdeflate): several times faster than libpng's level 1 at a
 /// similar size, which matters because the recorder encodes one frame per control step.
 #[pyfunction]
-fn encode_png(py: Python<'_>, data: &[u8], width: u32, height: u32) -> PyResult<Py<pyo3::types::PyBytes>> {
+fn encode_png(
+    py: Python<'_>,
+    data: &[u8],
+    width: u32,
+    height: u32,
+) -> PyResult<Py<pyo3::types::PyBytes>> {
     let expected = width as usize * height as usize * 3;
     if data.len() != expected {
         return Err(pyo3::exceptions::PyValueError::new_err(format!(
@@ -247,13 +264,19 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DatasetError", py.get_type::<DatasetError>())?;
     m.add("NoSuchVersionError", py.get_type::<NoSuchVersionError>())?;
     m.add("LostRaceError", py.get_type::<LostRaceError>())?;
-    m.add("EpisodeConflictError", py.get_type::<EpisodeConflictError>())?;
+    m.add(
+        "EpisodeConflictError",
+        py.get_type::<EpisodeConflictError>(),
+    )?;
     let classes = PyDict::new(py);
     for (kind, ty) in DATASET_SUBCLASSES {
         classes.set_item(kind, ty(py))?;
     }
     m.add("DATASET_ERROR_CLASSES", classes)?;
-    m.add("INGEST_ERROR_KINDS", pyo3::types::PyTuple::new(py, collab_ingest::IngestError::KINDS)?)?;
+    m.add(
+        "INGEST_ERROR_KINDS",
+        pyo3::types::PyTuple::new(py, collab_ingest::IngestError::KINDS)?,
+    )?;
     m.add_function(wrap_pyfunction!(read_recording, m)?)?;
     m.add_function(wrap_pyfunction!(dataset_info, m)?)?;
     m.add_function(wrap_pyfunction!(validate_dataset, m)?)?;

@@ -25,8 +25,12 @@ pub struct Args {
 /// `90`, `90s`, `30m`, `1h`, `2d`.
 pub fn parse_duration(s: &str) -> Result<Duration, String> {
     let s = s.trim();
-    let (num, unit) = s.find(|c: char| !c.is_ascii_digit()).map_or((s, ""), |i| s.split_at(i));
-    let n: u64 = num.parse().map_err(|_| format!("{s:?} is not a duration (e.g. 90s, 30m, 1h, 2d)"))?;
+    let (num, unit) = s
+        .find(|c: char| !c.is_ascii_digit())
+        .map_or((s, ""), |i| s.split_at(i));
+    let n: u64 = num
+        .parse()
+        .map_err(|_| format!("{s:?} is not a duration (e.g. 90s, 30m, 1h, 2d)"))?;
     let secs = match unit.trim() {
         "" | "s" => n,
         "m" | "min" => n * 60,
@@ -47,7 +51,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if !r.removed.is_empty() {
         let mut t = table([verb, "bytes", "age", "why"]);
         for i in &r.removed {
-            t.add_row(vec![i.path.clone(), i.bytes.to_string(), format!("{}s", i.age_s), i.why.to_string()]);
+            t.add_row(vec![
+                i.path.clone(),
+                i.bytes.to_string(),
+                format!("{}s", i.age_s),
+                i.why.to_string(),
+            ]);
         }
         outln!("{t}")?;
     }

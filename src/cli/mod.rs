@@ -22,7 +22,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Debug, Parser)]
-#[command(name = "collab-data", version, about = "Ingest collab.v1 recordings into LeRobot v3.0 datasets and inspect them")]
+#[command(
+    name = "collab-data",
+    version,
+    about = "Ingest collab.v1 recordings into LeRobot v3.0 datasets and inspect them"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -85,7 +89,10 @@ pub(crate) fn parse_ref(s: &str) -> Result<DatasetRef, String> {
 /// A dataset argument that names no version (commands that write, or check every version).
 pub(crate) fn unpinned(r: &DatasetRef, command: &str) -> anyhow::Result<PathBuf> {
     if r.is_pinned() {
-        anyhow::bail!("{command} works on the whole dataset, not one version: drop `@{}`", r.version());
+        anyhow::bail!(
+            "{command} works on the whole dataset, not one version: drop `@{}`",
+            r.version()
+        );
     }
     Ok(r.path().to_path_buf())
 }
@@ -94,10 +101,16 @@ pub(crate) fn unpinned(r: &DatasetRef, command: &str) -> anyhow::Result<PathBuf>
 /// (tests and benchmarks set them).
 pub(crate) fn store_options() -> StoreOptions {
     let mut o = StoreOptions::default();
-    if let Some(n) = std::env::var("COLLAB_CHECKPOINT_INTERVAL").ok().and_then(|v| v.parse().ok()) {
+    if let Some(n) = std::env::var("COLLAB_CHECKPOINT_INTERVAL")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
         o.checkpoint_interval = n;
     }
-    if let Some(s) = std::env::var("COLLAB_LOCK_TIMEOUT_S").ok().and_then(|v| v.parse::<f64>().ok()) {
+    if let Some(s) = std::env::var("COLLAB_LOCK_TIMEOUT_S")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+    {
         o.lock_timeout = std::time::Duration::from_secs_f64(s);
     }
     o

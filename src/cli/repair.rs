@@ -28,13 +28,25 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             outln!("{name}: {a}")?;
         }
         for p in &r.unrepaired {
-            outln!("{name}: NOT repaired: {}: {} (restore it from a backup)", p.path, p.reason)?;
+            outln!(
+                "{name}: NOT repaired: {}: {} (restore it from a backup)",
+                p.path,
+                p.reason
+            )?;
         }
         outln!(
             "{name}: {} — the live path shows version {}",
-            if r.unrepaired.is_empty() { "ok" } else { "still damaged" },
+            if r.unrepaired.is_empty() {
+                "ok"
+            } else {
+                "still damaged"
+            },
             r.version
         )?;
     }
-    Ok(if r.unrepaired.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(if r.unrepaired.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }

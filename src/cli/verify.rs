@@ -35,5 +35,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             r.problems.len()
         )?;
     }
-    Ok(if r.ok() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(if r.ok() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }

@@ -9,8 +9,8 @@ use super::meta;
 use super::snapshot::Snapshot;
 use crate::dataset_ref::{DatasetRef, VersionSpec};
 use crate::error::{CurateError, Result};
-use crate::layout::Layout;
 use crate::fsio;
+use crate::layout::Layout;
 
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct CheckoutReport {

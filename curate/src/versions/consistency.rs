@@ -202,7 +202,9 @@ fn check_live_tree(tree: &Path, head: &Snapshot, named: &HashSet<&str>, out: &mu
             bad(out, rel.into(), "missing from the live tree".into());
         }
     }
-    if meta::intact_marker(tree).is_none() && out.iter().all(|p| p.kind != ProblemKind::LiveTreeDamaged) {
+    if meta::intact_marker(tree).is_none()
+        && out.iter().all(|p| p.kind != ProblemKind::LiveTreeDamaged)
+    {
         bad(
             out,
             meta::COLLAB_META_PATH.into(),
@@ -217,13 +219,24 @@ fn check_live_tree(tree: &Path, head: &Snapshot, named: &HashSet<&str>, out: &mu
     let present: HashSet<String> = present.into_iter().collect();
     for f in named {
         if !present.contains(*f) {
-            bad(out, f.to_string(), "missing from the live tree (LeRobot would not see its frames)".into());
+            bad(
+                out,
+                f.to_string(),
+                "missing from the live tree (LeRobot would not see its frames)".into(),
+            );
         }
     }
-    let mut extra: Vec<&String> = present.iter().filter(|p| !named.contains(p.as_str())).collect();
+    let mut extra: Vec<&String> = present
+        .iter()
+        .filter(|p| !named.contains(p.as_str()))
+        .collect();
     extra.sort();
     for p in extra {
-        bad(out, p.clone(), "in the live tree, but its version does not name it (LeRobot would load it)".into());
+        bad(
+            out,
+            p.clone(),
+            "in the live tree, but its version does not name it (LeRobot would load it)".into(),
+        );
     }
 }
 
@@ -307,13 +320,17 @@ pub fn repair(path: impl AsRef<Path>, opts: &crate::StoreOptions) -> Result<Repa
                 crate::fsio::create_parent(&to)?;
                 std::fs::rename(layout.store.join(&p.path), &to)
                     .map_err(|e| CurateError::io(layout.store.join(&p.path), "move aside", e))?;
-                report.actions.push(format!("moved {} to {aside}/{}", p.path, p.path));
+                report
+                    .actions
+                    .push(format!("moved {} to {aside}/{}", p.path, p.path));
                 report.lost_found = Some(aside.clone());
             }
             (ProblemKind::MissingFile, Fix::Repair) => {
                 let tree = layout.store.join(layout.live_tree().unwrap_or_default());
                 layout::link_into(&tree, &layout.store, &p.path)?;
-                report.actions.push(format!("relinked {} from the live tree", p.path));
+                report
+                    .actions
+                    .push(format!("relinked {} from the live tree", p.path));
             }
             (ProblemKind::LogBehindLive, _) | (ProblemKind::LiveTreeDamaged, _) => rebuild = true,
             _ => report.unrepaired.push(p.clone()),
@@ -331,21 +348,23 @@ pub fn repair(path: impl AsRef<Path>, opts: &crate::StoreOptions) -> Result<Repa
         ));
         if let Some(old) = old {
             let to = layout.store.join(&aside).join("trees");
-            std::fs::create_dir_all(&to).map_err(|e| CurateError::io(&to, "create directory", e))?;
+            std::fs::create_dir_all(&to)
+                .map_err(|e| CurateError::io(&to, "create directory", e))?;
             let name = old.rsplit('/').next().unwrap_or_default().to_string();
             if std::fs::rename(layout.store.join(&old), to.join(&name)).is_ok() {
-                report
-                    .actions
-                    .push(format!("moved the damaged tree {old} to {aside}/trees/{name}"));
+                report.actions.push(format!(
+                    "moved the damaged tree {old} to {aside}/trees/{name}"
+                ));
                 report.lost_found = Some(aside.clone());
             }
         }
     }
     let rf = roll_forward(&log, &layout, Some(head))?;
     if rf.repaired {
-        report
-            .actions
-            .push(format!("published version {} (an interrupted append)", rf.snapshot.version));
+        report.actions.push(format!(
+            "published version {} (an interrupted append)",
+            rf.snapshot.version
+        ));
     }
     report.version = rf.snapshot.version;
     Ok(report)

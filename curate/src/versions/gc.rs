@@ -81,10 +81,16 @@ pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
         super::repair::roll_forward(&log, &layout, None)?.snapshot
     };
     let problems = super::consistency::check(&layout, &log, &head)?;
-    if let Some(p) = problems.iter().find(|p| p.kind == ProblemKind::LogBehindLive) {
+    if let Some(p) = problems
+        .iter()
+        .find(|p| p.kind == ProblemKind::LogBehindLive)
+    {
         return Err(CurateError::NeedsRepair {
             path: p.path.clone().into(),
-            reason: format!("{}; gc removes nothing while files may be their only copy", p.reason),
+            reason: format!(
+                "{}; gc removes nothing while files may be their only copy",
+                p.reason
+            ),
             repair: layout.repair_command(),
         });
     }

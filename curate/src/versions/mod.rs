@@ -30,8 +30,8 @@ use crate::layout::Layout;
 use crate::options::StoreOptions;
 
 pub use checkout::{checkout, checkout_ref, with_version_root, CheckoutReport};
-pub use consistency::{repair, Fix, Problem, ProblemKind, RepairReport};
 pub use commit::{Commit, EpisodeEntry, FileEntry, FileKind, MetaState, Operation};
+pub use consistency::{repair, Fix, Problem, ProblemKind, RepairReport};
 pub use diff::{diff, VersionDiff};
 pub use gc::{gc, GcItem, GcReport};
 pub use log::Log;
@@ -52,7 +52,8 @@ pub(crate) fn open_store_log(layout: &Layout, opts: &StoreOptions) -> Result<Log
 
 /// Whether the dataset at `path` has a log.
 pub fn has_log(path: impl AsRef<Path>) -> bool {
-    Layout::resolve(path).is_ok_and(|l| l.versioned() && l.store.join(log::commit_path(0)).is_file())
+    Layout::resolve(path)
+        .is_ok_and(|l| l.versioned() && l.store.join(log::commit_path(0)).is_file())
 }
 
 /// Files of `snap` not in place under `root` yet (a writer committed them and died before

@@ -12,19 +12,19 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::commit::{Commit, FileKind};
+use super::consistency::{Fix, ProblemKind};
 use super::log::{checkpoint_path, commit_path};
 use super::snapshot::Snapshot;
 use crate::episodes;
+use crate::error::CurateError;
 use crate::features;
 use crate::info::{DatasetInfo, EPISODES_DIR, INFO_PATH, STATS_PATH, TASKS_PATH};
+use crate::layout::{Layout, LayoutKind};
 use crate::parquet_io;
 use crate::stage::{file_digest, STAGING_DIR};
 use crate::stats::Stats;
 use crate::tasks;
-use crate::error::CurateError;
-use crate::layout::{Layout, LayoutKind};
 use crate::validate::{validate, Violation};
-use super::consistency::{Fix, ProblemKind};
 
 #[derive(Debug, Clone, Serialize)]
 pub struct VerifyReport {
@@ -433,7 +433,11 @@ pub fn verify(path: impl AsRef<Path>) -> crate::error::Result<VerifyReport> {
     };
     if !r.versioned {
         if layout.kind == LayoutKind::Missing {
-            return Err(CurateError::not_found(&layout.live, "dataset", "no dataset here"));
+            return Err(CurateError::not_found(
+                &layout.live,
+                "dataset",
+                "no dataset here",
+            ));
         }
         r.notes
             .push("no log: checked as a plain LeRobot root".into());

@@ -58,3 +58,87 @@ impl EpisodeFilter {
         all.iter().filter(|e| self.keeps(e)).collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episodes::CollabEpisode;
+
+    fn ep(task: &str, success: bool, expert: i64, length: i64, operator: &str) -> EpisodeRecord {
+        EpisodeRecord {
+            episode_index: 0,
+            tasks: vec![format!("do {task}")],
+            length,
+            data_chunk_index: 0,
+            data_file_index: 0,
+            dataset_from_index: 0,
+            dataset_to_index: length,
+            meta_chunk_index: 0,
+            meta_file_index: 0,
+            videos: vec![],
+            collab: Some(CollabEpisode {
+                task_name: task.into(),
+                source: "sim/metaworld".into(),
+                operator_id: operator.into(),
+                success,
+                expert_steps: expert,
+                ..Default::default()
+            }),
+            file: String::new(),
+        }
+    }
+
+    #[test]
+    fn every_set_field_must_match_and_unset_ones_keep_everything() {
+        let all = [
+            ep("reach-v3", true, 2, 10, "ana"),
+            ep("push-v3", false, 5, 10, "ben"),
+            ep("reach-v3", false, 0, 10, "ana"),
+        ];
+        let pick = |f: EpisodeFilter| f.apply(&all).len();
+        assert_eq!(pick(EpisodeFilter::default()), 3);
+        let task = |t: &str| EpisodeFilter {
+            task: Some(t.into()),
+            ..Default::default()
+        };
+        assert_eq!(pick(task("reach-v3")), 2);
+        assert_eq!(pick(task("do push-v3")), 1, "the task string matches too");
+        assert_eq!(
+            pick(EpisodeFilter {
+                success: Some(false),
+                ..Default::default()
+            }),
+            2
+        );
+        assert_eq!(
+            pick(EpisodeFilter {
+                operator: Some("ana".into()),
+                success: Some(false),
+                ..Default::default()
+            }),
+            1
+        );
+        assert_eq!(
+            pick(EpisodeFilter {
+                min_expert_share: Some(0.2),
+                ..Default::default()
+            }),
+            2
+        );
+        assert_eq!(
+            pick(EpisodeFilter {
+                max_expert_share: Some(0.0),
+                ..Default::default()
+            }),
+            1
+        );
+        let mut plain = ep("x", true, 1, 4, "");
+        plain.collab = None;
+        assert!(!EpisodeFilter {
+            source: Some("sim/metaworld".into()),
+            ..Default::default()
+        }
+        .keeps(&plain));
+        assert!(EpisodeFilter::default().keeps(&plain));
+    }
+}

@@ -2,7 +2,7 @@
 
 use super::output::{fmt_share, outln, print_json, table};
 use super::DatasetArg;
-use collab_curate::{DatasetReader, EpisodeRecord};
+use collab_curate::{expert_share, DatasetReader, EpisodeFilter, EpisodeRecord};
 use serde_json::{json, Value};
 use std::process::ExitCode;
 
@@ -25,34 +25,23 @@ pub struct Args {
     /// Keep episodes whose expert share of frames is at most this (0..1).
     #[arg(long)]
     pub max_expert_share: Option<f64>,
+    /// Keep episodes this operator acted in as the expert.
+    #[arg(long)]
+    pub operator: Option<String>,
 }
 
 impl Args {
-    fn keeps(&self, ep: &EpisodeRecord) -> bool {
-        let c = ep.collab.as_ref();
-        let share = expert_share(ep);
-        self.task
-            .as_ref()
-            .is_none_or(|t| ep.tasks.contains(t) || c.is_some_and(|c| &c.task_name == t))
-            && self
-                .source
-                .as_ref()
-                .is_none_or(|s| c.is_some_and(|c| &c.source == s))
-            && self
-                .success
-                .is_none_or(|s| c.is_some_and(|c| c.success == s))
-            && self
-                .min_expert_share
-                .is_none_or(|m| share.is_some_and(|x| x >= m))
-            && self
-                .max_expert_share
-                .is_none_or(|m| share.is_some_and(|x| x <= m))
+    /// The library's filter (the trainer and the service select episodes the same way).
+    fn filter(&self) -> EpisodeFilter {
+        EpisodeFilter {
+            task: self.task.clone(),
+            source: self.source.clone(),
+            success: self.success,
+            operator: self.operator.clone(),
+            min_expert_share: self.min_expert_share,
+            max_expert_share: self.max_expert_share,
+        }
     }
-}
-
-fn expert_share(ep: &EpisodeRecord) -> Option<f64> {
-    let c = ep.collab.as_ref()?;
-    (ep.length > 0).then(|| c.expert_steps as f64 / ep.length as f64)
 }
 
 /// The JSON row of an episode; `collab/*` fields are null for datasets without them.
@@ -83,7 +72,7 @@ pub fn episode_json(ep: &EpisodeRecord) -> Value {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let reader = DatasetReader::open_ref(&args.ds.dataset)?;
-    let kept: Vec<&EpisodeRecord> = reader.episodes().iter().filter(|e| args.keeps(e)).collect();
+    let kept: Vec<&EpisodeRecord> = args.filter().apply(reader.episodes());
     if args.ds.json {
         print_json(&kept.iter().map(|e| episode_json(e)).collect::<Vec<_>>())?;
         return Ok(ExitCode::SUCCESS);

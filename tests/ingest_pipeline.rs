@@ -5,16 +5,15 @@
 //! commits; a retry counts added vs already present; a damaged dataset stops the run (exit 2)
 //! with the repair command and quarantines nothing good.
 
-use collab_ingest::schema::{episode_event::Event as Ev, EpisodeEnd, EpisodeEvent};
-use collab_ingest::{
-    Actor, CameraSpec, EpisodeMeta, ImageFormat, RecordingWriter, StepInput, WriterOptions,
-};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 const BIN: &str = env!("CARGO_BIN_EXE_collab-data");
-const PNG: &[u8] = include_bytes!("../ingest/tests/fixtures/python-frame-0-0.png"); // 16x12
+
+#[path = "support/recordings.rs"]
+mod recordings;
+use recordings::{write, write_bare_episode, Spec};
 
 fn collab_data(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
     let mut cmd = Command::new(BIN);
@@ -42,127 +41,6 @@ fn stderr(out: &Output) -> String {
 
 fn quarantine(ds: &Path) -> PathBuf {
     collab_curate::pipeline::default_quarantine_dir(ds)
-}
-
-/// What a test recording holds; `Default` fits the datasets the tests build.
-#[derive(Clone)]
-struct Spec {
-    state_dim: usize,
-    cameras: Vec<&'static str>,
-    fps: f64,
-    episodes: usize,
-    steps: usize,
-}
-
-impl Default for Spec {
-    fn default() -> Self {
-        Spec {
-            state_dim: 4,
-            cameras: vec!["main"],
-            fps: 10.0,
-            episodes: 2,
-            steps: 3,
-        }
-    }
-}
-
-fn meta(s: &Spec) -> EpisodeMeta {
-    EpisodeMeta {
-        task: "reach-v3".into(),
-        instruction: "reach the goal".into(),
-        fps: s.fps,
-        robot_type: "sawyer".into(),
-        source: "test/ingest-pipeline".into(),
-        policy: "tiny@1".into(),
-        expert_kind: "scripted".into(),
-        operator_id: String::new(),
-        schedule: "fixed-interval:4".into(),
-        state_dim: s.state_dim,
-        action_dim: 2,
-        cameras: s
-            .cameras
-            .iter()
-            .map(|n| CameraSpec {
-                name: (*n).into(),
-                width: 16,
-                height: 12,
-                format: ImageFormat::Png,
-            })
-            .collect(),
-        state_names: vec![],
-        extra: serde_json::json!({}),
-        success: false,
-        end_reason: String::new(),
-    }
-}
-
-/// Writes recording `uid` (episodes `<uid>-ep<k>`) to `path`; returns the episode uids.
-fn write(path: &Path, uid: &str, s: &Spec) -> Vec<String> {
-    let opts = WriterOptions {
-        recording_uid: Some(uid.into()),
-        ..Default::default()
-    };
-    let mut w = RecordingWriter::create(path, opts).unwrap();
-    let m = meta(s);
-    let mut uids = Vec::new();
-    for e in 0..s.episodes {
-        let ep = format!("{uid}-ep{e}");
-        w.start_episode_with_uid(&ep, &m).unwrap();
-        for k in 0..s.steps {
-            let state: Vec<f32> = (0..s.state_dim).map(|i| (k * 10 + i) as f32).collect();
-            let images: Vec<&[u8]> = s.cameras.iter().map(|_| PNG).collect();
-            let expert = k % 4 == 3;
-            w.step(&StepInput {
-                timestamp_s: k as f64 / s.fps,
-                observation_state: &state,
-                action: &[0.5, -0.5],
-                actor: if expert { Actor::Expert } else { Actor::Policy },
-                expert_kind: if expert { "scripted" } else { "" },
-                expert_latency_s: 0.0,
-                reward: 0.0,
-                success: false,
-                images: &images,
-                log_time: None,
-            })
-            .unwrap();
-        }
-        w.end_episode(false, "timeout").unwrap();
-        uids.push(ep);
-    }
-    w.finish().unwrap();
-    uids
-}
-
-/// One episode whose start event says `fps` and whose end event follows with no step.
-fn write_no_steps(path: &Path, uid: &str, fps: f64) {
-    let opts = WriterOptions {
-        recording_uid: Some(uid.into()),
-        ..Default::default()
-    };
-    let mut w = RecordingWriter::create(path, opts).unwrap();
-    let m = EpisodeMeta {
-        fps,
-        ..meta(&Spec::default())
-    };
-    let ep = format!("{uid}-ep0");
-    let start = EpisodeEvent {
-        episode_uid: ep.clone(),
-        event: Some(Ev::Start(collab_ingest::writer::start_message(&m))),
-    };
-    let t = w.next_log_time();
-    w.write_event(&start, t).unwrap();
-    let end = EpisodeEvent {
-        episode_uid: ep,
-        event: Some(Ev::End(EpisodeEnd {
-            success: false,
-            steps: 0,
-            expert_steps: 0,
-            reason: "x".into(),
-        })),
-    };
-    let t = w.next_log_time();
-    w.write_event(&end, t).unwrap();
-    w.finish().unwrap();
 }
 
 /// A dataset holding one recording (two episodes); returns it and its episode uids.
@@ -218,12 +96,12 @@ fn recordings_the_dataset_refuses_are_quarantined_with_located_reasons_and_the_g
         &inbox.join("cameras.mcap"),
         "rec-cameras",
         &Spec {
-            cameras: vec!["main", "wrist"],
+            cameras: vec![("main", 16, 12), ("wrist", 16, 12)],
             ..Spec::default()
         },
     );
-    write_no_steps(&inbox.join("zero.mcap"), "rec-zero", 10.0);
-    write_no_steps(&inbox.join("frac.mcap"), "rec-frac", 12.5);
+    write_bare_episode(&inbox.join("zero.mcap"), "rec-zero", 10.0, 0);
+    write_bare_episode(&inbox.join("frac.mcap"), "rec-frac", 12.5, 0);
 
     let out = collab_data(&[&"ingest", &inbox, &"--dataset", &ds, &"--json", &"--quiet"]);
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
@@ -325,7 +203,7 @@ fn the_json_report_names_each_commit_and_a_run_larger_than_the_batch_becomes_sev
     let (ds, _) = dataset(dir.path());
     let inbox = dir.path().join("inbox");
     std::fs::create_dir(&inbox).unwrap();
-    // About 0.45 MiB of decoded episodes each: with --batch-mib 1 the third fills a commit.
+    // About half a MiB of decoded episodes each: with --batch-mib 1 a commit holds a few.
     let big = Spec {
         episodes: 2,
         steps: 1500,
@@ -347,26 +225,46 @@ fn the_json_report_names_each_commit_and_a_run_larger_than_the_batch_becomes_sev
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let r = json(&out);
     let commits = r["commits"].as_array().unwrap();
-    assert_eq!(commits.len(), 2, "{r}");
+    // The batching rule, replayed on the recordings' decoded sizes: whole recordings are
+    // added until the batch holds at least 1 MiB, then it is committed.
+    let mut want = Vec::new();
+    let (mut acc, mut n) = (0u64, 0u64);
+    for i in 0..4 {
+        let rec = collab_ingest::read_recording(&inbox.join(format!("r{i}.mcap"))).unwrap();
+        acc += collab_curate::pipeline::decoded_bytes(&rec);
+        n += 1;
+        if acc >= 1 << 20 {
+            want.push(n);
+            (acc, n) = (0, 0);
+        }
+    }
+    if n > 0 {
+        want.push(n);
+    }
+    assert!(
+        want.len() >= 2,
+        "the recordings are too small to need two commits: {want:?}"
+    );
+    assert_eq!(commits.len(), want.len(), "{r}");
     let versions: Vec<u64> = commits
         .iter()
         .map(|c| c["version"].as_u64().unwrap())
         .collect();
-    assert_eq!(versions, [2, 3]);
-    assert_eq!(r["version"], 3);
+    assert_eq!(versions, (2..2 + want.len() as u64).collect::<Vec<_>>());
+    assert_eq!(r["version"], 1 + want.len() as u64);
     assert!(
         commits
             .iter()
             .all(|c| c["attempts"] == 1 && c["published"] == true),
         "{r}"
     );
-    assert_eq!(r["attempts"], 2);
+    assert_eq!(r["attempts"], want.len() as u64);
     assert_eq!(
         commits
             .iter()
             .map(|c| c["recordings"].as_u64().unwrap())
             .collect::<Vec<_>>(),
-        [3, 1]
+        want
     );
     assert_eq!(
         commits
@@ -389,11 +287,19 @@ fn the_json_report_names_each_commit_and_a_run_larger_than_the_batch_becomes_sev
         .iter()
         .map(|x| x["version"].as_u64().unwrap())
         .collect();
-    assert_eq!(held, [2, 2, 2, 3]);
+    // Recording i went into the commit its batch made, in order.
+    let expected: Vec<u64> = want
+        .iter()
+        .enumerate()
+        .flat_map(|(c, &n)| std::iter::repeat_n(2 + c as u64, n as usize))
+        .collect();
+    assert_eq!(held, expected);
     let log = json(&collab_data(&[&"log", &ds, &"--json"]));
-    assert_eq!(log[0]["version"], 3);
-    assert_eq!(log[0]["episodes_added"], 2);
-    assert_eq!(log[1]["episodes_added"], 6);
+    assert_eq!(log[0]["version"], 1 + want.len() as u64);
+    // Newest first; two episodes per recording.
+    for (k, &n) in want.iter().rev().enumerate() {
+        assert_eq!(log[k]["episodes_added"], 2 * n, "{log}");
+    }
 
     // The same again: every episode already present, nothing committed; the table says so.
     let out = collab_data(&[&"ingest", &inbox, &"--dataset", &ds, &"--quiet"]);

@@ -6,155 +6,12 @@ use collab_curate::pipeline::{
     self, Event, Observer, QuarantinePolicy, Report, Selection, Settings, Stage, Status,
 };
 use collab_curate::DatasetReader;
-use collab_ingest::schema::{episode_event::Event as Ev, EpisodeEnd, EpisodeEvent};
-use collab_ingest::{
-    Actor, CameraSpec, EpisodeMeta, ImageFormat, RecordingWriter, StepInput, WriterOptions,
-};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
-fn png(w: u32, h: u32, seed: u32) -> Vec<u8> {
-    let img = image::RgbImage::from_fn(w, h, |x, y| {
-        image::Rgb([(x * 9 + seed) as u8, (y * 7) as u8, 90])
-    });
-    let mut out = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut out, image::ImageFormat::Png).unwrap();
-    out.into_inner()
-}
-
-/// What a test recording holds; `Default` fits the dataset the tests build.
-#[derive(Clone)]
-struct Spec {
-    state_dim: usize,
-    action_dim: usize,
-    cameras: Vec<(&'static str, u32, u32)>,
-    fps: f64,
-    episodes: usize,
-    steps: usize,
-    /// Added to every action (different content under the same uids).
-    action_offset: f32,
-}
-
-impl Default for Spec {
-    fn default() -> Self {
-        Spec {
-            state_dim: 4,
-            action_dim: 2,
-            cameras: vec![("main", 8, 6)],
-            fps: 10.0,
-            episodes: 2,
-            steps: 3,
-            action_offset: 0.0,
-        }
-    }
-}
-
-fn meta(s: &Spec) -> EpisodeMeta {
-    EpisodeMeta {
-        task: "reach-v3".into(),
-        instruction: "reach the goal".into(),
-        fps: s.fps,
-        robot_type: "sawyer".into(),
-        source: "test/pipeline".into(),
-        policy: "tiny@1".into(),
-        expert_kind: "scripted".into(),
-        operator_id: String::new(),
-        schedule: "fixed-interval:4".into(),
-        state_dim: s.state_dim,
-        action_dim: s.action_dim,
-        cameras: s
-            .cameras
-            .iter()
-            .map(|(n, w, h)| CameraSpec {
-                name: (*n).into(),
-                width: *w,
-                height: *h,
-                format: ImageFormat::Png,
-            })
-            .collect(),
-        state_names: vec![],
-        extra: serde_json::json!({}),
-        success: false,
-        end_reason: String::new(),
-    }
-}
-
-/// Writes recording `uid` (episodes `<uid>-ep<k>`) to `path`.
-fn write(path: &Path, uid: &str, s: &Spec) {
-    let opts = WriterOptions {
-        recording_uid: Some(uid.into()),
-        ..Default::default()
-    };
-    let mut w = RecordingWriter::create(path, opts).unwrap();
-    let m = meta(s);
-    for e in 0..s.episodes {
-        w.start_episode_with_uid(&format!("{uid}-ep{e}"), &m)
-            .unwrap();
-        for k in 0..s.steps {
-            let state: Vec<f32> = (0..s.state_dim).map(|i| (k * 10 + i) as f32).collect();
-            let action: Vec<f32> = (0..s.action_dim)
-                .map(|i| i as f32 * 0.1 + s.action_offset)
-                .collect();
-            let imgs: Vec<Vec<u8>> = s
-                .cameras
-                .iter()
-                .map(|(_, w, h)| png(*w, *h, (e * 31 + k) as u32))
-                .collect();
-            let images: Vec<&[u8]> = imgs.iter().map(Vec::as_slice).collect();
-            w.step(&StepInput {
-                timestamp_s: k as f64 / s.fps,
-                observation_state: &state,
-                action: &action,
-                actor: if k % 4 == 3 {
-                    Actor::Expert
-                } else {
-                    Actor::Policy
-                },
-                expert_kind: if k % 4 == 3 { "scripted" } else { "" },
-                expert_latency_s: 0.0,
-                reward: 0.0,
-                success: false,
-                images: &images,
-                log_time: None,
-            })
-            .unwrap();
-        }
-        w.end_episode(false, "timeout").unwrap();
-    }
-    w.finish().unwrap();
-}
-
-/// An episode whose start event says `fps` (written raw: the writer would refuse it).
-fn write_raw_start(path: &Path, uid: &str, fps: f64, steps_in_end: u32) {
-    let opts = WriterOptions {
-        recording_uid: Some(uid.into()),
-        ..Default::default()
-    };
-    let mut w = RecordingWriter::create(path, opts).unwrap();
-    let m = EpisodeMeta {
-        fps,
-        ..meta(&Spec::default())
-    };
-    let ep = format!("{uid}-ep0");
-    let start = EpisodeEvent {
-        episode_uid: ep.clone(),
-        event: Some(Ev::Start(collab_ingest::writer::start_message(&m))),
-    };
-    let t = w.next_log_time();
-    w.write_event(&start, t).unwrap();
-    let end = EpisodeEvent {
-        episode_uid: ep,
-        event: Some(Ev::End(EpisodeEnd {
-            success: false,
-            steps: steps_in_end,
-            expert_steps: 0,
-            reason: "x".into(),
-        })),
-    };
-    let t = w.next_log_time();
-    w.write_event(&end, t).unwrap();
-    w.finish().unwrap();
-}
+#[path = "../../tests/support/recordings.rs"]
+mod recordings;
+use recordings::{write, write_bare_episode as write_raw_start, Spec};
 
 /// A recording uid for a file name (uids are [A-Za-z0-9_-]).
 fn uid_of(file: &str) -> String {
@@ -234,7 +91,7 @@ fn recordings_the_dataset_refuses_are_rejected_located_and_quarantined_and_the_o
         (
             "d-cameras.mcap",
             Spec {
-                cameras: vec![("main", 8, 6), ("wrist", 8, 6)],
+                cameras: vec![("main", 16, 12), ("wrist", 16, 12)],
                 ..d.clone()
             },
             "observation.images.wrist",
@@ -247,7 +104,7 @@ fn recordings_the_dataset_refuses_are_rejected_located_and_quarantined_and_the_o
                 ..d.clone()
             },
             "observation.images.main",
-            "`observation.images.main` shape [6, 8, 3] (dataset) vs [4, 6, 3] (episode)",
+            "`observation.images.main` shape [12, 16, 3] (dataset) vs [4, 6, 3] (episode)",
         ),
         (
             "f-fps.mcap",

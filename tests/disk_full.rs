@@ -10,7 +10,11 @@ use std::process::Command;
 use versions_support::*;
 
 /// A tmpfs of `size` mounted on a fresh folder, unmounted when dropped.
-struct Tmpfs(PathBuf, tempfile::TempDir);
+struct Tmpfs {
+    at: PathBuf,
+    /// Holds the folder the tmpfs is mounted on (removed after the unmount).
+    _dir: tempfile::TempDir,
+}
 
 impl Tmpfs {
     fn mount(size: &str) -> Tmpfs {
@@ -27,13 +31,13 @@ impl Tmpfs {
             "mounting a tmpfs failed (the test needs root): {}",
             String::from_utf8_lossy(&out.stderr)
         );
-        Tmpfs(at, dir)
+        Tmpfs { at, _dir: dir }
     }
 }
 
 impl Drop for Tmpfs {
     fn drop(&mut self) {
-        let _ = Command::new("umount").arg(&self.0).status();
+        let _ = Command::new("umount").arg(&self.at).status();
     }
 }
 
@@ -45,7 +49,7 @@ fn staging_entries(ds: &Path) -> usize {
 #[test]
 fn an_ingest_that_runs_out_of_space_fails_cleanly_and_the_retry_fits() {
     let fs = Tmpfs::mount("6m");
-    let ds = fs.0.join("ds");
+    let ds = fs.at.join("ds");
     let work = tempfile::tempdir().unwrap();
     let base = work.path().join("base.mcap");
     write_recording(&base, "rec-base", &[("b0", 3)]);
@@ -56,11 +60,11 @@ fn an_ingest_that_runs_out_of_space_fails_cleanly_and_the_retry_fits() {
     let big_episodes: Vec<(String, usize)> = (0..40).map(|i| (format!("g{i}"), 400)).collect();
     let eps: Vec<(&str, usize)> = big_episodes.iter().map(|(u, n)| (u.as_str(), *n)).collect();
     write_recording(&big, "rec-big", &eps);
-    let filler = fs.0.join("filler");
+    let filler = fs.at.join("filler");
     let free = {
         let out = Command::new("df")
             .args(["--output=avail", "-B1"])
-            .arg(&fs.0)
+            .arg(&fs.at)
             .output()
             .unwrap();
         String::from_utf8_lossy(&out.stdout)
@@ -109,8 +113,18 @@ fn an_ingest_that_runs_out_of_space_fails_cleanly_and_the_retry_fits() {
 
 /// Free inodes on the file system holding `p`.
 fn free_inodes(p: &Path) -> u64 {
-    let out = Command::new("df").args(["--output=iavail"]).arg(p).output().unwrap();
-    String::from_utf8_lossy(&out.stdout).lines().nth(1).unwrap().trim().parse().unwrap()
+    let out = Command::new("df")
+        .args(["--output=iavail"])
+        .arg(p)
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .nth(1)
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap()
 }
 
 /// The disk fills at every moment of an append in turn (a tmpfs with a few inodes left, from
@@ -128,30 +142,48 @@ fn the_disk_filling_at_any_moment_of_an_append_never_loses_or_hides_a_commit() {
     let (mut nothing, mut pending, mut done) = (0, 0, 0);
     for left in 0..24u64 {
         let fs = Tmpfs::mount("8m,nr_inodes=200");
-        let ds = fs.0.join("ds");
+        let ds = fs.at.join("ds");
         ok(run(ingest_cmd(&ds, &[&base])));
-        let fill = fs.0.join("fill");
+        let fill = fs.at.join("fill");
         std::fs::create_dir(&fill).unwrap();
         let mut i = 0;
-        while free_inodes(&fs.0) > left {
+        while free_inodes(&fs.at) > left {
             std::fs::write(fill.join(i.to_string()), b"").unwrap();
             i += 1;
         }
         let out = run(ingest_cmd(&ds, &[&next]));
         let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
-        let msg = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-        let head = collab_curate::versions::open_log(&ds).unwrap().head().unwrap();
+        let msg = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let head = collab_curate::versions::open_log(&ds)
+            .unwrap()
+            .head()
+            .unwrap();
         assert_one_version_visible(&ds);
-        assert_eq!(collab_curate::DatasetReader::open(&ds).unwrap().version(), head, "{left}: readers see HEAD");
+        assert_eq!(
+            collab_curate::DatasetReader::open(&ds).unwrap().version(),
+            head,
+            "{left}: readers see HEAD"
+        );
         match (out.status.code(), head) {
             (Some(0), Some(2)) => done += 1,
             (Some(2), Some(1)) => {
                 nothing += 1;
-                assert_eq!(staging_entries(&ds), 0, "{left}: staging left behind: {msg}");
+                assert_eq!(
+                    staging_entries(&ds),
+                    0,
+                    "{left}: staging left behind: {msg}"
+                );
             }
             (Some(2), Some(2)) => {
                 pending += 1;
-                assert_eq!(report["failure"]["kind"], "publish_pending", "{left}: {msg}");
+                assert_eq!(
+                    report["failure"]["kind"], "publish_pending",
+                    "{left}: {msg}"
+                );
                 assert_eq!(report["failure"]["version"], 2, "{left}: {msg}");
                 assert!(msg.contains("collab-data repair"), "{left}: {msg}");
             }
@@ -163,6 +195,12 @@ fn the_disk_filling_at_any_moment_of_an_append_never_loses_or_hides_a_commit() {
         let c = check(&ds);
         assert_eq!((c.head, c.keys.len()), (2, 3), "{left}");
     }
-    assert!(nothing > 0 && done > 0, "the sweep missed a side: {nothing} failed before the commit, {done} succeeded");
-    assert!(pending > 0, "no run had its commit land and its publish run out of space");
+    assert!(
+        nothing > 0 && done > 0,
+        "the sweep missed a side: {nothing} failed before the commit, {done} succeeded"
+    );
+    assert!(
+        pending > 0,
+        "no run had its commit land and its publish run out of space"
+    );
 }

@@ -5,6 +5,8 @@
                --seed-set eval-v1 --out recordings/ [--workers 2] [--image-size 64] [--episodes-per-task K]
     collab seeds [--suite MT10] [--seed-set eval-v1]       # list a seed set's episodes
     collab inspect recordings/x.mcap                       # validate and summarize recordings
+    collab evaluate --policy noisy-scripted --suite MT10 --seed-set eval-v1 --episodes-per-task 10 \\
+                    --mode policy|collab:N [--expert scripted] [--workers 2] [--out results.json]
 
 The flags of ``collect`` and ``run`` are generated from `collab.runner.RunConfig` (and its
 `EnvConfig` / `RecordConfig`) by `collab.dataclass_cli`: every config field is a flag
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .dataclass_cli import add_dataclass_arguments, build, given, option
+from .evaluate.config import EvalConfig
 from .runner.config import RunConfig, SuiteName
 
 
@@ -93,6 +96,10 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, _Command]]:
 
     i = command("inspect", "validate collab.v1 recordings (the Rust reader) and summarize them")
     i.groups["inspect"] = add_dataclass_arguments(i.parser, InspectOptions)
+
+    e = command("evaluate", "a policy's success per task (Wilson 95% intervals), alone or with the expert")
+    e.groups["evaluate"] = add_dataclass_arguments(e.parser, EvalConfig)
+    e.groups["output"] = add_dataclass_arguments(e.parser, OutputOptions)
     return ap, cmds
 
 
@@ -119,6 +126,12 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
         out["seeds"] = build(SeedsOptions, given_["seeds"])
     elif ns.cmd == "inspect":
         out["inspect"] = build(InspectOptions, given_["inspect"])
+    elif ns.cmd == "evaluate":
+        out["output"] = build(OutputOptions, given_["output"])
+        try:
+            out["evaluate"] = build(EvalConfig, given_["evaluate"])
+        except ValueError as e:
+            cmd.parser.error(str(e))
     return ns.cmd, out
 
 
@@ -197,6 +210,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _cmd_seeds(a["seeds"])
     if cmd == "inspect":
         return _cmd_inspect(a["inspect"])
+    if cmd == "evaluate":
+        from .evaluate.command import run_command
+
+        return run_command(a["evaluate"], as_json=a["output"].json, progress=a["output"].progress)
     return 2  # pragma: no cover - argparse allows only the commands above
 
 

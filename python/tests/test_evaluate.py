@@ -91,6 +91,7 @@ def test_bad_input_through_the_cli(capsys, tmp_path):
     assert "unknown task(s) ['no-such-task-v3'] for MT10" in err and "pick-place-v3" in err
     assert "unknown policy 'gpt'" in fails("--policy", "gpt", "--episodes-per-task", "1")
     assert "does not exist" in fails("--policy", f"ckpt:{tmp_path / 'nope'}", "--episodes-per-task", "1")
+    assert "--policy ckpt:DIR" in fails("--policy", "ckpt", "--episodes-per-task", "1")
     assert "seed set eval-v1 has 50 variants" in fails("--episodes-per-task", "51")
     assert "apply to noisy-scripted" in fails("--policy", "scripted", "--noise-std", "0.5")
     assert "unknown seed set" in fails("--seed-set", "eval-v9", "--episodes-per-task", "1")

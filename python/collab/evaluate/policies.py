@@ -70,7 +70,7 @@ EXTRA_POLICIES.register("scripted", ScriptedPolicy)
 def known_policies() -> list[str]:
     from ..policies import POLICIES
 
-    return sorted({*POLICIES.names(), *EXTRA_POLICIES.names(), f"{CKPT}DIR"})
+    return sorted({*POLICIES.names(), *EXTRA_POLICIES.names(), f"{CKPT}DIR"} - {CKPT.rstrip(":")})
 
 
 def make_named_policy(name: str, kwargs: Mapping[str, Any] | None = None) -> Policy:
@@ -185,6 +185,8 @@ def resolve_policy(spec: str, kwargs: Mapping[str, Any] | None = None) -> Resolv
         return ResolvedPolicy(spec, "checkpoint", functools.partial(load_checkpoint_policy, str(path)), info)
     from ..policies import POLICIES
 
+    if spec == CKPT.rstrip(":"):
+        raise EvaluationError("--policy ckpt names no directory: --policy ckpt:DIR")
     if spec not in POLICIES and spec not in EXTRA_POLICIES:
         raise EvaluationError(f"unknown policy {spec!r} (known: {', '.join(known_policies())})")
     if kwargs and spec != "noisy-scripted":

@@ -17,6 +17,7 @@ pub mod frames;
 mod fsio;
 pub mod info;
 pub mod layout;
+pub mod loader;
 pub mod options;
 mod parquet_io;
 pub mod pipeline;
@@ -35,6 +36,7 @@ pub use error::{CurateError, Result};
 pub use features::{Feature, Features};
 pub use info::DatasetInfo;
 pub use layout::{Layout, LayoutKind};
+pub use loader::{Batch, Loader, LoaderOptions, Selection, Windows};
 pub use options::StoreOptions;
 pub use pipeline::{Report as IngestReport, Settings as IngestSettings};
 pub use reader::{

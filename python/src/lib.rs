@@ -252,6 +252,280 @@ fn encode_png(
     Ok(pyo3::types::PyBytes::new(py, &out).unbind())
 }
 
+/// The `select` dict of FrameLoader as a [`collab_curate::Selection`]: keys `actor`
+/// ("expert" / "policy" / 1 / 0), `episodes` (list of episode_index), `task`, `source`,
+/// `success`, `operator`, `min_expert_share`, `max_expert_share`.
+fn selection(select: Option<&Bound<'_, PyDict>>) -> PyResult<collab_curate::Selection> {
+    let mut s = collab_curate::Selection::default();
+    let Some(d) = select else { return Ok(s) };
+    let bad = |k: &str, why: &str| {
+        pyo3::exceptions::PyValueError::new_err(format!("FrameLoader: select[{k:?}]: {why}"))
+    };
+    for (k, v) in d.iter() {
+        let key: String = k.extract()?;
+        if v.is_none() {
+            continue;
+        }
+        match key.as_str() {
+            "actor" => {
+                let code = if let Ok(name) = v.extract::<String>() {
+                    match name.as_str() {
+                        "expert" => collab_curate::loader::ACTOR_EXPERT,
+                        "policy" => collab_curate::loader::ACTOR_POLICY,
+                        _ => return Err(bad(&key, "expected \"expert\", \"policy\", 1 or 0")),
+                    }
+                } else {
+                    v.extract::<i64>()
+                        .map_err(|_| bad(&key, "expected \"expert\", \"policy\", 1 or 0"))?
+                };
+                s.actor = Some(code);
+            }
+            "episodes" => s.episodes = Some(v.extract().map_err(|_| bad(&key, "a list of ints"))?),
+            "task" => s.filter.task = Some(v.extract().map_err(|_| bad(&key, "a string"))?),
+            "source" => s.filter.source = Some(v.extract().map_err(|_| bad(&key, "a string"))?),
+            "operator" => s.filter.operator = Some(v.extract().map_err(|_| bad(&key, "a string"))?),
+            "success" => s.filter.success = Some(v.extract().map_err(|_| bad(&key, "a bool"))?),
+            "min_expert_share" => {
+                s.filter.min_expert_share = Some(v.extract().map_err(|_| bad(&key, "a float"))?)
+            }
+            "max_expert_share" => {
+                s.filter.max_expert_share = Some(v.extract().map_err(|_| bad(&key, "a float"))?)
+            }
+            _ => {
+                return Err(bad(
+                    &key,
+                    "unknown key (actor, episodes, task, source, success, operator, \
+                     min_expert_share, max_expert_share)",
+                ))
+            }
+        }
+    }
+    Ok(s)
+}
+
+/// A numpy array over a copy of `bytes` (writable), with `dtype` and `shape`.
+fn np_array<'py>(
+    np: &Bound<'py, PyModule>,
+    bytes: &[u8],
+    dtype: &str,
+    shape: Vec<usize>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let buf = pyo3::types::PyByteArray::new(np.py(), bytes);
+    np.call_method1("frombuffer", (buf, dtype))?
+        .call_method1("reshape", (pyo3::types::PyTuple::new(np.py(), shape)?,))
+}
+
+fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
+    v.iter().flat_map(|x| f(*x)).collect()
+}
+
+fn i64_array<'py>(np: &Bound<'py, PyModule>, v: &[i64]) -> PyResult<Bound<'py, PyAny>> {
+    np_array(np, &le_bytes(v, i64::to_le_bytes), "<i8", vec![v.len()])
+}
+
+/// Random access to the frames of one dataset version, for training (collab_curate::Loader).
+#[pyclass(frozen, module = "collab._core")]
+struct FrameLoader {
+    inner: std::sync::Arc<collab_curate::Loader>,
+}
+
+#[pymethods]
+impl FrameLoader {
+    #[new]
+    #[pyo3(signature = (dataset, select=None, history=0, chunk=1, cameras=None, observation_deltas=None, action_deltas=None, threads=0))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        dataset: PathBuf,
+        select: Option<&Bound<'_, PyDict>>,
+        history: usize,
+        chunk: usize,
+        cameras: Option<Vec<String>>,
+        observation_deltas: Option<Vec<i64>>,
+        action_deltas: Option<Vec<i64>>,
+        threads: usize,
+    ) -> PyResult<Self> {
+        let r = dataset_ref(py, &dataset, None)?;
+        let mut windows = collab_curate::Windows::new(history, chunk);
+        if observation_deltas.is_some() {
+            windows.observation = observation_deltas;
+        }
+        if let Some(a) = action_deltas {
+            if a.is_empty() {
+                return Err(pyo3::exceptions::PyValueError::new_err(
+                    "FrameLoader: action_deltas must not be empty",
+                ));
+            }
+            windows.action = a;
+        }
+        let opts = collab_curate::LoaderOptions {
+            selection: selection(select)?,
+            windows,
+            cameras,
+            threads,
+        };
+        let inner = py
+            .detach(|| collab_curate::Loader::open(&r, opts))
+            .map_err(|e| dataset_err(py, e))?;
+        Ok(FrameLoader {
+            inner: std::sync::Arc::new(inner),
+        })
+    }
+
+    fn __len__(&self) -> usize {
+        self.inner.len()
+    }
+
+    /// Global `index` of every selected frame (int64, ascending).
+    fn indices<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        i64_array(&py.import("numpy")?, self.inner.indices())
+    }
+
+    /// `actor` of every selected frame, aligned with indices() (-1 without the column).
+    fn actors<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        i64_array(&py.import("numpy")?, self.inner.actors())
+    }
+
+    /// The reference as given.
+    #[getter]
+    fn dataset(&self) -> String {
+        self.inner.name().to_string()
+    }
+
+    /// The version read (None for a dataset without a log).
+    #[getter]
+    fn version(&self) -> Option<u64> {
+        self.inner.version()
+    }
+
+    #[getter]
+    fn fps(&self) -> u32 {
+        self.inner.reader().info().fps
+    }
+
+    /// Camera feature keys, in batch order.
+    #[getter]
+    fn cameras(&self) -> Vec<String> {
+        self.inner.cameras().iter().map(|c| c.key.clone()).collect()
+    }
+
+    /// Task strings by task_index.
+    #[getter]
+    fn tasks(&self) -> Vec<String> {
+        self.inner.reader().tasks().to_vec()
+    }
+
+    #[getter]
+    fn state_dim(&self) -> usize {
+        self.inner.state_dim()
+    }
+
+    #[getter]
+    fn action_dim(&self) -> usize {
+        self.inner.action_dim()
+    }
+
+    /// Observation offsets (None: no time axis) and action offsets, in frames.
+    #[getter]
+    fn deltas(&self) -> (Option<Vec<i64>>, Vec<i64>) {
+        let w = self.inner.windows();
+        (w.observation.clone(), w.action.clone())
+    }
+
+    /// Frames in the version, selected or not.
+    #[getter]
+    fn total_frames(&self) -> i64 {
+        self.inner.total_frames()
+    }
+
+    /// The frames with these global `index` values (int64 array-like), as numpy arrays;
+    /// decoding runs without the GIL.
+    fn batch<'py>(
+        &self,
+        py: Python<'py>,
+        indices: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let np = py.import("numpy")?;
+        let arr = np.call_method1("ascontiguousarray", (indices, "<i8"))?;
+        if arr.getattr("ndim")?.extract::<usize>()? != 1 {
+            return Err(pyo3::exceptions::PyValueError::new_err(
+                "FrameLoader.batch: indices must be one-dimensional",
+            ));
+        }
+        let raw: Vec<u8> = arr.call_method0("tobytes")?.extract()?;
+        let idx: Vec<i64> = raw
+            .chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().expect("8 bytes")))
+            .collect();
+        let inner = self.inner.clone();
+        let b = py
+            .detach(move || inner.batch(&idx))
+            .map_err(|e| dataset_err(py, e))?;
+        let out = PyDict::new(py);
+        let n = b.len;
+        let f32s = |v: &[f32]| le_bytes(v, f32::to_le_bytes);
+        let bools = |v: &[bool]| v.iter().map(|&x| x as u8).collect::<Vec<u8>>();
+        let t = b.obs_steps;
+        let with_t = |rest: &[usize]| {
+            let mut s = vec![n];
+            s.extend(t);
+            s.extend_from_slice(rest);
+            s
+        };
+        for ((key, px), (h, w)) in b.images.iter().zip(&b.image_hw) {
+            out.set_item(key, np_array(&np, px, "u1", with_t(&[*h, *w, 3]))?)?;
+            if let Some(p) = &b.obs_is_pad {
+                out.set_item(
+                    format!("{key}_is_pad"),
+                    np_array(&np, &bools(p), "?", vec![n, t.unwrap_or(1)])?,
+                )?;
+            }
+        }
+        if let Some(s) = &b.state {
+            out.set_item(
+                "observation.state",
+                np_array(&np, &f32s(s), "<f4", with_t(&[b.state_dim]))?,
+            )?;
+            if let Some(p) = &b.obs_is_pad {
+                out.set_item(
+                    "observation.state_is_pad",
+                    np_array(&np, &bools(p), "?", vec![n, t.unwrap_or(1)])?,
+                )?;
+            }
+        }
+        if let Some(a) = &b.action {
+            out.set_item(
+                "action",
+                np_array(&np, &f32s(a), "<f4", vec![n, b.chunk, b.action_dim])?,
+            )?;
+        }
+        out.set_item(
+            "action_is_pad",
+            np_array(&np, &bools(&b.action_is_pad), "?", vec![n, b.chunk])?,
+        )?;
+        out.set_item("index", i64_array(&np, &b.index)?)?;
+        out.set_item("episode_index", i64_array(&np, &b.episode_index)?)?;
+        out.set_item("frame_index", i64_array(&np, &b.frame_index)?)?;
+        out.set_item("task_index", i64_array(&np, &b.task_index)?)?;
+        out.set_item("actor", i64_array(&np, &b.actor)?)?;
+        out.set_item(
+            "timestamp",
+            np_array(&np, &f32s(&b.timestamp), "<f4", vec![n])?,
+        )?;
+        Ok(out)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "FrameLoader({:?}, version={:?}, frames={}, cameras={:?})",
+            self.inner.name(),
+            self.inner.version(),
+            self.inner.len(),
+            self.cameras()
+        )
+    }
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
@@ -281,5 +555,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(dataset_info, m)?)?;
     m.add_function(wrap_pyfunction!(validate_dataset, m)?)?;
     m.add_function(wrap_pyfunction!(encode_png, m)?)?;
+    m.add_class::<FrameLoader>()?;
     Ok(())
 }

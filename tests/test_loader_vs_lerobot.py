@@ -192,3 +192,24 @@ def test_bad_input_is_named(dataset):
         FrameLoader(str(dataset), select={"actor": "robot"})
     with pytest.raises(DatasetError, match="no dataset|not found|No such"):
         FrameLoader(str(dataset.parent / "missing"))
+
+
+def test_jpeg_frames_decode_close_to_pils(tmp_path):
+    """JPEG decodes in Rust (zune-jpeg), not bit-exact with PIL's libjpeg (its IDCT and chroma
+    upsampling differ: here a quarter of the values by up to 5 levels, mean 0.4), so JPEG is
+    compared within a tolerance; PNG above is exact."""
+    rng = np.random.default_rng(5)
+    path, root = tmp_path / "j.mcap", tmp_path / "ds"
+    with Recorder(path, recording_uid="rec-jpeg") as rec:
+        rec.start_episode(task="reach-v3", instruction="reach", fps=float(FPS), state_dim=4, action_dim=2,
+                          cameras=[CameraSpec("main", 32, 24, "jpeg")])
+        for img in synthetic_frames(rng, 6, size=32):
+            rec.step(np.zeros(4, np.float32), np.zeros(2, np.float32), images={"main": img[:24]})
+        rec.end_episode(success=False, reason="max_steps")
+    ingest(root, path)
+    ours = FrameLoader(str(root)).batch(np.arange(6))["observation.images.main"]
+    assert ours.shape == (6, 24, 32, 3)
+    ds = lerobot(root)
+    theirs = np.stack([as_uint8_hwc(ds[i]["observation.images.main"]) for i in range(6)])
+    diff = np.abs(ours.astype(np.int16) - theirs.astype(np.int16))
+    assert diff.max() <= 10 and diff.mean() < 1.0, (diff.max(), diff.mean())

@@ -145,6 +145,12 @@ def test_a_past_version_reads_what_its_checkout_loads_in_lerobot(dataset, tmp_pa
     assert_same_as_lerobot(ours, ds, range(21), windows=False)
     np.testing.assert_array_equal(ours.batch(np.arange(21))["action_is_pad"],
                                   np.stack([ds[i]["action_is_pad"].numpy() for i in range(21)]))
+    # The version's stats (for normalisation), not HEAD's.
+    stats = ours.stats()
+    for key in ("observation.state", "action"):
+        for stat in ("mean", "std", "min", "max"):
+            np.testing.assert_allclose(np.asarray(stats[key][stat]), np.asarray(ds.meta.stats[key][stat]), rtol=1e-6)
+    assert stats["index"]["count"] == [21]
     # HEAD~1 is the same version; HEAD has more frames.
     assert len(FrameLoader(f"{dataset}@HEAD~1", cameras=[])) == 21
     assert len(FrameLoader(str(dataset), cameras=[])) == 35

@@ -124,5 +124,7 @@ class FrameLoader:
     @property
     def deltas(self) -> tuple[list[int] | None, list[int]]:
         """(observation offsets or None, action offsets), in frames."""
+    def stats(self) -> dict[str, dict[str, list[Any]]] | None:
+        """meta/stats.json of the version read (from the log, not the live tree), or None."""
     @property
     def total_frames(self) -> int: ...

@@ -432,6 +432,20 @@ impl FrameLoader {
         (w.observation.clone(), w.action.clone())
     }
 
+    /// meta/stats.json of the version read (from the log), as a dict; None when the dataset
+    /// has none.
+    fn stats(&self, py: Python<'_>) -> PyResult<Py<PyAny>> {
+        match self
+            .inner
+            .reader()
+            .stats()
+            .map_err(|e| dataset_err(py, e))?
+        {
+            Some(s) => json_to_py(py, &s.to_json()),
+            None => Ok(py.None()),
+        }
+    }
+
     /// Frames in the version, selected or not.
     #[getter]
     fn total_frames(&self) -> i64 {

@@ -624,11 +624,32 @@ impl Loader {
                 .iter()
                 .map(|&p| self.images_of(p))
                 .collect::<Result<_>>()?;
+            // Each distinct (episode, row) is decoded once: windows overlap, padding repeats
+            // a frame, and weighted sampling draws frames more than once.
+            let mut first: std::collections::HashMap<(usize, usize), usize> =
+                std::collections::HashMap::with_capacity(n * t);
+            let mut jobs: Vec<(usize, usize)> = Vec::with_capacity(n * t);
+            let slot_job: Vec<usize> = (0..n * t)
+                .map(|j| {
+                    let key = (pos[j / t], obs_rows[j]);
+                    *first.entry(key).or_insert_with(|| {
+                        jobs.push((j / t, obs_rows[j]));
+                        jobs.len() - 1
+                    })
+                })
+                .collect();
             for (ci, cam) in self.cameras.iter().enumerate() {
                 let (h, wd) = (cam.shape[0], cam.shape[1]);
-                let jobs: Vec<(usize, usize)> = (0..n * t).map(|j| (j / t, obs_rows[j])).collect();
-                let mut buf = vec![0u8; n * t * h * wd * 3];
+                let slot = h * wd * 3;
+                let mut buf = vec![0u8; jobs.len() * slot];
                 self.decode_all(&jobs, &imgs, ci, cam, &b.episode_index, &mut buf)?;
+                if jobs.len() < n * t {
+                    let mut full = vec![0u8; n * t * slot];
+                    for (dst, &u) in full.chunks_mut(slot).zip(&slot_job) {
+                        dst.copy_from_slice(&buf[u * slot..(u + 1) * slot]);
+                    }
+                    buf = full;
+                }
                 b.images.push((cam.key.clone(), buf));
                 b.image_hw.push((h, wd));
             }
@@ -892,6 +913,20 @@ mod tests {
         assert_eq!(at(1, 0, 2, 1), pixel(0, 1, 2, 1));
         assert_eq!(at(1, 2, 3, 2), pixel(0, 3, 3, 2));
         assert_eq!(at(0, 0, 1, 0), pixel(1, 0, 1, 0));
+        // Repeats and overlapping windows (decoded once) give the same pixels.
+        let r = l.batch(&[3, 4, 3, 5]).unwrap();
+        let rp = &r.images[0].1;
+        let img = |buf: &[u8], s: usize, k: usize| {
+            buf[(s * 3 + k) * slot..(s * 3 + k + 1) * slot].to_vec()
+        };
+        for k in 0..3 {
+            assert_eq!(img(rp, 0, k), img(px, 1, k));
+            assert_eq!(img(rp, 2, k), img(px, 1, k));
+            assert_eq!(img(rp, 3, k), img(px, 0, k));
+        }
+        assert_eq!(img(rp, 1, 0), img(px, 1, 1));
+        assert_eq!(img(rp, 1, 1), img(px, 1, 2));
+        assert_ne!(img(rp, 1, 2), img(px, 1, 2));
         assert!(l.batch(&[12]).is_err());
         assert!(l.batch(&[-1]).is_err());
     }

@@ -7,6 +7,8 @@
     collab inspect recordings/x.mcap                       # validate and summarize recordings
     collab evaluate --policy noisy-scripted --suite MT10 --seed-set eval-v1 --episodes-per-task 10 \\
                     --mode policy|collab:N [--expert scripted] [--workers 2] [--out results.json]
+    collab train --dataset DIR@VERSION --model vla-discrete|vla-continuous|vla-flow [--init CKPT] \\
+                 --steps S --batch B [--select actor=expert ...] --out DIR [--progress-json]
 
 The flags of ``collect`` and ``run`` are generated from `collab.runner.RunConfig` (and its
 `EnvConfig` / `RecordConfig`) by `collab.dataclass_cli`: every config field is a flag
@@ -18,6 +20,7 @@ are dataclasses too. Importing this module imports neither MuJoCo nor metaworld.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Sequence
@@ -27,6 +30,7 @@ from typing import Any
 from .dataclass_cli import add_dataclass_arguments, build, given, option
 from .evaluate.config import EvalConfig
 from .runner.config import RunConfig, SuiteName
+from .train.config import TrainConfig
 
 
 @dataclass
@@ -100,6 +104,13 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, _Command]]:
     e = command("evaluate", "a policy's success per task (Wilson 95% intervals), alone or with the expert")
     e.groups["evaluate"] = add_dataclass_arguments(e.parser, EvalConfig)
     e.groups["output"] = add_dataclass_arguments(e.parser, OutputOptions)
+
+    t = command("train", "train a VLA policy on a dataset version (resumable: rerun the same command)")
+    t.groups["train"] = add_dataclass_arguments(t.parser, TrainConfig, exclude=["select"])
+    # --select repeats (each KEY=VALUE adds to the selection), which the generated flags do not do.
+    sel = next(f for f in dataclasses.fields(TrainConfig) if f.name == "select")
+    t.parser.add_argument("--select", action="extend", nargs="+", default=argparse.SUPPRESS, dest="select",
+                          metavar="KEY=VALUE", help=sel.metadata["help"])
     return ap, cmds
 
 
@@ -130,6 +141,14 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
         out["output"] = build(OutputOptions, given_["output"])
         try:
             out["evaluate"] = build(EvalConfig, given_["evaluate"])
+        except ValueError as e:
+            cmd.parser.error(str(e))
+    elif ns.cmd == "train":
+        values = dict(given_["train"])
+        if "select" in vars(ns):
+            values["select"] = ns.select
+        try:
+            out["train"] = build(TrainConfig, values)
         except ValueError as e:
             cmd.parser.error(str(e))
     return ns.cmd, out
@@ -214,6 +233,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .evaluate.command import run_command
 
         return run_command(a["evaluate"], as_json=a["output"].json, progress=a["output"].progress)
+    if cmd == "train":
+        from .train.command import run_command as train_command
+
+        return train_command(a["train"])
     return 2  # pragma: no cover - argparse allows only the commands above
 
 

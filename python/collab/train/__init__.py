@@ -10,8 +10,9 @@
 - ``--out DIR`` holds ``train_state.pt`` (`collab.train.state`: weights, optimizer, RNG
   states, sampler position; replaced atomically every ``--checkpoint-every`` steps) and, at
   the end, ``checkpoint/`` (`collab.policies.vla.save_checkpoint`: the policy, with
-  ``lineage.json``; ``collab evaluate --policy ckpt:DIR/checkpoint``). Rerunning the same
-  command resumes from the state (a state of another config is refused).
+  ``lineage.json``; ``collab evaluate --policy ckpt:DIR/checkpoint``), and ``.lock`` (flock:
+  one trainer per folder). Rerunning the same command resumes from the state, on the
+  dataset version the state recorded (a state of another config is refused).
 - A tqdm bar on stderr; with ``--progress-json`` one JSON line per log interval on stdout
   (``{"event": "progress", "step", "loss", "samples_per_s", "data_wait_share", ...}``,
   framed by a ``start`` and a ``done`` line).

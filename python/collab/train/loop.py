@@ -300,6 +300,7 @@ def train(cfg: TrainConfig, *, stdout: TextIO | None = None) -> TrainResult:
                 if unexpected or set(missing) - {"task_embeddings"}:
                     raise TrainError(f"--init {cfg.init}: weights do not fit ({missing}, {unexpected})")
             gen.manual_seed(cfg.seed)
+        set_threads(cfg.threads)  # build_model sets the default count
         opt = make_optimizer(model, lr=cfg.lr, weight_decay=cfg.weight_decay)
         start = 0
         loss_curve: list[dict[str, Any]] = []
@@ -337,8 +338,9 @@ def train(cfg: TrainConfig, *, stdout: TextIO | None = None) -> TrainResult:
                        "frames": n_frames})
         t_session = time.perf_counter()
         steps_run = 0
+        perf = {"time_s": 0.0, "wait_s": 0.0}  # this session's steps (state saves excluded)
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="collab-train-data")
         try:
-            pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="collab-train-data")
             pending: deque[tuple[Future, dict[str, int]]] = deque()
 
             def submit() -> None:
@@ -366,6 +368,8 @@ def train(cfg: TrainConfig, *, stdout: TextIO | None = None) -> TrainResult:
                 interval["count"] += 1
                 interval["wait_s"] += t1 - t0
                 interval["time_s"] += t2 - t0
+                perf["wait_s"] += t1 - t0
+                perf["time_s"] += t2 - t0
                 progress.step(loss)
                 if step % cfg.log_every == 0 or step == cfg.steps:
                     point = {"step": step, "loss": interval["sum"] / interval["count"]}
@@ -378,8 +382,8 @@ def train(cfg: TrainConfig, *, stdout: TextIO | None = None) -> TrainResult:
                     interval = {"sum": 0.0, "count": 0, "wait_s": 0.0, "time_s": 0.0}
                 if step % cfg.checkpoint_every == 0 or step == cfg.steps:
                     save_state(out, snapshot(step, pos, wall_before + time.perf_counter() - t_session))
-            pool.shutdown(wait=True, cancel_futures=True)
         finally:
+            pool.shutdown(wait=True, cancel_futures=True)
             progress.close()
         wall = wall_before + time.perf_counter() - t_session
 
@@ -399,6 +403,11 @@ def train(cfg: TrainConfig, *, stdout: TextIO | None = None) -> TrainResult:
             "log_every": cfg.log_every,
             "wall_time_s": wall,
             "sessions": sessions,
+            "throughput": {  # of the last session's steps (a resumed run's: those after the resume)
+                "steps": steps_run,
+                "samples_per_s": steps_run * cfg.batch / perf["time_s"] if perf["time_s"] else None,
+                "data_wait_share": perf["wait_s"] / perf["time_s"] if perf["time_s"] else None,
+            },
             "threads": cfg.threads,
             "config": cfg.to_dict(),
             "versions": versions(),
@@ -408,7 +417,8 @@ def train(cfg: TrainConfig, *, stdout: TextIO | None = None) -> TrainResult:
 
         sha = sha256_file(ckpt / "model.safetensors")
         progress.json({"event": "done", "step": cfg.steps, "checkpoint": str(ckpt), "sha256": sha,
-                       "wall_time_s": wall, "loss": loss_curve[-1]["loss"] if loss_curve else None})
+                       "wall_time_s": wall, "loss": loss_curve[-1]["loss"] if loss_curve else None,
+                       **{k: v for k, v in lineage["throughput"].items() if k != "steps"}})
         return TrainResult(ckpt, lineage, resumed_from=start if state is not None else None, steps_run=steps_run)
     finally:
         lock.close()

@@ -200,7 +200,8 @@ def test_a_stopped_run_resumes_to_the_same_weights(dataset, tmp_path, capsys):
 
 
 def test_init_fine_tunes_and_records_its_parent(runs, dataset, tmp_path, capsys):
-    parent = runs["vla-discrete"] / "checkpoint"
+    parent = tmp_path / "parent"
+    shutil.copytree(runs["vla-discrete"] / "checkpoint", parent)
     rc, _, err = run_cli(["train", "--dataset", f"{dataset}@1", "--init", str(parent), "--steps", "5", "--batch", "8",
                           "--out", str(tmp_path / "ft"), "--no-progress", "--log-every", "5"], capsys)
     assert rc == 0, err
@@ -211,6 +212,12 @@ def test_init_fine_tunes_and_records_its_parent(runs, dataset, tmp_path, capsys)
     rc, _, err = run_cli(["train", "--dataset", str(dataset), "--init", str(parent), "--model", "vla-flow",
                           "--out", str(tmp_path / "x"), "--no-progress"], capsys)
     assert rc == 2 and "is a vla-discrete" in err
+    # Resuming (here: extending) the run after the parent folder was replaced is refused.
+    shutil.rmtree(parent)
+    shutil.copytree(tmp_path / "ft" / "checkpoint", parent)
+    rc, _, err = run_cli(["train", "--dataset", f"{dataset}@1", "--init", str(parent), "--steps", "8", "--batch", "8",
+                          "--out", str(tmp_path / "ft"), "--no-progress", "--log-every", "5"], capsys)
+    assert rc == 2 and "changed since this run started" in err
 
 
 def _bad(argv, capsys, *needles):

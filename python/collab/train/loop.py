@@ -317,6 +317,10 @@ def train(cfg: TrainConfig, *, stdout: TextIO | None = None) -> TrainResult:
             interval = dict(state["interval"])
             wall_before = float(state["wall_time_s"])
             sessions = list(state["sessions"])
+            if parent is not None and (state["parent"] or {}).get("sha256") != parent["sha256"]:
+                raise TrainError(f"--init {cfg.init}: the checkpoint changed since this run started "
+                                 f"(sha256 {parent['sha256']}, the state's run began from "
+                                 f"{(state['parent'] or {}).get('sha256')})")
             parent = state["parent"]
             stats_used = state["stats"]
         else:

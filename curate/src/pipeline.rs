@@ -61,7 +61,6 @@ use collab_ingest::{Episode, IngestError, Location, Quarantine, Recording};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{CurateError, Result};
-use crate::features::Features;
 use crate::layout::Layout;
 use crate::options::StoreOptions;
 use crate::writer::{AppendReport, Dataset, DatasetSpec};
@@ -611,27 +610,12 @@ impl Sink for DatasetSink {
         if let Some(ds) = &self.ds {
             return ds.check(episodes);
         }
-        // A new dataset: the first accepted recording's spec is the dataset's. The same checks
-        // as `Dataset::check` (features and fps, then each episode's consistency).
+        // A new dataset: the first accepted recording's spec is the dataset's.
         let spec = match &self.spec {
             Some(s) => s.clone(),
             None => DatasetSpec::for_episode(&episodes[0])?,
         };
-        for ep in episodes {
-            let fps = crate::frames::episode_fps(ep)?;
-            let mut differences = spec.features.differences(&Features::for_episode(&ep.meta));
-            if fps != spec.fps {
-                differences.push(format!("fps {} (dataset) vs {fps} (episode)", spec.fps));
-            }
-            if !differences.is_empty() {
-                return Err(CurateError::FeatureMismatch {
-                    episode: ep.uid.clone(),
-                    path: crate::info::INFO_PATH.into(),
-                    differences,
-                });
-            }
-            crate::frames::check_episode(ep)?;
-        }
+        spec.check(episodes)?;
         self.spec = Some(spec);
         Ok(())
     }

@@ -60,6 +60,14 @@ impl DatasetSpec {
         })
     }
 
+    /// Checks episodes against a dataset that would have this spec (features, fps, each
+    /// episode's own consistency) without writing anything: what [`Dataset::check`] checks,
+    /// for a dataset not created yet.
+    pub fn check(&self, episodes: &[Episode]) -> Result<()> {
+        check_fit(&self.features, self.fps, episodes)?;
+        episodes.iter().try_for_each(frames::check_episode)
+    }
+
     fn matches(&self, info: &DatasetInfo) -> bool {
         self.fps == info.fps && self.robot_type == info.robot_type && self.features == info.features
     }
@@ -177,6 +185,30 @@ pub(crate) fn migrate(layout: &Layout) -> Result<Layout> {
     }
     tracing::info!(dataset = %layout.live.display(), store = %linked.store.display(), "moved to the versioned layout");
     Ok(linked)
+}
+
+/// The episodes' features and fps against a dataset's.
+fn check_fit(features: &Features, fps: u32, episodes: &[Episode]) -> Result<()> {
+    for ep in episodes {
+        let mut diffs = features.differences(&Features::for_episode(&ep.meta));
+        // Datasets written before `recorded_timestamp_s` existed keep their columns: the
+        // recorded time is then simply not stored (columns follow the dataset's schema).
+        if !features.contains(features::RECORDED_TIMESTAMP) {
+            diffs.retain(|d| !d.contains(features::RECORDED_TIMESTAMP));
+        }
+        let ep_fps = frames::episode_fps(ep)?;
+        if ep_fps != fps {
+            diffs.push(format!("fps {fps} (dataset) vs {ep_fps} (episode)"));
+        }
+        if !diffs.is_empty() {
+            return Err(CurateError::FeatureMismatch {
+                episode: ep.uid.clone(),
+                path: INFO_PATH.into(),
+                differences: diffs,
+            });
+        }
+    }
+    Ok(())
 }
 
 fn check_codebase(info: &DatasetInfo) -> Result<()> {
@@ -572,28 +604,7 @@ impl Dataset {
 
     /// The episodes' features and fps against the dataset's.
     fn check_features(&self, episodes: &[Episode]) -> Result<()> {
-        let info = self.info();
-        for ep in episodes {
-            let f = Features::for_episode(&ep.meta);
-            let mut diffs = info.features.differences(&f);
-            // Datasets written before `recorded_timestamp_s` existed keep their columns: the
-            // recorded time is then simply not stored (columns follow the dataset's schema).
-            if !info.features.contains(features::RECORDED_TIMESTAMP) {
-                diffs.retain(|d| !d.contains(features::RECORDED_TIMESTAMP));
-            }
-            let fps = frames::episode_fps(ep)?;
-            if fps != info.fps {
-                diffs.push(format!("fps {} (dataset) vs {fps} (episode)", info.fps));
-            }
-            if !diffs.is_empty() {
-                return Err(CurateError::FeatureMismatch {
-                    episode: ep.uid.clone(),
-                    path: INFO_PATH.into(),
-                    differences: diffs,
-                });
-            }
-        }
-        Ok(())
+        check_fit(&self.info().features, self.info().fps, episodes)
     }
 
     /// Phase 1: checks the episodes, skips those already committed, and stages the rest on

@@ -384,7 +384,7 @@ pub(crate) fn placement_stats(
 mod tests {
     use super::*;
     use crate::writer::{Dataset, DatasetSpec};
-    use collab_ingest::{CameraSpec, EpisodeMeta, RecordingWriter, StepInput, WriterOptions};
+    use collab_ingest::{EpisodeMeta, RecordingWriter, StepInput, WriterOptions};
 
     fn png(seed: u8) -> Vec<u8> {
         let img = image::RgbImage::from_fn(4, 3, |x, y| image::Rgb([x as u8 * 9, y as u8, seed]));
@@ -398,27 +398,9 @@ mod tests {
     /// as a real robot's would), read back by the ingest reader.
     fn recorded_episode(times: &[f64]) -> Episode {
         let meta = EpisodeMeta {
-            task: "reach-v3".into(),
-            instruction: "reach the goal".into(),
-            fps: 10.0,
-            robot_type: "sawyer".into(),
-            source: "test".into(),
-            policy: String::new(),
             expert_kind: String::new(),
-            operator_id: String::new(),
             schedule: "policy-only".into(),
-            state_dim: 2,
-            action_dim: 2,
-            cameras: vec![CameraSpec {
-                name: "main".into(),
-                width: 4,
-                height: 3,
-                format: ImageFormat::Png,
-            }],
-            state_names: vec![],
-            extra: serde_json::json!({}),
-            success: false,
-            end_reason: String::new(),
+            ..EpisodeMeta::example(2, 2, 4, 3)
         };
         let mut w = RecordingWriter::new(
             Cursor::new(Vec::new()),

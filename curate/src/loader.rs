@@ -756,9 +756,7 @@ mod tests {
     use super::*;
     use crate::dataset_ref::VersionSpec;
     use crate::writer::{Dataset, DatasetSpec};
-    use collab_ingest::{
-        Actor, CameraSpec, Episode, EpisodeMeta, RecordingWriter, StepInput, WriterOptions,
-    };
+    use collab_ingest::{Actor, Episode, EpisodeMeta, RecordingWriter, StepInput, WriterOptions};
     use std::io::Cursor;
 
     fn pixel(ep: u8, k: usize, x: u32, y: u32) -> [u8; 3] {
@@ -777,27 +775,9 @@ mod tests {
     /// expert's.
     fn episode(ep: u8, n: usize, success: bool) -> Episode {
         let meta = EpisodeMeta {
-            task: "reach-v3".into(),
-            instruction: "reach the goal".into(),
-            fps: 10.0,
-            robot_type: "sawyer".into(),
-            source: "test".into(),
-            policy: String::new(),
-            expert_kind: "scripted".into(),
-            operator_id: String::new(),
             schedule: "fixed".into(),
-            state_dim: 2,
-            action_dim: 2,
-            cameras: vec![CameraSpec {
-                name: "main".into(),
-                width: 4,
-                height: 3,
-                format: ImageFormat::Png,
-            }],
-            state_names: vec![],
-            extra: serde_json::json!({}),
             success,
-            end_reason: String::new(),
+            ..EpisodeMeta::example(2, 2, 4, 3)
         };
         let mut w = RecordingWriter::new(
             Cursor::new(Vec::new()),

@@ -71,6 +71,37 @@ pub struct EpisodeMeta {
     pub end_reason: String,
 }
 
+impl EpisodeMeta {
+    /// A valid episode start for tests and examples: a MetaWorld-like reach task at 10 fps,
+    /// with `state_dim`/`action_dim` and one PNG camera `main` of `width` x `height`; change
+    /// any field with struct update syntax (`EpisodeMeta { fps: 20.0, ..EpisodeMeta::example(..) }`).
+    pub fn example(state_dim: usize, action_dim: usize, width: u32, height: u32) -> EpisodeMeta {
+        EpisodeMeta {
+            task: "reach-v3".into(),
+            instruction: "reach the goal".into(),
+            fps: 10.0,
+            robot_type: "sawyer".into(),
+            source: "test".into(),
+            policy: String::new(),
+            expert_kind: "scripted".into(),
+            operator_id: String::new(),
+            schedule: "fixed-interval:4".into(),
+            state_dim,
+            action_dim,
+            cameras: vec![CameraSpec {
+                name: "main".into(),
+                width,
+                height,
+                format: crate::ImageFormat::Png,
+            }],
+            state_names: vec![],
+            extra: serde_json::json!({}),
+            success: false,
+            end_reason: String::new(),
+        }
+    }
+}
+
 /// One camera's frames for an episode: the encoded files, passed through unchanged.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraFrames {

@@ -48,17 +48,9 @@ pub fn png(w: u32, h: u32, seed: u32) -> Vec<u8> {
 
 pub fn meta(s: &Spec) -> EpisodeMeta {
     EpisodeMeta {
-        task: "reach-v3".into(),
-        instruction: "reach the goal".into(),
         fps: s.fps,
-        robot_type: "sawyer".into(),
         source: "test/pipeline".into(),
         policy: "tiny@1".into(),
-        expert_kind: "scripted".into(),
-        operator_id: String::new(),
-        schedule: "fixed-interval:4".into(),
-        state_dim: s.state_dim,
-        action_dim: s.action_dim,
         cameras: s
             .cameras
             .iter()
@@ -69,10 +61,7 @@ pub fn meta(s: &Spec) -> EpisodeMeta {
                 format: ImageFormat::Png,
             })
             .collect(),
-        state_names: vec![],
-        extra: serde_json::json!({}),
-        success: false,
-        end_reason: String::new(),
+        ..EpisodeMeta::example(s.state_dim, s.action_dim, 0, 0)
     }
 }
 

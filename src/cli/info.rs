@@ -15,7 +15,10 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let reader = DatasetReader::open_ref(&args.ds.dataset)?;
-    let summary = summary(&reader);
+    let mut summary = summary(&reader);
+    // Named as the user named it (the live path), with the version read.
+    summary["dataset"] = json!(args.ds.dataset.path());
+    summary["version"] = json!(reader.version());
     if args.ds.json {
         print_json(&summary)?;
     } else {
@@ -57,6 +60,7 @@ fn summary(reader: &DatasetReader) -> Value {
             "sources": c.sources,
         });
     }
+    // Where the files are read from (the store of a versioned dataset).
     v["root"] = json!(reader.root());
     v["tasks"] = json!(reader.tasks());
     v
@@ -64,7 +68,13 @@ fn summary(reader: &DatasetReader) -> Value {
 
 fn print_human(reader: &DatasetReader, summary: &Value) -> anyhow::Result<()> {
     let info = reader.info();
-    outln!("dataset      {}", reader.root().display())?;
+    let version = reader
+        .version()
+        .map_or("no log".to_string(), |v| format!("version {v}"));
+    outln!(
+        "dataset      {} ({version})",
+        summary["dataset"].as_str().unwrap_or_default()
+    )?;
     outln!("format       LeRobot {}", info.codebase_version)?;
     outln!("robot        {}", info.robot_type.as_deref().unwrap_or("-"))?;
     outln!("fps          {}", info.fps)?;

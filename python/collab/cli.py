@@ -3,6 +3,7 @@
     collab collect --suite MT10 --episodes-per-task 50 --out recordings/
     collab run --suite MT10 --policy noisy-scripted --expert scripted --n 4 \\
                --seed-set eval-v1 --out recordings/ [--workers 2] [--image-size 64] [--episodes-per-task K]
+    collab run --policy ckpt:DIR|scripted|noisy-scripted ...  # a checkpoint brings its camera and state
     collab seeds [--suite MT10] [--seed-set eval-v1]       # list a seed set's episodes
     collab inspect recordings/x.mcap                       # validate and summarize recordings
     collab evaluate --policy noisy-scripted --suite MT10 --seed-set eval-v1 --episodes-per-task 10 \\
@@ -133,6 +134,7 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
         pkw = {k: v for k, v in (("noise_std", opts.noise_std), ("dropout", opts.dropout)) if v is not None}
         ekw = {} if opts.expert_latency is None else {"latency_s": opts.expert_latency}
         out["config"] = build(RunConfig, cfg, policy_kwargs=pkw, expert_kwargs=ekw)
+        out["given"] = sorted(given_["config"])  # the env fields a checkpoint may not override
     elif ns.cmd == "seeds":
         out["seeds"] = build(SeedsOptions, given_["seeds"])
     elif ns.cmd == "inspect":
@@ -154,10 +156,21 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
     return ns.cmd, out
 
 
-def _cmd_run(cfg: RunConfig, output: OutputOptions) -> int:
-    from .runner import Runner
+def _cmd_run(cfg: RunConfig, output: OutputOptions, given: Sequence[str] = (), cmd: str = "run") -> int:
+    """``collab run`` / ``collect``. ``--policy`` is a registered name or ``ckpt:DIR``; a
+    checkpoint sets the camera and state it was trained on unless those flags are given
+    (`collab.runner.apply_policy_env`). Exit 2 with ``collab run: error: ...`` when the
+    policy names nothing that can be built."""
+    from .policies import PolicySpecError
+    from .runner import Runner, apply_policy_env
 
-    report = Runner(cfg).run(progress=output.progress)
+    try:
+        cfg = apply_policy_env(cfg, given)
+        runner = Runner(cfg)
+    except PolicySpecError as e:
+        print(f"collab {cmd}: error: {e}", file=sys.stderr)
+        return 2
+    report = runner.run(progress=output.progress)
     if output.json:
         print(json.dumps(report.to_dict(), indent=2, default=str))
     else:
@@ -224,7 +237,7 @@ def _cmd_inspect(a: InspectOptions) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     cmd, a = parse(argv)
     if cmd in ("collect", "run"):
-        return _cmd_run(a["config"], a["output"])
+        return _cmd_run(a["config"], a["output"], a.get("given", ()), cmd)
     if cmd == "seeds":
         return _cmd_seeds(a["seeds"])
     if cmd == "inspect":

@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 
+from collab.policies import PolicySpecError
 from collab.record import images as I
 from collab.record import read_recording
 from collab.runner import EnvConfig, RecordConfig, RunConfig, Runner
@@ -99,8 +100,8 @@ def test_bad_configs_fail_clearly(tmp_path):
         RunConfig(max_steps=501)
     with pytest.raises(ValueError, match="needs a policy"):
         Runner(_cfg(tmp_path, policy=None, episodes_per_task=1, tasks=["reach-v3"])).run()
-    with pytest.raises(KeyError, match="unknown policy"):
-        Runner(_cfg(tmp_path, policy="gpt", episodes_per_task=1, tasks=["reach-v3"])).run()
+    with pytest.raises(PolicySpecError, match="unknown policy 'gpt'"):
+        Runner(_cfg(tmp_path, policy="gpt", episodes_per_task=1, tasks=["reach-v3"]))
 
 
 def test_cli_run_json_and_collect(tmp_path, subprocess_env):

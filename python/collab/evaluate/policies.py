@@ -1,17 +1,20 @@
 """Which policy ``--policy`` names, resolved through the registries.
 
-- a name registered in `collab.policies.POLICIES` ("noisy-scripted", "random", later the
-  trained ones' names), built with `make_policy`;
+- a name registered in `collab.policies.POLICIES` ("noisy-scripted", "random", "scripted",
+  "vla-*"), built with `make_policy`;
 - ``scripted``: MetaWorld's scripted policy as a `Policy` (the expert's actions, noise-free;
-  the ceiling a learned policy is compared to). It lives here because the scripted policies
-  are registered as an expert, not a policy; `collab.policies.POLICIES` wins if it ever
-  registers the name itself;
+  the ceiling a learned policy is compared to), registered as ``scripted`` in
+  `collab.policies.POLICIES` (`collab.policies.ScriptedPolicy`);
 - ``ckpt:DIR``: a trained checkpoint, loaded by the factory registered for the ``ckpt``
   scheme in `CHECKPOINT_LOADERS` (`load_vla_checkpoint`): the policy registered as ``ckpt``
   in `collab.policies.POLICIES` when there is one, else ``load_policy`` of
   ``collab.policies.vla`` (or its ``checkpoint`` module), called as ``loader(DIR) ->
   Policy``. Until one exists, ``ckpt:`` fails with a message saying so. Another loader (a
   LeRobot adapter) is one more ``register`` call.
+
+The general part (names, ``ckpt:DIR``, the picklable factory) is
+`collab.policies.resolve_policy_spec`, which ``collab run`` uses too; this module adds what
+an evaluation records (the checkpoint's path and sha256) and its error type.
 
 The environment a loaded policy needs: its ``env_overrides`` (a mapping of
 `collab.runner.EnvConfig` fields: ``{"image_size": 64, "state": "proprio", "render":
@@ -32,12 +35,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..envs.spec import STATE_MODES
 from ..policies.base import Policy
+from ..policies.specs import (
+    PolicySpecError,
+    ScriptedPolicy,
+    build_policy,
+    checkpoint_path,
+    known_policy_specs,
+    resolve_policy_spec,
+)
 from ..registry import Registry
-from ..types import Observation
 from .config import EvaluationError
 
 CKPT = "ckpt:"
@@ -49,37 +57,16 @@ CHECKPOINT_LOADERS.register("ckpt", "collab.evaluate.policies:load_vla_checkpoin
 VLA_MODULES = ("collab.policies.vla", "collab.policies.vla.checkpoint")
 
 
-class ScriptedPolicy(Policy):
-    """MetaWorld's scripted policy for the observation's task, as a policy (no noise)."""
-
-    name = "scripted@metaworld"
-
-    def act(self, observation: Observation) -> np.ndarray:
-        from ..experts.scripted import scripted_action
-
-        if observation.sim_state is None:
-            raise ValueError("the scripted policy needs observation.sim_state (the full MetaWorld observation)")
-        return scripted_action(observation.task, observation.sim_state)
-
-
-#: Policies ``collab evaluate`` knows beyond `collab.policies.POLICIES`.
-EXTRA_POLICIES: Registry[Policy] = Registry("policy")
-EXTRA_POLICIES.register("scripted", ScriptedPolicy)
-
-
 def known_policies() -> list[str]:
-    from ..policies import POLICIES
-
-    return sorted({*POLICIES.names(), *EXTRA_POLICIES.names(), f"{CKPT}DIR"} - {CKPT.rstrip(":")})
+    return known_policy_specs()
 
 
 def make_named_policy(name: str, kwargs: Mapping[str, Any] | None = None) -> Policy:
     """A registered (or ``scripted``) policy by name."""
     from ..policies import POLICIES
 
-    for reg in (POLICIES, EXTRA_POLICIES):
-        if name in reg:
-            return reg.make(name, **dict(kwargs or {}))
+    if name in POLICIES:
+        return build_policy(name, kwargs)
     raise EvaluationError(f"unknown policy {name!r} (known: {', '.join(known_policies())})")
 
 
@@ -167,31 +154,34 @@ def resolve_policy(spec: str, kwargs: Mapping[str, Any] | None = None) -> Resolv
     that does not exist or a loader that is missing fails here)."""
     spec = str(spec).strip()
     kwargs = dict(kwargs or {})
-    if spec.startswith(CKPT):
-        raw = spec[len(CKPT) :]
-        if not raw:
-            raise EvaluationError("--policy ckpt:DIR names no directory")
-        path = Path(raw).expanduser()
-        if not path.is_dir():
-            raise EvaluationError(f"--policy {spec}: checkpoint directory {str(path)!r} does not exist")
+    from ..policies import POLICIES
+
+    if spec.startswith(CKPT) or spec == CKPT.rstrip(":"):
+        try:
+            path = checkpoint_path(spec)
+        except PolicySpecError as e:
+            raise EvaluationError(str(e)) from None
         if kwargs:
             raise EvaluationError(f"--noise-std / --dropout apply to noisy-scripted, not to a checkpoint ({spec})")
         checkpoint_loader("ckpt")  # fails now, with the reason, rather than in every worker
-        path = path.resolve()
         info: dict[str, Any] = {"path": str(path)}
         weights = path / "model.safetensors"
         if weights.is_file():
             info["model_sha256"] = _file_sha256(weights)
-        return ResolvedPolicy(spec, "checkpoint", functools.partial(load_checkpoint_policy, str(path)), info)
-    from ..policies import POLICIES
-
-    if spec == CKPT.rstrip(":"):
-        raise EvaluationError("--policy ckpt names no directory: --policy ckpt:DIR")
-    if spec not in POLICIES and spec not in EXTRA_POLICIES:
+        if "ckpt" in POLICIES:
+            factory = resolve_policy_spec(f"{CKPT}{path}")
+        else:  # a loader found outside the registry (vla_checkpoint_loader)
+            factory = functools.partial(load_checkpoint_policy, str(path))
+        return ResolvedPolicy(spec, "checkpoint", factory, info)
+    if spec not in POLICIES:
         raise EvaluationError(f"unknown policy {spec!r} (known: {', '.join(known_policies())})")
     if kwargs and spec != "noisy-scripted":
         raise EvaluationError(f"--noise-std / --dropout apply to noisy-scripted, not to {spec!r}")
-    return ResolvedPolicy(spec, "builtin", functools.partial(make_named_policy, spec, kwargs), kwargs=kwargs)
+    try:
+        factory = resolve_policy_spec(spec, kwargs)
+    except PolicySpecError as e:
+        raise EvaluationError(str(e)) from None
+    return ResolvedPolicy(spec, "builtin", factory, kwargs=kwargs)
 
 
 def env_overrides(policy: Policy, kind: str) -> dict[str, Any]:
@@ -219,7 +209,6 @@ def env_overrides(policy: Policy, kind: str) -> dict[str, Any]:
 
 __all__ = [
     "CHECKPOINT_LOADERS",
-    "EXTRA_POLICIES",
     "ResolvedPolicy",
     "ScriptedPolicy",
     "checkpoint_loader",

@@ -8,6 +8,8 @@ from .config import EnvConfig, RecordConfig, RunConfig
 
 _CORE = (
     "EpisodeResult",
+    "apply_policy_env",
+    "policy_factory",
     "EpisodeWorker",
     "Runner",
     "RunReport",
@@ -30,6 +32,8 @@ def __getattr__(name: str):
 
 __all__ = [
     "EnvConfig",
+    "apply_policy_env",
+    "policy_factory",
     "EpisodeResult",
     "EpisodeWorker",
     "RecordConfig",

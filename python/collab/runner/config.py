@@ -38,9 +38,11 @@ class RecordConfig:
 class RunConfig:
     """One collaboration run: which episodes, who acts when, how many workers, where to record.
 
-    ``policy`` / ``expert`` are registered names (`collab.policies.POLICIES`,
-    `collab.experts.EXPERTS`) with ``*_kwargs``, or picklable zero-argument factories
-    (top-level functions / ``functools.partial``) for custom ones. ``policy=None`` is fine for
+    ``policy`` is a policy spec: a registered name (`collab.policies.POLICIES`) with
+    ``policy_kwargs``, or ``ckpt:DIR`` (a trained checkpoint), resolved by
+    `collab.policies.resolve_policy_spec`; ``expert`` a registered name
+    (`collab.experts.EXPERTS`) with ``expert_kwargs``. Either may instead be a picklable
+    zero-argument factory (a top-level function / ``functools.partial``) for custom ones. ``policy=None`` is fine for
     expert-only schedules, ``expert=None`` for policy-only.
 
     The ``collab collect`` / ``collab run`` flags are generated from these fields
@@ -55,7 +57,7 @@ class RunConfig:
     salt: int = option(0, "changes policy/expert noise seeds, not the task variants")
     schedule: str = option("fixed-interval:4", "fixed-interval:N | policy-only | expert-only")
     policy: str | Callable[[], Any] | None = option(
-        "noisy-scripted", "registered policy name (collab.policies.POLICIES)"
+        "noisy-scripted", "ckpt:DIR (a trained checkpoint) | scripted | noisy-scripted | a registered policy name"
     )
     policy_kwargs: dict[str, Any] = option(default_factory=dict, cli=False)
     expert: str | Callable[[], Any] | None = option("scripted", "registered expert name (collab.experts.EXPERTS)")

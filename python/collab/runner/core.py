@@ -19,6 +19,7 @@ and each episode is flushed to disk as it ends. A worker that got no episode wri
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import hashlib
 import multiprocessing as mp
@@ -27,7 +28,7 @@ import time
 import traceback
 import uuid
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -188,6 +189,69 @@ def _build_agent(spec, kwargs, registry_fn):
     return registry_fn(spec, **(kwargs or {}))
 
 
+def policy_factory(config: RunConfig) -> Callable[[], Any] | None:
+    """``config.policy`` as a zero-argument factory: a callable as given; a spec (a
+    registered name or ``ckpt:DIR``) through `collab.policies.resolve_policy_spec`, which
+    raises `collab.policies.PolicySpecError` for one that names no policy."""
+    spec = config.policy
+    if spec is None or callable(spec):
+        return spec
+    from ..policies import resolve_policy_spec
+
+    return resolve_policy_spec(spec, config.policy_kwargs)
+
+
+#: `EnvConfig` field -> its ``collab run`` flag (for messages).
+_ENV_FLAGS = {"render": "--images", "image_size": "--image-size", "state": "--state", "fast_render": "--fast-render"}
+
+
+def _flag(key: str, value: Any) -> str:
+    if isinstance(value, bool):
+        return _ENV_FLAGS[key] if value else _ENV_FLAGS[key].replace("--", "--no-", 1)
+    return f"{_ENV_FLAGS[key]} {value}"
+
+
+def apply_policy_env(config: RunConfig, given: Collection[str] = ()) -> RunConfig:
+    """``config`` with the environment its policy needs: a policy with ``env_overrides()``
+    (a checkpoint: camera frames at its image size, the state it was trained on) sets those
+    `EnvConfig` fields, except the ones named in ``given`` (dotted, ``"env.state"``: set by
+    the user), which must agree or a `collab.policies.PolicySpecError` says which flag to use.
+    The policy is built once here to ask it (then closed); a config whose schedule uses no
+    policy, or whose policy needs nothing, comes back unchanged."""
+    from ..policies import PolicySpecError
+
+    factory = policy_factory(config) if parse_schedule(config.schedule).uses_policy else None
+    if factory is None:
+        return config
+    try:
+        policy = factory()
+    except Exception as e:
+        raise PolicySpecError(f"--policy {config.policy}: cannot build it: {type(e).__name__}: {e}") from e
+    try:
+        got = getattr(policy, "env_overrides", None)
+        wanted = dict(got() if callable(got) else (got or {}))
+    finally:
+        if hasattr(policy, "close"):
+            policy.close()
+    bad = sorted(set(wanted) - set(_ENV_FLAGS))
+    if bad:
+        raise PolicySpecError(f"--policy {config.policy}: unknown env_overrides {bad}")
+    env = config.env
+    changes: dict[str, Any] = {}
+    for key, value in wanted.items():
+        have = getattr(env, key)
+        if have == value:
+            continue
+        if f"env.{key}" in given:
+            raise PolicySpecError(
+                f"--policy {config.policy} needs {_flag(key, value)} (it was trained so), not {_flag(key, have)}"
+            )
+        changes[key] = value
+    if not changes:
+        return config
+    return dataclasses.replace(config, env=dataclasses.replace(env, **changes))
+
+
 def _sha(*arrays) -> str:
     h = hashlib.sha256()
     for a in arrays:
@@ -207,13 +271,13 @@ class EpisodeWorker:
 
     def __init__(self, config: RunConfig, *, worker_id: int = 0, recording_path: str | None = None) -> None:
         from ..experts import make_expert
-        from ..policies import make_policy
 
         self.config = config
         self.worker_id = worker_id
         self.schedule: Schedule = parse_schedule(config.schedule)
         uses_policy, uses_expert = self.schedule.uses_policy, self.schedule.uses_expert
-        self.policy = _build_agent(config.policy, config.policy_kwargs, make_policy) if uses_policy else None
+        factory = policy_factory(config) if uses_policy else None
+        self.policy = factory() if factory is not None else None
         self.expert = _build_agent(config.expert, config.expert_kwargs, make_expert) if uses_expert else None
         if self.schedule.uses_policy and self.policy is None:
             raise ValueError(f"schedule {self.schedule.name} needs a policy")
@@ -447,6 +511,8 @@ class Runner:
     def __init__(self, config: RunConfig) -> None:
         self.config = config
         self.schedule = parse_schedule(config.schedule)
+        if self.schedule.uses_policy:
+            policy_factory(config)  # an unknown policy / missing checkpoint fails here, not in each worker
 
     def episodes(self) -> list[EpisodeSpec]:
         c = self.config
@@ -584,8 +650,10 @@ __all__ = [
     "RunReport",
     "Runner",
     "TaskSummary",
+    "apply_policy_env",
     "default_session_name",
     "format_table",
+    "policy_factory",
     "run",
     "summarize",
 ]

@@ -201,3 +201,40 @@ def test_a_full_state_dataset_gives_a_full_state_policy(tmp_path, metaworld):
     full = Observation(**{**obs[0].__dict__, "state": obs[0].sim_state})
     p.reset(seed=0)
     assert p.act(full).shape == (4,)
+
+
+def test_diffusion_acts_and_round_trips(dataset, metaworld, tmp_path):
+    """A stochastic policy (DDPM sampling), an observation history of 2: seeded per episode."""
+    pytest.importorskip("diffusers", reason="LeRobot's diffusion policy needs diffusers (lerobot[diffusion])")
+    from collab.policies.lerobot_adapter import make_diffusion
+
+    p = make_diffusion(dataset=str(dataset), seed=0)
+    assert p.config.type == "diffusion" and p.config.n_obs_steps == 2
+    _, obs = metaworld
+    first = run(p, obs, seed=11)
+    assert first.shape == (3, 4) and np.all(np.isfinite(first)) and np.all(np.abs(first) <= 1.0)
+    np.testing.assert_array_equal(run(p, obs, seed=11), first)
+    assert not np.array_equal(run(p, obs, seed=12), first)  # the seed drives the sampling noise
+    loaded = make_diffusion(path=p.save_pretrained(tmp_path / "diffusion"))
+    np.testing.assert_array_equal(run(loaded, obs, seed=11), first)
+    with pytest.raises(LeRobotAdapterError, match=r"holds a 'diffusion' policy, not 'act'"):
+        make_act(path=tmp_path / "diffusion")
+
+
+def test_runs_in_the_runner_with_the_expert_taking_turns(act, tmp_path):
+    """`collab`'s runner (fixed-interval:4 with the scripted expert, recorded) plays a saved
+    ACT policy built in the worker from a picklable factory; the same seed gives the same run."""
+    import functools
+
+    from collab.runner import EnvConfig, RecordConfig, RunConfig, Runner
+
+    folder = act.save_pretrained(tmp_path / "act")
+    cfg = lambda out: RunConfig(
+        env=EnvConfig(image_size=IMG, state="proprio"), record=RecordConfig(out=str(out)), seed_set="eval-v1",
+        tasks=["reach-v3"], episodes_per_task=1, schedule="fixed-interval:4",
+        policy=functools.partial(load_policy, str(folder)), expert="scripted", max_steps=12, stop_on_success=False,
+    )
+    one, two = Runner(cfg(tmp_path / "r1")).run(), Runner(cfg(tmp_path / "r2")).run()
+    (r,) = one.results
+    assert r.steps == 12 and r.expert_steps > 0 and r.policy_steps == 12 - r.expert_steps
+    assert one.recordings and r.trajectory_sha256 == two.results[0].trajectory_sha256

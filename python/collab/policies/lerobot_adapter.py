@@ -366,7 +366,8 @@ def load_policy(
     see `pretrained_folder`), with the processors saved beside it. ``dataset``: renormalise
     with that dataset's stats instead (as ``lerobot-train`` does when it fine-tunes);
     required when the folder has no ``policy_preprocessor.json``. ``device``: where to run
-    (default: the saved config's). ``policy_type``: refuse a folder holding another type."""
+    (default: the saved config's, or the CPU where this machine lacks it). ``policy_type``:
+    refuse a folder holding another type."""
     _quiet_lerobot_imports()
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
@@ -380,6 +381,14 @@ def load_policy(
         raise LeRobotAdapterError(f"{str(folder)!r} holds a {cfg.type!r} policy, not {policy_type!r}")
     if device is not None:
         cfg.device = device
+    else:  # the saved device if this machine has it (a GPU-trained checkpoint runs on a CPU too)
+        import torch
+
+        saved = str(cfg.device or "cpu")
+        if (saved.startswith("cuda") and not torch.cuda.is_available()) or (
+            saved == "mps" and not torch.backends.mps.is_available()
+        ):
+            cfg.device = "cpu"
     cfg.pretrained_path = folder
     policy = get_policy_class(cfg.type).from_pretrained(str(folder), config=cfg)
     policy.to(cfg.device)

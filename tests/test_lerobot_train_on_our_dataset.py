@@ -15,10 +15,9 @@ import pytest
 from collab.record import CameraSpec, Recorder
 from conftest import collab_data, synthetic_frames
 
-pytest.importorskip("torch")
-pytest.importorskip("lerobot")
-if importlib.util.find_spec("accelerate") is None:  # lerobot-train requires it (lerobot[training])
-    pytest.skip("lerobot-train needs the 'accelerate' package (lerobot[accelerate-dep])", allow_module_level=True)
+# The project installs these (python/requirements-dev.txt): a missing one is a failure, not a skip.
+for _needed in ("torch", "lerobot", "accelerate"):  # lerobot-train refuses to start without accelerate
+    importlib.import_module(_needed)
 
 INSTRUCTION = "reach the goal position"
 TINY_ACT = [

@@ -4,6 +4,7 @@ collab-data binary, acting on a real MetaWorld observation (camera on)."""
 
 from __future__ import annotations
 
+import importlib
 import os
 import subprocess
 from pathlib import Path
@@ -11,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
-pytest.importorskip("lerobot")
+# The project installs torch and lerobot (python/requirements-dev.txt): missing is a failure.
+import torch
 
-from collab.policies.base import Policy  # noqa: E402
-from collab.policies.lerobot_adapter import (  # noqa: E402
+from collab.policies.base import Policy
+from collab.policies.lerobot_adapter import (
     LeRobotAdapterError,
     LeRobotPolicy,
     build,
@@ -23,9 +24,9 @@ from collab.policies.lerobot_adapter import (  # noqa: E402
     make_act,
     pretrained_folder,
 )
-from collab.registry import Registry  # noqa: E402
-from collab.types import Observation  # noqa: E402
-from collab_fixtures import REPO_ROOT  # noqa: E402
+from collab.registry import Registry
+from collab.types import Observation
+from collab_fixtures import REPO_ROOT
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 COLLAB_DATA = Path(os.environ.get("COLLAB_DATA_BIN", REPO_ROOT / "target" / "release" / "collab-data"))
@@ -205,7 +206,7 @@ def test_a_full_state_dataset_gives_a_full_state_policy(tmp_path, metaworld):
 
 def test_diffusion_acts_and_round_trips(dataset, metaworld, tmp_path):
     """A stochastic policy (DDPM sampling), an observation history of 2: seeded per episode."""
-    pytest.importorskip("diffusers", reason="LeRobot's diffusion policy needs diffusers (lerobot[diffusion])")
+    importlib.import_module("diffusers")  # installed by the project: LeRobot's diffusion policy needs it
     from collab.policies.lerobot_adapter import make_diffusion
 
     p = make_diffusion(dataset=str(dataset), seed=0)

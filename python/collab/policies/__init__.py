@@ -19,6 +19,10 @@ POLICIES.register("scripted", ScriptedPolicy)  # MetaWorld's scripted policy, no
 POLICIES.register("vla-discrete", "collab.policies.vla.policy:vla_discrete")
 POLICIES.register("vla-continuous", "collab.policies.vla.policy:vla_continuous")
 POLICIES.register("vla-flow", "collab.policies.vla.policy:vla_flow")
+# LeRobot policies (ACT, diffusion), random init from a dataset (dataset=DIR) or a saved one
+# (path=DIR); lerobot and torch are imported when one is built.
+POLICIES.register("lerobot-act", "collab.policies.lerobot_adapter:make_act")
+POLICIES.register("lerobot-diffusion", "collab.policies.lerobot_adapter:make_diffusion")
 POLICIES.register("ckpt", "collab.policies.vla.checkpoint:load_policy")  # ckpt, path=DIR (--policy ckpt:DIR)
 
 #: Builds a registered policy by name ("noisy-scripted", "random") with keyword arguments.

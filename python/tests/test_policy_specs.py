@@ -50,7 +50,8 @@ def test_specs_resolve_to_picklable_factories(tiny_ckpt):
 
 
 def test_bad_specs_fail_clearly(tmp_path, capsys):
-    with pytest.raises(PolicySpecError, match=r"unknown policy 'gpt' \(known: ckpt:DIR, lerobot-act, lerobot-diffusion, noisy-scripted, .*scripted"):
+    known = r"ckpt:DIR, lerobot-act, lerobot-diffusion, noisy-scripted, .*scripted"
+    with pytest.raises(PolicySpecError, match=rf"unknown policy 'gpt' \(known: {known}"):
         resolve_policy_spec("gpt")
     missing = tmp_path / "no-such-ckpt"
     with pytest.raises(PolicySpecError, match=rf"checkpoint directory '{missing}' does not exist"):

@@ -9,9 +9,7 @@
 //!   it); `frame` refuses to export it (exit 2, file/episode/frame/camera named, nothing
 //!   written) and exports an intact frame byte for byte.
 
-use collab_ingest::{
-    Actor, CameraSpec, EpisodeMeta, ImageFormat, RecordingWriter, StepInput, WriterOptions,
-};
+use collab_ingest::{Actor, EpisodeMeta, RecordingWriter, StepInput, WriterOptions};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -101,25 +99,10 @@ fn meta(task: &str) -> EpisodeMeta {
     EpisodeMeta {
         task: task.into(),
         instruction: format!("do {task}"),
-        fps: 10.0,
-        robot_type: "sawyer".into(),
         source: "test/cli-output".into(),
         policy: "tiny@1".into(),
-        expert_kind: "scripted".into(),
-        operator_id: String::new(),
-        schedule: "fixed-interval:4".into(),
-        state_dim: 4,
-        action_dim: 2,
-        cameras: vec![CameraSpec {
-            name: "main".into(),
-            width: W,
-            height: H,
-            format: ImageFormat::Png,
-        }],
-        state_names: vec![],
-        extra: serde_json::json!({}),
         success: true,
-        end_reason: String::new(),
+        ..EpisodeMeta::example(4, 2, W, H)
     }
 }
 

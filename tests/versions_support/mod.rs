@@ -4,9 +4,7 @@
 
 use collab_curate::versions::{self, FileKind};
 use collab_curate::{validate, DatasetReader};
-use collab_ingest::{
-    Actor, CameraSpec, EpisodeMeta, ImageFormat, RecordingWriter, StepInput, WriterOptions,
-};
+use collab_ingest::{Actor, EpisodeMeta, RecordingWriter, StepInput, WriterOptions};
 use std::collections::{BTreeSet, HashSet};
 use std::path::Path;
 use std::process::{Command, Output};
@@ -18,25 +16,10 @@ fn meta(task: &str) -> EpisodeMeta {
     EpisodeMeta {
         task: task.into(),
         instruction: format!("do {task}"),
-        fps: 10.0,
-        robot_type: "sawyer".into(),
         source: "test/versions".into(),
         policy: "tiny@1".into(),
-        expert_kind: "scripted".into(),
-        operator_id: String::new(),
-        schedule: "fixed-interval:4".into(),
-        state_dim: 4,
-        action_dim: 2,
-        cameras: vec![CameraSpec {
-            name: "main".into(),
-            width: 16,
-            height: 12,
-            format: ImageFormat::Png,
-        }],
-        state_names: vec![],
-        extra: serde_json::json!({}),
         success: true,
-        end_reason: String::new(),
+        ..EpisodeMeta::example(4, 2, 16, 12)
     }
 }
 

@@ -16,9 +16,9 @@ Stages, each a real command as a user runs it (a figure, not a test):
    the JSON and the table say which one a figure used);
 2. ``target/release/collab-data ingest`` into one dataset (the version trained on is recorded);
 3. ``collab train --model vla-discrete|vla-continuous|vla-flow`` per head within a wall-clock
-   budget (``--train-minutes``, default 30): a short calibration run measures steps/s, then
-   the run is resumed (``collab train`` is resumable; ``--steps`` is not fingerprinted) up to
-   the number of steps that fills the budget, topped up once if time is left;
+   budget (``--train-minutes``, default 30): a short calibration run (its own folder) measures
+   steps/s, then one run of the number of steps that fills the rest of the budget, with a
+   cosine learning-rate schedule over those steps (``--lr-schedule``) after a short warm-up;
 4. ``collab evaluate --policy ckpt:RUN/checkpoint`` on ``eval-v1`` with
    ``--episodes-per-task`` episodes per task (>= 10 for the issue's figure), ``--mode policy``
    and ``--mode collab:4 --expert scripted``.
@@ -119,10 +119,10 @@ def _short(info: Any) -> Any:
     return {k: info[k] for k in keep if k in info} or {k: v for k, v in info.items() if not isinstance(v, dict | list)}
 
 
-def _train_once(a, dataset: str, head: str, run: Path, steps: int) -> tuple[dict[str, Any], float]:
+def _train_once(a, dataset: str, head: str, run: Path, steps: int, *extra: str) -> tuple[dict[str, Any], float]:
     cmd = _collab("train", "--dataset", dataset, "--model", head, "--steps", str(steps), "--batch", str(a.batch),
                   "--seed", str(a.seed), "--out", str(run), "--checkpoint-every", str(max(10, min(200, steps))),
-                  "--progress-json", "--no-progress")
+                  "--progress-json", "--no-progress", *extra)
     stdout, wall = _run(cmd, log=run.parent / f"{head}.train.log", capture=True)
     events = [json.loads(line) for line in stdout.splitlines() if line.startswith("{")]
     done = [e for e in events if e.get("event") == "done"]
@@ -132,26 +132,26 @@ def _train_once(a, dataset: str, head: str, run: Path, steps: int) -> tuple[dict
 
 
 def train(a, dataset: str, head: str, out: Path) -> dict[str, Any]:
-    """Trains ``head`` within ``--train-minutes`` of wall clock (process start-up included)."""
+    """Trains ``head`` within ``--train-minutes`` of wall clock (process start-up included):
+    a short calibration run (its own folder) measures steps/s, then one run sized to the rest
+    of the budget, with a cosine learning-rate schedule over exactly those steps."""
     run = out / "runs" / head
     run.parent.mkdir(parents=True, exist_ok=True)
     budget = a.train_minutes * 60.0
     calib = max(5, a.calibration_steps)
     rounds = []
-    done, wall = _train_once(a, dataset, head, run, calib)
-    used, steps = wall, calib
-    rounds.append({"steps": steps, "wall_s": wall, "samples_per_s": done.get("samples_per_s")})
+    done, wall = _train_once(a, dataset, head, out / "runs" / f"{head}.calibration", calib)
+    used = wall
+    rounds.append({"steps": calib, "wall_s": wall, "samples_per_s": done.get("samples_per_s"), "calibration": True})
     overhead = max(0.0, wall - (done.get("wall_time_s") or 0.0))  # start-up + checkpoint write
-    for _ in range(2):  # the main run, then one top-up
-        rate = (done.get("samples_per_s") or 0.0) / a.batch  # steps/s of the last session
-        left = budget - used - overhead
-        more = int(left * rate * 0.95)
-        if rate <= 0 or more < max(5, calib // 2):
-            break
-        steps += more
-        done, wall = _train_once(a, dataset, head, run, steps)
-        used += wall
-        rounds.append({"steps": steps, "wall_s": wall, "samples_per_s": done.get("samples_per_s")})
+    rate = (done.get("samples_per_s") or 0.0) / a.batch  # steps/s
+    steps = max(calib, int((budget - used - overhead) * rate * 0.95))
+    warmup = min(500, steps // 20)
+    done, wall = _train_once(a, dataset, head, run, steps, "--lr-schedule", a.lr_schedule,
+                             "--warmup-steps", str(warmup))
+    used += wall
+    rounds.append({"steps": steps, "wall_s": wall, "samples_per_s": done.get("samples_per_s"),
+                   "lr_schedule": a.lr_schedule, "warmup_steps": warmup})
     lineage = json.loads((run / "checkpoint" / "lineage.json").read_text())
     curve = lineage.get("loss_curve") or []
     ds = lineage.get("dataset") or {}
@@ -263,6 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--image-size", type=int, default=64)
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--lr-schedule", choices=("cosine", "constant"), default="cosine")
     ap.add_argument("--calibration-steps", type=int, default=20, help="first training run, to measure steps/s")
     ap.add_argument("--workers", type=int, default=max(1, min(8, os.cpu_count() or 1)))
     a = ap.parse_args(argv)

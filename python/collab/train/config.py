@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
@@ -127,7 +128,11 @@ class TrainConfig:
         None, "run folder: train_state.pt (resume) and checkpoint/ (the trained policy)", metavar="DIR"
     )
     seed: int = option(0, "seed of the initial weights, the sampling order, the augmentations and the flow noise")
-    lr: float = option(3e-4, "AdamW learning rate (constant)")
+    lr: float = option(3e-4, "AdamW peak learning rate")
+    lr_schedule: Literal["constant", "cosine"] = option(
+        "constant", "learning rate over the run: constant, or cosine decay to lr/10 at --steps (after the warm-up)"
+    )
+    warmup_steps: int = option(0, "steps of linear warm-up from 0 to --lr")
     weight_decay: float = option(1e-4, "AdamW weight decay")
     log_every: int = option(10, "steps per log interval (loss curve point, --progress-json line)")
     checkpoint_every: int = option(100, "steps between training-state saves (train_state.pt, for resume)")
@@ -165,6 +170,10 @@ class TrainConfig:
                 raise TrainError(f"--{name.replace('_', '-')} must be >= 1, got {v!r}")
         if self.loader_threads < 0:
             raise TrainError(f"--loader-threads must be >= 0, got {self.loader_threads!r}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise TrainError(f"--lr-schedule {self.lr_schedule!r}: expected constant or cosine")
+        if not isinstance(self.warmup_steps, int) or self.warmup_steps < 0:
+            raise TrainError(f"--warmup-steps must be >= 0, got {self.warmup_steps!r}")
         if not (self.lr > 0) or self.weight_decay < 0:
             raise TrainError(f"--lr must be > 0 and --weight-decay >= 0 (got {self.lr}, {self.weight_decay})")
         for name in ("history", "chunk", "image_size"):
@@ -189,6 +198,18 @@ class TrainConfig:
     @property
     def model_overrides(self) -> dict[str, Any]:
         return parse_model_args(self.model_arg)
+
+    def lr_at(self, step: int) -> float:
+        """The learning rate of optimizer step ``step`` (0-based): a pure function of the step
+        and ``--steps``, so a resumed run follows the same schedule. (Resuming to a larger
+        ``--steps`` stretches a cosine schedule from that point on.)"""
+        if self.warmup_steps and step < self.warmup_steps:
+            return self.lr * (step + 1) / self.warmup_steps
+        if self.lr_schedule == "constant":
+            return self.lr
+        span = max(1, self.steps - self.warmup_steps)
+        progress = min(1.0, (step - self.warmup_steps) / span)
+        return self.lr * (0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * progress)))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

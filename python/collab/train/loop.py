@@ -362,6 +362,8 @@ def train(cfg: TrainConfig, *, stdout: TextIO | None = None) -> TrainResult:
                 if step + len(pending) + 1 < cfg.steps:
                     submit()
                 batch = {k: torch.from_numpy(v) for k, v in raw.items()}
+                for group in opt.param_groups:
+                    group["lr"] = cfg.lr_at(step)
                 loss = train_step(model, batch, opt, augmentation=cfg.augment, generator=gen)
                 if not np.isfinite(loss):
                     raise TrainError(f"the loss is {loss} at step {step + 1} (try a lower --lr)")
@@ -400,7 +402,8 @@ def train(cfg: TrainConfig, *, stdout: TextIO | None = None) -> TrainResult:
             "steps": cfg.steps,
             "batch": cfg.batch,
             "seed": cfg.seed,
-            "optimizer": {"kind": "adamw", "lr": cfg.lr, "weight_decay": cfg.weight_decay, "grad_clip": 1.0},
+            "optimizer": {"kind": "adamw", "lr": cfg.lr, "lr_schedule": cfg.lr_schedule,
+                          "warmup_steps": cfg.warmup_steps, "weight_decay": cfg.weight_decay, "grad_clip": 1.0},
             "augment": cfg.augment,
             "normalization": vcfg.normalization,
             "loss_curve": loss_curve,

@@ -10,6 +10,7 @@ mod ingest;
 mod log;
 mod output;
 mod quarantine;
+mod registry;
 mod repair;
 mod show;
 mod stats;
@@ -64,6 +65,8 @@ pub enum Command {
     /// Finish an interrupted publish and fix what can be fixed without a backup: files no
     /// commit names are moved to _collab/lost+found/, the live tree is rebuilt.
     Repair(repair::Args),
+    /// The model registry: versions, evaluations, the promotion gate, aliases, lineage.
+    Registry(registry::Args),
 }
 
 /// Who judged a recording, as quarantine reason files record it.
@@ -137,6 +140,7 @@ pub fn main() -> ExitCode {
         Command::Verify(a) => verify::run(a),
         Command::Gc(a) => gc::run(a),
         Command::Repair(a) => repair::run(a),
+        Command::Registry(a) => registry::run(a),
     };
     match result {
         Ok(code) => code,

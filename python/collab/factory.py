@@ -1,10 +1,11 @@
-"""One name -> factory registry, used for policies (`collab.policies.POLICIES`) and experts
-(`collab.experts.EXPERTS`), and later for anything else chosen by name on a command line.
+"""Name -> factory tables (`Factories`), used for policies (`collab.policies.POLICIES`) and
+experts (`collab.experts.EXPERTS`), and later for anything else chosen by name on a command
+line. (The model registry is `collab.registry`.)
 
 A factory is a callable (a class, a function) or a ``"module:attr"`` string, imported when
 first used: a policy that needs torch can be registered without importing torch.
 
->>> POLICIES = Registry("policy")
+>>> POLICIES = Factories("policy")
 >>> POLICIES.register("random", RandomPolicy)               # doctest: +SKIP
 >>> @POLICIES.register("mine")                              # doctest: +SKIP
 ... class MyPolicy(Policy): ...
@@ -21,7 +22,7 @@ T = TypeVar("T")
 Factory = Callable[..., Any]
 
 
-class Registry[T]:
+class Factories[T]:
     """Names -> factories of ``T``. ``kind`` names what it holds in error messages."""
 
     def __init__(self, kind: str) -> None:
@@ -81,7 +82,7 @@ class Registry[T]:
         return self.factory(name)
 
     def __repr__(self) -> str:
-        return f"Registry({self.kind!r}, {self.names()})"
+        return f"Factories({self.kind!r}, {self.names()})"
 
 
-__all__ = ["Registry"]
+__all__ = ["Factories"]

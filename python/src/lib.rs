@@ -1,6 +1,7 @@
 //! `collab._core`: the native half of the `collab` Python package (pyo3). Thin: it converts
 //! arguments and results, maps each crate's error enum to a Python exception, and calls the
-//! Rust crates, which hold the logic.
+//! Rust crates, which hold the logic. The model registry's class and exceptions are in
+//! `registry.rs`.
 
 use pyo3::create_exception;
 use pyo3::exceptions::PyException;
@@ -8,6 +9,8 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyType};
 use pyo3::IntoPyObjectExt;
 use std::path::{Path, PathBuf};
+
+mod registry;
 
 // The module path makes `type(e).__module__ == "collab._core"` (and pickling find the class).
 create_exception!(
@@ -570,5 +573,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(validate_dataset, m)?)?;
     m.add_function(wrap_pyfunction!(encode_png, m)?)?;
     m.add_class::<FrameLoader>()?;
+    registry::add_exceptions(m)?;
+    m.add_class::<registry::Registry>()?;
     Ok(())
 }

@@ -76,10 +76,10 @@ def test_noisy_policy_is_seeded_per_episode(mt10_eval):
 
 def test_one_registry_builds_policies_and_experts_by_name():
     from collab.experts import EXPERTS
+    from collab.factory import Factories
     from collab.policies import POLICIES
-    from collab.registry import Registry
 
-    assert isinstance(POLICIES, Registry) and isinstance(EXPERTS, Registry)
+    assert isinstance(POLICIES, Factories) and isinstance(EXPERTS, Factories)
     names = [
         "ckpt", "lerobot-act", "lerobot-diffusion", "noisy-scripted", "random", "scripted",
         "vla-continuous", "vla-discrete", "vla-flow",
@@ -98,9 +98,9 @@ def test_one_registry_builds_policies_and_experts_by_name():
 def test_registry_decorator_lazy_factories_and_duplicates():
     import sys
 
-    from collab.registry import Registry
+    from collab.factory import Factories
 
-    reg: Registry[Policy] = Registry("policy")
+    reg: Factories[Policy] = Factories("policy")
 
     @reg.register("zero")
     class Zero(Policy):

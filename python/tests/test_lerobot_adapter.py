@@ -15,6 +15,7 @@ import pytest
 # The project installs torch and lerobot (python/requirements-dev.txt): missing is a failure.
 import torch
 
+from collab.factory import Factories
 from collab.policies.base import Policy
 from collab.policies.lerobot_adapter import (
     LeRobotAdapterError,
@@ -24,7 +25,6 @@ from collab.policies.lerobot_adapter import (
     make_act,
     pretrained_folder,
 )
-from collab.registry import Registry
 from collab.types import Observation
 from collab_fixtures import REPO_ROOT
 
@@ -72,7 +72,7 @@ def dataset(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def act(dataset) -> LeRobotPolicy:
     """Built the way `collab.policies.POLICIES` builds it: a lazy "module:attr" factory."""
-    reg: Registry[Policy] = Registry("policy")
+    reg: Factories[Policy] = Factories("policy")
     reg.register("lerobot-act", "collab.policies.lerobot_adapter:make_act")
     return reg.make("lerobot-act", dataset=str(dataset), seed=0)
 

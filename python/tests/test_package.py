@@ -22,6 +22,7 @@ LIGHT_MODULES = [
     "collab.envs.suites",
     "collab.errors",
     "collab.experts",
+    "collab.factory",
     "collab.policies",
     "collab.record",
     "collab.registry",

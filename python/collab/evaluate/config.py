@@ -38,7 +38,8 @@ def parse_mode(mode: str) -> Schedule:
 class EvalConfig:
     """One evaluation: a policy on a seed set's episodes, alone or on a collaboration schedule.
 
-    The result is fixed by these fields alone (not by ``workers``, ``out`` or ``record``):
+    The result is fixed by these fields alone (not by ``workers``, ``out``, ``record``,
+    ``register`` or ``registry``):
     every episode's variant comes from the seed set and its policy / expert noise from the
     episode's identity (`collab.envs.episode_seed`)."""
 
@@ -62,6 +63,15 @@ class EvalConfig:
     )
     noise_std: float | None = option(None, "noisy-scripted: Gaussian action noise std (default: 1.0)")
     dropout: float | None = option(None, "noisy-scripted: probability of a zero action (default: 0)")
+    register: str | None = option(
+        None,
+        "record the results (--out) in the model registry as an evaluation of this version; the policy must be "
+        "its weights",
+        metavar="NAME@VERSION",
+    )
+    registry: str | None = option(
+        None, "the model registry of --register (default: $COLLAB_REGISTRY, else ./registry)", metavar="DIR"
+    )
 
     def __post_init__(self) -> None:
         if self.suite not in SUITES:
@@ -81,6 +91,10 @@ class EvalConfig:
             if dup:
                 raise EvaluationError(f"--tasks names {dup} more than once")
         parse_mode(self.mode)
+        if self.register is not None and not self.out:
+            raise EvaluationError("--register needs --out (the results file the registry records)")
+        if self.registry is not None and self.register is None:
+            raise EvaluationError("--registry is the registry of --register NAME@VERSION; give --register too")
 
     @property
     def schedule(self) -> Schedule:

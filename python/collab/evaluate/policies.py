@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from ..envs.spec import STATE_MODES
+from ..factory import Factories
 from ..policies.base import Policy
 from ..policies.specs import (
     PolicySpecError,
@@ -45,14 +46,13 @@ from ..policies.specs import (
     known_policy_specs,
     resolve_policy_spec,
 )
-from ..registry import Registry
 from .config import EvaluationError
 
 CKPT = "ckpt:"
 STATE_SIZES = {n: mode for mode, n in STATE_MODES.items()}  # 4 -> "proprio", 39 -> "full"
 
 #: Checkpoint scheme -> loader ``(path: str, **kwargs) -> Policy`` ("module:attr", imported on use).
-CHECKPOINT_LOADERS: Registry[Policy] = Registry("checkpoint loader")
+CHECKPOINT_LOADERS: Factories[Policy] = Factories("checkpoint loader")
 CHECKPOINT_LOADERS.register("ckpt", "collab.evaluate.policies:load_vla_checkpoint")
 VLA_MODULES = ("collab.policies.vla", "collab.policies.vla.checkpoint")
 

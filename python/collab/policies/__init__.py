@@ -4,14 +4,14 @@
 `resolve_policy_spec` turns either into a picklable factory (`collab.policies.specs`).
 """
 
-from ..registry import Registry
+from ..factory import Factories
 from ..types import Observation
 from .base import Policy
 from .scripted import NoisyScriptedPolicy, RandomPolicy
 from .specs import PolicySpecError, ScriptedPolicy, known_policy_specs, resolve_policy_spec
 
 #: Policy name -> factory (``RunConfig.policy``, ``collab run --policy``).
-POLICIES: Registry[Policy] = Registry("policy")
+POLICIES: Factories[Policy] = Factories("policy")
 POLICIES.register("noisy-scripted", NoisyScriptedPolicy)
 POLICIES.register("random", RandomPolicy)
 POLICIES.register("scripted", ScriptedPolicy)  # MetaWorld's scripted policy, noise-free

@@ -28,7 +28,10 @@ SELECT_KEYS: dict[str, str] = {
 #: Fields that do not change what the run computes: a state written under other values of
 #: these is resumed (the others must be equal, see `TrainConfig.fingerprint`).
 NOT_FINGERPRINTED = frozenset(
-    {"steps", "out", "progress_json", "progress", "log_every", "checkpoint_every", "threads", "loader_threads"}
+    {
+        "steps", "out", "progress_json", "progress", "log_every", "checkpoint_every", "threads", "loader_threads",
+        "register", "registry",
+    }
 )
 
 
@@ -155,6 +158,13 @@ class TrainConfig:
         metavar="KEY=VALUE",
     )
 
+    register: str | None = option(
+        None, "after the run, register the checkpoint as the next version of this model", metavar="NAME"
+    )
+    registry: str | None = option(
+        None, "the model registry of --register (default: $COLLAB_REGISTRY, else ./registry)", metavar="DIR"
+    )
+
     def __post_init__(self) -> None:
         if not self.dataset or not str(self.dataset).strip():
             raise TrainError("--dataset is required (DIR, DIR@N or DIR@HEAD~k)")
@@ -187,6 +197,10 @@ class TrainConfig:
                 raise TrainError(
                     f"{flags}: --init fixes the architecture (the checkpoint's config.json); leave them out"
                 )
+        if self.register is not None and not str(self.register).strip():
+            raise TrainError("--register is empty (a model name)")
+        if self.registry is not None and self.register is None:
+            raise TrainError("--registry is the registry of --register NAME; give --register too")
         self.selection  # noqa: B018 - validates --select
         self.model_overrides  # noqa: B018
 

@@ -18,10 +18,17 @@
 //! Then it times, over random models (seeded xorshift), after a warm-up:
 //! `Registry::version` (metadata only), `Store::artifact` (the manifest row),
 //! `ArtifactStore::verify` (the seal check: one stat per file), `Registry::resolve` (all of
-//! the above), and `Registry::open` + one resolve (what a fresh process pays besides exec).
+//! the above), and `Registry::open` + one resolve (what a fresh process pays besides exec);
+//! then `version` and `resolve` again on a connection with `SQLITE_DBCONFIG_ENABLE_QPSG`.
+//! Why: with the bundled SQLite (3.54, STAT4), the planner marks the bound parameters of
+//! joins and ORDER BY queries as "re-plan on rebind", and rusqlite's statement cache calls
+//! `sqlite3_clear_bindings` when a cached statement is returned, which then expires it: so
+//! `prepare_cached` re-parses and re-plans the version query (and the aliases query) on
+//! every call. QPSG (a stable plan) turns that off.
 //! Prints a table and, last, one JSON line (also written to `--json PATH`).
 
 use collab_registry::{ModelRef, Registry, SqliteStore};
+use rusqlite::config::DbConfig;
 use rusqlite::{params, OptionalExtension};
 use serde_json::{json, Value};
 use std::collections::HashMap;
@@ -118,7 +125,7 @@ fn model_name(m: usize) -> String {
 /// Alias and model of the audit log's `i`-th move (0-based): round robin over the models,
 /// `production` on even rounds, `candidate` on odd ones.
 fn move_slot(i: usize, models: usize) -> (usize, &'static str) {
-    let alias = if (i / models) % 2 == 0 {
+    let alias = if (i / models) & 1 == 0 {
         "production"
     } else {
         "candidate"
@@ -525,6 +532,37 @@ fn main() -> AnyResult<()> {
             Ok(())
         },
     )?;
+    // The same two loops on a connection with SQLite's query-planner stability guarantee
+    // (SQLITE_DBCONFIG_ENABLE_QPSG): the suggested fix for the re-prepare on every call
+    // (see the report / `--help`), measured here through the public API only.
+    let mut store = SqliteStore::open(&a.registry.join(collab_registry::registry::DB_FILE), false)?;
+    store
+        .connection()
+        .set_db_config(DbConfig::SQLITE_DBCONFIG_ENABLE_QPSG, true)?;
+    let fixed = Registry::with_store(reg.dir().to_path_buf(), Box::new(store));
+    let mut r6 = Rng::new(a.seed ^ 1);
+    let version_qpsg = time(
+        "version() +QPSG",
+        "as version(), the connection with ENABLE_QPSG",
+        warm,
+        a.iters,
+        || {
+            black_box(fixed.version(pick(&mut r6))?);
+            Ok(())
+        },
+    )?;
+    let mut r7 = Rng::new(a.seed ^ 4);
+    let resolve_qpsg = time(
+        "resolve() +QPSG",
+        "as resolve(), the connection with ENABLE_QPSG",
+        warm,
+        a.iters,
+        || {
+            black_box(fixed.resolve(pick(&mut r7))?);
+            Ok(())
+        },
+    )?;
+    drop(fixed);
     let open_iters = (a.iters / 200).clamp(50, 500);
     let mut r5 = Rng::new(a.seed ^ 5);
     let open = time(
@@ -540,7 +578,15 @@ fn main() -> AnyResult<()> {
     )?;
     drop(reg);
 
-    let all = [&version, &art_row, &verify, &resolve, &open];
+    let all = [
+        &version,
+        &art_row,
+        &verify,
+        &resolve,
+        &open,
+        &version_qpsg,
+        &resolve_qpsg,
+    ];
     println!(
         "\n{:<20} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9}  what",
         "µs per call", "n", "p50", "p90", "p99", "p99.9", "max"
@@ -582,6 +628,8 @@ fn main() -> AnyResult<()> {
         "verify": verify.to_json(),
         "resolve": resolve.to_json(),
         "open_resolve": open.to_json(),
+        "version_qpsg": version_qpsg.to_json(),
+        "resolve_qpsg": resolve_qpsg.to_json(),
         "target_p99_us": 50.0,
         "target_met": p99 <= 50.0,
     });

@@ -86,10 +86,12 @@ fn list_files(dir: &Path) -> Result<Vec<String>> {
             if ty.is_dir() {
                 stack.push(rel_child);
             } else if ty.is_file() {
-                let s = rel_child.to_str().ok_or_else(|| RegistryError::BadCheckpoint {
-                    path: entry.path(),
-                    reason: "a file name that is not UTF-8".into(),
-                })?;
+                let s = rel_child
+                    .to_str()
+                    .ok_or_else(|| RegistryError::BadCheckpoint {
+                        path: entry.path(),
+                        reason: "a file name that is not UTF-8".into(),
+                    })?;
                 out.push(s.replace(std::path::MAIN_SEPARATOR, "/"));
             }
         }
@@ -193,8 +195,10 @@ impl ArtifactStore {
 
     /// Checks the registry's copy of `artifact`: every file present with its size; a file
     /// whose mtime differs from its seal (or every file, when `deep`) is re-hashed; a file
-    /// not in the manifest is damage too.
-    pub fn verify(&self, artifact: &Artifact, deep: bool) -> Result<()> {
+    /// not in the manifest is damage too. Returns the artifact with fresh seals when some
+    /// file's mtime had changed but its contents had not (for the caller to store).
+    pub fn verify(&self, artifact: &Artifact, deep: bool) -> Result<Option<Artifact>> {
+        let mut resealed: Option<Artifact> = None;
         let dir = self.path_of(&artifact.sha256);
         let corrupt = |path: PathBuf, reason: String| RegistryError::ArtifactCorrupt {
             path,
@@ -213,16 +217,28 @@ impl ArtifactStore {
             if meta.len() != f.size {
                 return Err(corrupt(
                     p,
-                    format!("{} has {} bytes, {} were registered", f.path, meta.len(), f.size),
+                    format!(
+                        "{} has {} bytes, {} were registered",
+                        f.path,
+                        meta.len(),
+                        f.size
+                    ),
                 ));
             }
-            if deep || mtime_ns(&meta) != f.mtime_ns {
+            let mtime = mtime_ns(&meta);
+            if deep || mtime != f.mtime_ns {
                 let (sha, _) = sha256_file(&p)?;
                 if sha != f.sha256 {
                     return Err(corrupt(
                         p,
                         format!("{} has sha256 {sha}, {} was registered", f.path, f.sha256),
                     ));
+                }
+                if mtime != f.mtime_ns {
+                    let a = resealed.get_or_insert_with(|| artifact.clone());
+                    if let Some(g) = a.files.iter_mut().find(|g| g.path == f.path) {
+                        g.mtime_ns = mtime;
+                    }
                 }
             }
         }
@@ -238,7 +254,7 @@ impl ArtifactStore {
                 ));
             }
         }
-        Ok(())
+        Ok(resealed)
     }
 
     /// Copies the artifact to `dest` (a new folder), hashing every byte as it copies: what

@@ -52,14 +52,20 @@ pub fn read_checkpoint(dir: &Path) -> Result<CheckpointInfo> {
         return Err(bad(dir, "no model.safetensors (the weights)"));
     }
     let config = read_json(dir, "config.json", "the policy's config")?;
-    let lineage = read_json(dir, "lineage.json", "where the weights came from; `collab train` writes it")?;
+    let lineage = read_json(
+        dir,
+        "lineage.json",
+        "where the weights came from; `collab train` writes it",
+    )?;
     let (weights_sha256, _) = sha256_file(&weights)?;
     if let Ok(recorded) = fs::read_to_string(dir.join("model.sha256")) {
         let want = recorded.split_whitespace().next().unwrap_or("");
         if want != weights_sha256 {
             return Err(bad(
                 dir,
-                format!("model.safetensors has sha256 {weights_sha256}, model.sha256 says {want:?}"),
+                format!(
+                    "model.safetensors has sha256 {weights_sha256}, model.sha256 says {want:?}"
+                ),
             ));
         }
     }
@@ -67,7 +73,12 @@ pub fn read_checkpoint(dir: &Path) -> Result<CheckpointInfo> {
         .get("policy")
         .or_else(|| lineage.get("model"))
         .and_then(Value::as_str)
-        .ok_or_else(|| bad(dir, "config.json has no \"policy\" and lineage.json no \"model\""))?
+        .ok_or_else(|| {
+            bad(
+                dir,
+                "config.json has no \"policy\" and lineage.json no \"model\"",
+            )
+        })?
         .to_string();
     let dataset = lineage.get("dataset").and_then(|d| {
         Some(DatasetPin {

@@ -6,7 +6,9 @@ use std::path::PathBuf;
 /// fault and, where there is one, the command that fixes it.
 #[derive(Debug, thiserror::Error)]
 pub enum RegistryError {
-    #[error("no registry at {0} (`collab-data registry register NAME --checkpoint DIR` creates one)")]
+    #[error(
+        "no registry at {0} (`collab-data registry register NAME --checkpoint DIR` creates one)"
+    )]
     NoRegistry(PathBuf),
     #[error("{path}: the registry database has schema version {found}, newer than this build's {supported}: use a newer collab (the database was not changed)")]
     SchemaTooNew {

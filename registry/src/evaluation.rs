@@ -42,7 +42,10 @@ pub fn parse_evaluation(text: &str, source: &str, created_by: &str) -> Result<Ne
     let mut episodes = Vec::with_capacity(episodes_json.len());
     let mut seen = BTreeSet::new();
     for (i, e) in episodes_json.iter().enumerate() {
-        let field = |k: &str| e.get(k).ok_or_else(|| bad(format!("episodes[{i}].{k} is missing")));
+        let field = |k: &str| {
+            e.get(k)
+                .ok_or_else(|| bad(format!("episodes[{i}].{k} is missing")))
+        };
         let int = |k: &str| -> Result<i64> {
             field(k)?
                 .as_i64()
@@ -75,8 +78,11 @@ pub fn parse_evaluation(text: &str, source: &str, created_by: &str) -> Result<Ne
         episodes.push(o);
     }
     let status = match v.get("status").and_then(Value::as_str) {
-        Some(s) => EvalStatus::parse(s)
-            .ok_or_else(|| bad(format!("status {s:?}: expected complete, partial or failed")))?,
+        Some(s) => EvalStatus::parse(s).ok_or_else(|| {
+            bad(format!(
+                "status {s:?}: expected complete, partial or failed"
+            ))
+        })?,
         None => derived_status(cfg, &episodes),
     };
     Ok(NewEvaluation {

@@ -126,7 +126,10 @@ pub fn dataset_lineage(pin: &DatasetPin, lineage: &Value) -> DatasetLineage {
     };
     let (filter, only, actor) = filter_of(&selection);
     for ep in filter.apply(reader.episodes()) {
-        if only.as_ref().is_some_and(|o| !o.contains(&ep.episode_index)) {
+        if only
+            .as_ref()
+            .is_some_and(|o| !o.contains(&ep.episode_index))
+        {
             continue;
         }
         let used = frames_used(ep, actor.as_deref());

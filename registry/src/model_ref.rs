@@ -93,7 +93,8 @@ pub fn check_model_name(name: &str) -> Result<()> {
         Err(RegistryError::BadName {
             what: "model name",
             value: name.into(),
-            reason: "expected 1-128 characters of A-Z a-z 0-9 . _ -, starting with a letter or digit",
+            reason:
+                "expected 1-128 characters of A-Z a-z 0-9 . _ -, starting with a letter or digit",
         })
     }
 }
@@ -134,7 +135,11 @@ mod tests {
             ("mt10", Selector::Latest, "mt10@latest"),
             ("mt10@LATEST", Selector::Latest, "mt10@latest"),
             ("mt10@3", Selector::Version(3), "mt10@3"),
-            ("mt10@production", Selector::Alias("production".into()), "mt10@production"),
+            (
+                "mt10@production",
+                Selector::Alias("production".into()),
+                "mt10@production",
+            ),
         ] {
             let r: ModelRef = s.parse().unwrap();
             assert_eq!(r.selector, sel, "{s}");
@@ -145,7 +150,17 @@ mod tests {
 
     #[test]
     fn refuses_malformed_refs() {
-        for s in ["", "@3", "mt10@", "mt10@0", "mt10@-1", "mt 10", "mt10@Prod", "a@b@c", ".x"] {
+        for s in [
+            "",
+            "@3",
+            "mt10@",
+            "mt10@0",
+            "mt10@-1",
+            "mt 10",
+            "mt10@Prod",
+            "a@b@c",
+            ".x",
+        ] {
             assert!(s.parse::<ModelRef>().is_err(), "{s:?} parsed");
         }
         assert!(check_alias("latest").is_err());

@@ -152,14 +152,20 @@ impl Registry {
     /// and seals; a file whose seal changed is re-hashed): a damaged artifact is an error.
     pub fn resolve(&self, r: &ModelRef) -> Result<Resolved> {
         let version = self.version(r)?;
-        let artifact = self.store.artifact(&version.artifact_sha256)?.ok_or_else(|| {
-            RegistryError::ArtifactCorrupt {
+        let artifact = self
+            .store
+            .artifact(&version.artifact_sha256)?
+            .ok_or_else(|| RegistryError::ArtifactCorrupt {
                 path: self.artifacts.path_of(&version.artifact_sha256),
                 sha256: version.artifact_sha256.clone(),
                 reason: "the registry has no record of this artifact".into(),
-            }
-        })?;
-        self.artifacts.verify(&artifact, false)?;
+            })?;
+        if let Some(fresh) = self.artifacts.verify(&artifact, false)? {
+            // Intact but with new mtimes (a copy that did not keep them): seal them, so the
+            // next resolve is a stat again rather than a re-hash. Best effort: a read-only
+            // registry still resolves.
+            let _ = self.store.reseal_artifact(&fresh);
+        }
         Ok(Resolved {
             path: self.artifacts.path_of(&artifact.sha256),
             version,
@@ -260,7 +266,13 @@ impl Registry {
 
     /// Decides whether `candidate` may take `alias` from its holder, stores the decision and
     /// its evidence, and moves nothing.
-    pub fn gate(&mut self, candidate: &ModelRef, alias: &str, rules: &Rules, who: &str) -> Result<Decision> {
+    pub fn gate(
+        &mut self,
+        candidate: &ModelRef,
+        alias: &str,
+        rules: &Rules,
+        who: &str,
+    ) -> Result<Decision> {
         let cand = self.candidate(candidate, alias)?;
         let holder = self.holder(&cand.model, alias)?;
         let draft = self.draft(&cand, alias, rules, holder.as_ref(), who)?;
@@ -317,7 +329,13 @@ impl Registry {
 
     /// Moves `alias` to `candidate` without the gate; the decision and the audit entry say
     /// it was forced, by whom and why.
-    pub fn force(&mut self, candidate: &ModelRef, alias: &str, who: &str, reason: &str) -> Result<Promotion> {
+    pub fn force(
+        &mut self,
+        candidate: &ModelRef,
+        alias: &str,
+        who: &str,
+        reason: &str,
+    ) -> Result<Promotion> {
         let cand = self.candidate(candidate, alias)?;
         if reason.trim().is_empty() {
             return Err(RegistryError::GateRefused(
@@ -376,13 +394,21 @@ impl Registry {
     }
 
     /// Moves `alias` back to its previous holder (audited as a rollback).
-    pub fn rollback(&mut self, model: &str, alias: &str, who: &str, why: &str) -> Result<AliasEvent> {
+    pub fn rollback(
+        &mut self,
+        model: &str,
+        alias: &str,
+        who: &str,
+        why: &str,
+    ) -> Result<AliasEvent> {
         check_alias(alias)?;
         self.store.model(model)?;
-        let current = self.holder(model, alias)?.ok_or_else(|| RegistryError::Rollback {
-            model: model.into(),
-            reason: format!("alias {alias:?} is not set"),
-        })?;
+        let current = self
+            .holder(model, alias)?
+            .ok_or_else(|| RegistryError::Rollback {
+                model: model.into(),
+                reason: format!("alias {alias:?} is not set"),
+            })?;
         let prev = self
             .previous_holder(model, alias)?
             .ok_or_else(|| RegistryError::Rollback {
@@ -409,7 +435,9 @@ impl Registry {
             Some((_, event)) => Ok(event),
             None => Err(RegistryError::Rollback {
                 model: model.into(),
-                reason: format!("{alias} moved while rolling back; look at `history` and try again"),
+                reason: format!(
+                    "{alias} moved while rolling back; look at `history` and try again"
+                ),
             }),
         }
     }
@@ -435,7 +463,9 @@ impl Registry {
             if ancestors.len() > 10_000 || k == version.key() {
                 break; // a cycle cannot be registered, but never loop on a damaged database
             }
-            let p = self.store.version(&k.model, &Selector::Version(k.version))?;
+            let p = self
+                .store
+                .version(&k.model, &Selector::Version(k.version))?;
             next = p.parent.clone();
             ancestors.push(p);
         }

@@ -46,6 +46,9 @@ pub trait Store: Send {
         mv: &AliasMove,
         decision: Option<&DecisionDraft>,
     ) -> Result<Option<(Option<Decision>, AliasEvent)>>;
+    /// Records new seals (file mtimes) for an artifact whose files were re-hashed and found
+    /// intact (e.g. after a copy that did not keep modification times).
+    fn reseal_artifact(&self, artifact: &Artifact) -> Result<()>;
     /// The audit log of alias moves, oldest first (one model, optionally one alias).
     fn history(&self, model: &str, alias: Option<&str>) -> Result<Vec<AliasEvent>>;
     /// The whole audit log, oldest first.

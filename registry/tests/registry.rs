@@ -32,8 +32,11 @@ fn with_versions(dir: &Path, n: usize) -> (Registry, Vec<String>) {
 
 fn evaluate(reg: &mut Registry, version: i64, sha: &str, seed_set: &str, rate: f64) {
     let per_task = 10;
-    let v = results_json(&TASKS, per_task, seed_set, "policy", sha, |_, i| (i as f64) < rate * per_task as f64);
-    reg.add_evaluation(&ModelRef::version("m", version), &evaluation(&v)).unwrap();
+    let v = results_json(&TASKS, per_task, seed_set, "policy", sha, |_, i| {
+        (i as f64) < rate * per_task as f64
+    });
+    reg.add_evaluation(&ModelRef::version("m", version), &evaluation(&v))
+        .unwrap();
 }
 
 fn lenient() -> Rules {
@@ -53,12 +56,20 @@ fn register_resolve_and_fetch_round_trip() {
     assert_eq!(reg.resolve(&r("m")).unwrap().version.version, 2, "latest");
     let out = tmp.path().join("fetched");
     reg.fetch(&r("m@1"), &out).unwrap();
-    assert_eq!(sha256_hex(&std::fs::read(out.join("model.safetensors")).unwrap()), shas[0]);
+    assert_eq!(
+        sha256_hex(&std::fs::read(out.join("model.safetensors")).unwrap()),
+        shas[0]
+    );
     assert!(out.join("lineage.json").is_file());
     // The same checkpoint registered again is a new version sharing one artifact.
     let mut reg = reg;
-    let again = reg.register("m", &tmp.path().join("ck0"), "tester").unwrap();
-    assert_eq!(again.artifact_sha256, reg.version(&r("m@1")).unwrap().artifact_sha256);
+    let again = reg
+        .register("m", &tmp.path().join("ck0"), "tester")
+        .unwrap();
+    assert_eq!(
+        again.artifact_sha256,
+        reg.version(&r("m@1")).unwrap().artifact_sha256
+    );
 }
 
 #[test]
@@ -71,14 +82,21 @@ fn a_fine_tuned_checkpoint_names_its_parent_version() {
     let l = reg.lineage(&r("m@2")).unwrap();
     assert_eq!(l.ancestors.len(), 1);
     assert_eq!(l.ancestors[0].version, 1);
-    assert!(l.dataset.unwrap().unavailable.is_some(), "the fixture's dataset does not exist");
+    assert!(
+        l.dataset.unwrap().unavailable.is_some(),
+        "the fixture's dataset does not exist"
+    );
 }
 
 #[test]
 fn a_damaged_artifact_is_refused_and_a_restored_one_accepted() {
     let tmp = tempfile::tempdir().unwrap();
     let (reg, _) = with_versions(tmp.path(), 1);
-    let path = reg.resolve(&r("m@1")).unwrap().path.join("model.safetensors");
+    let path = reg
+        .resolve(&r("m@1"))
+        .unwrap()
+        .path
+        .join("model.safetensors");
     let original = std::fs::read(&path).unwrap();
     let mut perms = std::fs::metadata(&path).unwrap().permissions();
     #[allow(clippy::permissions_set_readonly_false)]
@@ -90,9 +108,15 @@ fn a_damaged_artifact_is_refused_and_a_restored_one_accepted() {
     std::fs::write(&path, &flipped).unwrap();
     let e = reg.resolve(&r("m@1")).unwrap_err();
     assert!(matches!(e, RegistryError::ArtifactCorrupt { .. }), "{e}");
-    assert!(e.to_string().contains("model.safetensors has sha256"), "{e}");
+    assert!(
+        e.to_string().contains("model.safetensors has sha256"),
+        "{e}"
+    );
     assert!(reg.fetch(&r("m@1"), &tmp.path().join("out")).is_err());
-    assert!(!tmp.path().join("out").exists(), "a failed fetch leaves nothing");
+    assert!(
+        !tmp.path().join("out").exists(),
+        "a failed fetch leaves nothing"
+    );
 
     std::fs::write(&path, &original[..original.len() - 1]).unwrap();
     let e = reg.resolve(&r("m@1")).unwrap_err().to_string();
@@ -100,6 +124,20 @@ fn a_damaged_artifact_is_refused_and_a_restored_one_accepted() {
 
     std::fs::write(&path, &original).unwrap(); // same bytes, new mtime: re-hashed, accepted
     reg.resolve(&r("m@1")).unwrap();
+    // ... and resealed: the stored seal now has the file's new mtime.
+    let sha = reg.version(&r("m@1")).unwrap().artifact_sha256;
+    let sealed = reg.store().artifact(&sha).unwrap().unwrap();
+    let f = sealed
+        .files
+        .iter()
+        .find(|f| f.path == "model.safetensors")
+        .unwrap();
+    let mtime = std::fs::metadata(&path).unwrap().modified().unwrap();
+    let ns = mtime
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as i128;
+    assert_eq!(f.mtime_ns, ns);
 
     std::fs::remove_file(&path).unwrap();
     let e = reg.resolve(&r("m@1")).unwrap_err().to_string();
@@ -113,16 +151,31 @@ fn gate_rejects_worse_promotes_better_and_the_evidence_reproduces_it() {
     evaluate(&mut reg, 1, &shas[0], "eval-v1", 0.5);
     evaluate(&mut reg, 2, &shas[1], "eval-v1", 0.0);
     evaluate(&mut reg, 3, &shas[2], "eval-v1", 0.9);
-    let first = reg.promote(&r("m@1"), "production", &lenient(), "tester").unwrap();
-    assert_eq!(first.decision.outcome, Outcome::Pass, "no holder: floors only");
+    let first = reg
+        .promote(&r("m@1"), "production", &lenient(), "tester")
+        .unwrap();
+    assert_eq!(
+        first.decision.outcome,
+        Outcome::Pass,
+        "no holder: floors only"
+    );
 
-    let worse = reg.promote(&r("m@2"), "production", &lenient(), "tester").unwrap();
+    let worse = reg
+        .promote(&r("m@2"), "production", &lenient(), "tester")
+        .unwrap();
     assert_eq!(worse.decision.outcome, Outcome::Fail);
     assert!(worse.event.is_none());
     assert_eq!(reg.resolve(&r("m@production")).unwrap().version.version, 1);
 
-    let better = reg.promote(&r("m@3"), "production", &lenient(), "tester").unwrap();
-    assert_eq!(better.decision.outcome, Outcome::Pass, "{:?}", better.decision.reasons);
+    let better = reg
+        .promote(&r("m@3"), "production", &lenient(), "tester")
+        .unwrap();
+    assert_eq!(
+        better.decision.outcome,
+        Outcome::Pass,
+        "{:?}",
+        better.decision.reasons
+    );
     assert_eq!(better.event.as_ref().unwrap().from, Some(1));
     assert_eq!(reg.resolve(&r("m@production")).unwrap().version.version, 3);
 
@@ -145,13 +198,20 @@ fn gate_refuses_what_it_cannot_pair() {
     let tmp = tempfile::tempdir().unwrap();
     let (mut reg, shas) = with_versions(tmp.path(), 4);
     evaluate(&mut reg, 1, &shas[0], "eval-v1", 0.2);
-    reg.promote(&r("m@1"), "production", &lenient(), "tester").unwrap();
+    reg.promote(&r("m@1"), "production", &lenient(), "tester")
+        .unwrap();
 
     // Different seed sets.
     evaluate(&mut reg, 2, &shas[1], "eval-v2", 1.0);
-    let d = reg.gate(&r("m@2"), "production", &lenient(), "tester").unwrap();
+    let d = reg
+        .gate(&r("m@2"), "production", &lenient(), "tester")
+        .unwrap();
     assert_eq!(d.outcome, Outcome::Refused);
-    assert!(d.reasons[0].contains("no evaluation on MT10/eval-v2/policy"), "{:?}", d.reasons);
+    assert!(
+        d.reasons[0].contains("no evaluation on MT10/eval-v2/policy"),
+        "{:?}",
+        d.reasons
+    );
 
     // A partial evaluation (one task short).
     let mut v = results_json(&TASKS, 10, "eval-v1", "policy", &shas[2], |_, _| true);
@@ -159,20 +219,39 @@ fn gate_refuses_what_it_cannot_pair() {
     let ev = evaluation(&v);
     assert_eq!(ev.status, EvalStatus::Partial);
     reg.add_evaluation(&r("m@3"), &ev).unwrap();
-    let p = reg.promote(&r("m@3"), "production", &lenient(), "tester").unwrap();
+    let p = reg
+        .promote(&r("m@3"), "production", &lenient(), "tester")
+        .unwrap();
     assert_eq!(p.decision.outcome, Outcome::Refused);
-    assert!(p.decision.reasons[0].contains("partial"), "{:?}", p.decision.reasons);
+    assert!(
+        p.decision.reasons[0].contains("partial"),
+        "{:?}",
+        p.decision.reasons
+    );
     assert!(p.event.is_none());
 
     // No evaluation at all; and an incumbent without one.
-    let d = reg.gate(&r("m@4"), "production", &lenient(), "tester").unwrap();
+    let d = reg
+        .gate(&r("m@4"), "production", &lenient(), "tester")
+        .unwrap();
     assert_eq!(d.outcome, Outcome::Refused);
     evaluate(&mut reg, 4, &shas[3], "eval-v1", 1.0);
-    reg.force(&r("m@2"), "candidate", "tester", "set up").unwrap();
-    let d = reg.gate(&r("m@4"), "candidate", &lenient(), "tester").unwrap();
+    reg.force(&r("m@2"), "candidate", "tester", "set up")
+        .unwrap();
+    let d = reg
+        .gate(&r("m@4"), "candidate", &lenient(), "tester")
+        .unwrap();
     assert_eq!(d.outcome, Outcome::Refused);
-    assert!(d.reasons[0].contains("the incumbent (version 2) has no evaluation on MT10/eval-v1/policy"), "{:?}", d.reasons);
-    assert_eq!(reg.resolve(&r("m@production")).unwrap().version.version, 1, "nothing moved");
+    assert!(
+        d.reasons[0].contains("the incumbent (version 2) has no evaluation on MT10/eval-v1/policy"),
+        "{:?}",
+        d.reasons
+    );
+    assert_eq!(
+        reg.resolve(&r("m@production")).unwrap().version.version,
+        1,
+        "nothing moved"
+    );
 }
 
 #[test]
@@ -180,21 +259,41 @@ fn forced_promotions_are_audited_and_rollbacks_walk_back() {
     let tmp = tempfile::tempdir().unwrap();
     let (mut reg, _) = with_versions(tmp.path(), 3);
     for v in 1..=3 {
-        reg.force(&ModelRef::version("m", v), "production", "alice", &format!("step {v}")).unwrap();
+        reg.force(
+            &ModelRef::version("m", v),
+            "production",
+            "alice",
+            &format!("step {v}"),
+        )
+        .unwrap();
     }
     let h = reg.history("m", Some("production")).unwrap();
     assert_eq!(h.len(), 3);
-    assert!(h.iter().all(|e| e.kind == MoveKind::Force && e.who == "alice"));
-    assert_eq!(reg.decision(h[2].decision.unwrap()).unwrap().outcome, Outcome::Forced);
+    assert!(h
+        .iter()
+        .all(|e| e.kind == MoveKind::Force && e.who == "alice"));
+    assert_eq!(
+        reg.decision(h[2].decision.unwrap()).unwrap().outcome,
+        Outcome::Forced
+    );
 
     assert_eq!(reg.rollback("m", "production", "bob", "").unwrap().to, 2);
     assert_eq!(reg.rollback("m", "production", "bob", "").unwrap().to, 1);
     let e = reg.rollback("m", "production", "bob", "").unwrap_err();
     assert!(e.to_string().contains("no holder before version 1"), "{e}");
     assert_eq!(reg.resolve(&r("m@production")).unwrap().version.version, 1);
-    let seqs: Vec<i64> = reg.store().audit_log().unwrap().iter().map(|e| e.seq).collect();
+    let seqs: Vec<i64> = reg
+        .store()
+        .audit_log()
+        .unwrap()
+        .iter()
+        .map(|e| e.seq)
+        .collect();
     assert_eq!(seqs, (1..=5).collect::<Vec<_>>());
-    assert!(reg.force(&r("m@2"), "production", "x", " ").is_err(), "a forced move needs a reason");
+    assert!(
+        reg.force(&r("m@2"), "production", "x", " ").is_err(),
+        "a forced move needs a reason"
+    );
 }
 
 #[test]
@@ -224,19 +323,34 @@ fn concurrent_promotions_make_one_move_per_decision() {
     let reg = Registry::open(&dir).unwrap();
     let log = reg.store().audit_log().unwrap();
     let seqs: Vec<i64> = log.iter().map(|e| e.seq).collect();
-    assert_eq!(seqs, (1..=log.len() as i64).collect::<Vec<_>>(), "no gap, no duplicate");
-    let decisions: std::collections::BTreeSet<i64> = log.iter().map(|e| e.decision.unwrap()).collect();
+    assert_eq!(
+        seqs,
+        (1..=log.len() as i64).collect::<Vec<_>>(),
+        "no gap, no duplicate"
+    );
+    let decisions: std::collections::BTreeSet<i64> =
+        log.iter().map(|e| e.decision.unwrap()).collect();
     assert_eq!(decisions.len(), log.len(), "one move per decision");
     for e in &log {
         let d = reg.decision(e.decision.unwrap()).unwrap();
         assert_eq!(d.outcome, Outcome::Pass);
-        assert_eq!((d.candidate, d.incumbent), (e.to, e.from), "each move is the decision's");
+        assert_eq!(
+            (d.candidate, d.incumbent),
+            (e.to, e.from),
+            "each move is the decision's"
+        );
     }
     // Each move went from the holder the decision compared against: a chain.
     for w in log.windows(2) {
         assert_eq!(w[1].from, Some(w[0].to));
     }
-    let passes = reg.store().decisions("m").unwrap().iter().filter(|d| d.outcome == Outcome::Pass).count();
+    let passes = reg
+        .store()
+        .decisions("m")
+        .unwrap()
+        .iter()
+        .filter(|d| d.outcome == Outcome::Pass)
+        .count();
     assert_eq!(passes, log.len());
 }
 
@@ -262,7 +376,9 @@ fn an_old_schema_opens_and_a_newer_one_is_refused_untouched() {
     assert_eq!(reg.version(&r("old@1")).unwrap().weights_sha256, "ww");
     drop(reg);
     let conn = rusqlite::Connection::open(&db).unwrap();
-    let v: i64 = conn.query_row("PRAGMA user_version", [], |r| r.get(0)).unwrap();
+    let v: i64 = conn
+        .query_row("PRAGMA user_version", [], |r| r.get(0))
+        .unwrap();
     assert_eq!(v, SCHEMA_VERSION);
     // Schema 2's triggers keep the audit log append-only.
     conn.execute(
@@ -270,14 +386,20 @@ fn an_old_schema_opens_and_a_newer_one_is_refused_untouched() {
         [],
     )
     .unwrap();
-    let e = conn.execute("DELETE FROM alias_events", []).unwrap_err().to_string();
+    let e = conn
+        .execute("DELETE FROM alias_events", [])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("append-only"), "{e}");
     conn.pragma_update(None, "user_version", 99).unwrap();
     drop(conn);
 
     let before = std::fs::read(&db).unwrap();
     let e = Registry::open(&dir).err().expect("refused");
-    assert!(matches!(e, RegistryError::SchemaTooNew { found: 99, .. }), "{e}");
+    assert!(
+        matches!(e, RegistryError::SchemaTooNew { found: 99, .. }),
+        "{e}"
+    );
     assert!(e.to_string().contains("newer"), "{e}");
     assert_eq!(std::fs::read(&db).unwrap(), before, "not changed");
 }
@@ -304,22 +426,49 @@ fn bad_input_names_what_is_wrong() {
     let ck = checkpoint(&tmp.path().join("badsha"), b"w", None);
     std::fs::write(ck.join("model.sha256"), "beef  model.safetensors\n").unwrap();
     assert!(msg(reg.register("m", &ck, "t").unwrap_err()).contains("model.sha256 says"));
-    assert!(reg.register("bad name", &tmp.path().join("ck0"), "t").is_err());
+    assert!(reg
+        .register("bad name", &tmp.path().join("ck0"), "t")
+        .is_err());
 
     // Results of other weights are refused.
-    let v = results_json(&TASKS, 2, "eval-v1", "policy", "not-these-weights", |_, _| true);
-    assert!(msg(reg.add_evaluation(&r("m@1"), &evaluation(&v)).unwrap_err()).contains("it evaluated weights"));
+    let v = results_json(
+        &TASKS,
+        2,
+        "eval-v1",
+        "policy",
+        "not-these-weights",
+        |_, _| true,
+    );
+    assert!(
+        msg(reg.add_evaluation(&r("m@1"), &evaluation(&v)).unwrap_err())
+            .contains("it evaluated weights")
+    );
     let v = results_json(&TASKS, 2, "eval-v1", "policy", &shas[0], |_, _| true);
     let mut dup = v.clone();
     let first = dup["episodes"][0].clone();
     dup["episodes"].as_array_mut().unwrap().push(first);
-    let e = collab_registry::parse_evaluation(&dup.to_string(), "res.json", "t").unwrap_err().to_string();
-    assert!(e.starts_with("res.json: ") && e.contains("appears twice"), "{e}");
-    let e = collab_registry::parse_evaluation("{\"schema\": \"x\"}", "res.json", "t").unwrap_err().to_string();
+    let e = collab_registry::parse_evaluation(&dup.to_string(), "res.json", "t")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("res.json: ") && e.contains("appears twice"),
+        "{e}"
+    );
+    let e = collab_registry::parse_evaluation("{\"schema\": \"x\"}", "res.json", "t")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("collab.evaluation.v1"), "{e}");
 
-    let e = Rules::parse("alpha = 0.05\n[gate]\nmin_gain = 1\n", "rules.toml").unwrap_err().to_string();
-    assert!(e.starts_with("rules.toml:2:") || e.starts_with("rules.toml:3:"), "{e}");
-    let e = reg.promote(&r("m@1"), "Production", &Rules::default(), "t").unwrap_err().to_string();
+    let e = Rules::parse("alpha = 0.05\n[gate]\nmin_gain = 1\n", "rules.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("rules.toml:2:") || e.starts_with("rules.toml:3:"),
+        "{e}"
+    );
+    let e = reg
+        .promote(&r("m@1"), "Production", &Rules::default(), "t")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("alias \"Production\""), "{e}");
 }

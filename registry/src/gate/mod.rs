@@ -157,10 +157,19 @@ pub fn judge(rules: &Rules, pairs: &[Pair]) -> Judgement {
         .iter()
         .filter(|c| !c.ok)
         .map(|ck| match ck.rule.as_str() {
-            "min_episodes" => format!("{} paired episodes, the rules need {}", ck.value, ck.threshold),
-            "min_success" => format!("success {:.3} is below the floor {:.3}", ck.value, ck.threshold),
+            "min_episodes" => format!(
+                "{} paired episodes, the rules need {}",
+                ck.value, ck.threshold
+            ),
+            "min_success" => format!(
+                "success {:.3} is below the floor {:.3}",
+                ck.value, ck.threshold
+            ),
             "min_mean_gain" => format!("mean gain {:+.3} is below {:+.3}", ck.value, ck.threshold),
-            "max_task_drop" => format!("a task drops by {:.3}, more than {:.3}", ck.value, ck.threshold),
+            "max_task_drop" => format!(
+                "a task drops by {:.3}, more than {:.3}",
+                ck.value, ck.threshold
+            ),
             _ => format!(
                 "McNemar p = {:.4} (b = {b}, c = {c}) is above alpha = {}",
                 ck.value, ck.threshold
@@ -311,8 +320,10 @@ pub fn decide(
                     );
                 }
             }
-            let theirs: BTreeMap<_, bool> = inc.episodes.iter().map(|e| (key(e), e.success)).collect();
-            let ours: BTreeMap<_, bool> = cand.episodes.iter().map(|e| (key(e), e.success)).collect();
+            let theirs: BTreeMap<_, bool> =
+                inc.episodes.iter().map(|e| (key(e), e.success)).collect();
+            let ours: BTreeMap<_, bool> =
+                cand.episodes.iter().map(|e| (key(e), e.success)).collect();
             let only_c = ours.keys().filter(|k| !theirs.contains_key(*k)).count();
             let only_i = theirs.keys().filter(|k| !ours.contains_key(*k)).count();
             if only_c + only_i > 0 {
@@ -369,9 +380,11 @@ pub fn recheck(evidence: &Value) -> Result<Option<Judgement>, String> {
     if evidence.get("refused").and_then(Value::as_bool) == Some(true) {
         return Ok(None);
     }
-    let rules: Rules = serde_json::from_value(evidence.get("rules").cloned().unwrap_or(Value::Null))
-        .map_err(|e| format!("evidence.rules: {e}"))?;
-    let pairs: Vec<Pair> = serde_json::from_value(evidence.get("pairs").cloned().unwrap_or(Value::Null))
-        .map_err(|e| format!("evidence.pairs: {e}"))?;
+    let rules: Rules =
+        serde_json::from_value(evidence.get("rules").cloned().unwrap_or(Value::Null))
+            .map_err(|e| format!("evidence.rules: {e}"))?;
+    let pairs: Vec<Pair> =
+        serde_json::from_value(evidence.get("pairs").cloned().unwrap_or(Value::Null))
+            .map_err(|e| format!("evidence.pairs: {e}"))?;
     Ok(Some(judge(&rules, &pairs)))
 }

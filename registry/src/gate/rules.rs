@@ -134,19 +134,37 @@ mod tests {
     fn defaults_and_overrides() {
         let r = Rules::parse("", "r.toml").unwrap();
         assert_eq!(r, Rules::default());
-        let r = Rules::parse("alpha = 0.1\nmin_success = 0.5\nmode = \"collab:4\"\n", "r.toml").unwrap();
-        assert_eq!((r.alpha, r.min_success, r.mode.as_str()), (Some(0.1), 0.5, "collab:4"));
+        let r = Rules::parse(
+            "alpha = 0.1\nmin_success = 0.5\nmode = \"collab:4\"\n",
+            "r.toml",
+        )
+        .unwrap();
+        assert_eq!(
+            (r.alpha, r.min_success, r.mode.as_str()),
+            (Some(0.1), 0.5, "collab:4")
+        );
     }
 
     #[test]
     fn errors_name_the_line_and_key() {
-        let e = Rules::parse("alpha = 0.05\nmin_gain = 0.1\n", "r.toml").unwrap_err().to_string();
+        let e = Rules::parse("alpha = 0.05\nmin_gain = 0.1\n", "r.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("r.toml:2:") && e.contains("min_gain"), "{e}");
-        let e = Rules::parse("# c\n\nmax_task_drop = 2\n", "r.toml").unwrap_err().to_string();
-        assert!(e.starts_with("r.toml:3:") && e.contains("max_task_drop"), "{e}");
-        let e = Rules::parse("min_episodes = \"ten\"\n", "r.toml").unwrap_err().to_string();
+        let e = Rules::parse("# c\n\nmax_task_drop = 2\n", "r.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("r.toml:3:") && e.contains("max_task_drop"),
+            "{e}"
+        );
+        let e = Rules::parse("min_episodes = \"ten\"\n", "r.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("r.toml:1:"), "{e}");
-        let e = Rules::parse("alpha = \n", "r.toml").unwrap_err().to_string();
+        let e = Rules::parse("alpha = \n", "r.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("r.toml:1:"), "{e}");
     }
 }

@@ -23,11 +23,12 @@ pub fn migrations() -> Migrations<'static> {
     Migrations::new(vec![
         M::up(include_str!("m1_initial.sql")),
         M::up(include_str!("m2_append_only.sql")),
+        M::up(include_str!("m3_alias_index.sql")),
     ])
 }
 
 /// The schema version this build writes (`PRAGMA user_version` after migrating).
-pub const SCHEMA_VERSION: i64 = 2;
+pub const SCHEMA_VERSION: i64 = 3;
 
 /// How long a writer waits for another's lock before giving up.
 pub const BUSY_TIMEOUT: Duration = Duration::from_secs(30);
@@ -37,7 +38,8 @@ pub struct SqliteStore {
     path: PathBuf,
 }
 
-const VERSION_COLUMNS: &str = "m.name, v.version, v.artifact_sha256, v.uri, v.size, v.weights_sha256, \
+const VERSION_COLUMNS: &str =
+    "m.name, v.version, v.artifact_sha256, v.uri, v.size, v.weights_sha256, \
      v.policy, pm.name, p.version, v.dataset_dir, v.dataset_version, v.dataset_commit_sha256, \
      v.training_config, v.metrics, v.created_at, v.created_by, v.id";
 const VERSION_FROM: &str = "versions v JOIN models m ON m.id = v.model_id \
@@ -68,9 +70,19 @@ impl SqliteStore {
                 supported: SCHEMA_VERSION,
             });
         }
-        conn.pragma_update(None, "journal_mode", "WAL").map_err(at)?;
-        conn.pragma_update(None, "synchronous", "FULL").map_err(at)?;
+        conn.pragma_update(None, "journal_mode", "WAL")
+            .map_err(at)?;
+        conn.pragma_update(None, "synchronous", "FULL")
+            .map_err(at)?;
         conn.pragma_update(None, "foreign_keys", "ON").map_err(at)?;
+        // Keep one query plan per statement: otherwise SQLite re-plans joins on every rebind
+        // and `prepare_cached` re-prepares each resolve (~70% of its time). The registry never
+        // runs ANALYZE, so plans that depend on bound values gain nothing.
+        conn.set_db_config(
+            rusqlite::config::DbConfig::SQLITE_DBCONFIG_ENABLE_QPSG,
+            true,
+        )
+        .map_err(at)?;
         if found < SCHEMA_VERSION {
             if let Err(e) = migrations().to_latest(&mut conn) {
                 // Another process may have migrated it first: that is success too.
@@ -501,7 +513,9 @@ impl Store for SqliteStore {
         )
         .map_err(&e)?;
         let model_id: i64 = tx
-            .query_row("SELECT id FROM models WHERE name = ?1", [model], |r| r.get(0))
+            .query_row("SELECT id FROM models WHERE name = ?1", [model], |r| {
+                r.get(0)
+            })
             .map_err(&e)?;
         tx.execute(
             "INSERT OR IGNORE INTO artifacts (sha256, size, files, created_at) VALUES (?1, ?2, ?3, ?4)",
@@ -637,7 +651,8 @@ impl Store for SqliteStore {
                     seed_set: r.get(2)?,
                     mode: r.get(3)?,
                     expert: r.get(4)?,
-                    status: EvalStatus::parse(&r.get::<_, String>(5)?).unwrap_or(EvalStatus::Failed),
+                    status: EvalStatus::parse(&r.get::<_, String>(5)?)
+                        .unwrap_or(EvalStatus::Failed),
                     suite_fingerprint: r.get(6)?,
                     summary: json_col(r, 7)?,
                     episodes: Vec::new(),
@@ -680,7 +695,8 @@ impl Store for SqliteStore {
             .conn
             .transaction_with_behavior(TransactionBehavior::Immediate)
             .map_err(&e)?;
-        let id = insert_decision_tx(&tx, model_id, candidate_id, incumbent_id, d, &at)?.map_err(&e)?;
+        let id =
+            insert_decision_tx(&tx, model_id, candidate_id, incumbent_id, d, &at)?.map_err(&e)?;
         tx.commit().map_err(&e)?;
         self.decision(id)
     }
@@ -736,7 +752,9 @@ impl Store for SqliteStore {
             return Ok(None); // someone moved it since the caller looked: nothing written
         }
         let decision_id = match decision {
-            Some(d) => Some(insert_decision_tx(&tx, model_id, to_id, incumbent_id, d, &at)?.map_err(&e)?),
+            Some(d) => {
+                Some(insert_decision_tx(&tx, model_id, to_id, incumbent_id, d, &at)?.map_err(&e)?)
+            }
             None => None,
         };
         tx.execute(
@@ -776,6 +794,17 @@ impl Store for SqliteStore {
         Ok(Some((decision, event)))
     }
 
+    fn reseal_artifact(&self, artifact: &Artifact) -> Result<()> {
+        let files = to_json(&artifact.files, "artifact manifest")?;
+        self.conn
+            .execute(
+                "UPDATE artifacts SET files = ?2 WHERE sha256 = ?1",
+                params![artifact.sha256, files],
+            )
+            .map(|_| ())
+            .map_err(self.err())
+    }
+
     fn history(&self, model: &str, alias: Option<&str>) -> Result<Vec<AliasEvent>> {
         let id = self.model_id(model)?;
         match alias {
@@ -788,4 +817,3 @@ impl Store for SqliteStore {
         self.events_where("1 = 1", &[])
     }
 }
-

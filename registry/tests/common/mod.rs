@@ -17,8 +17,16 @@ pub fn checkpoint(dir: &Path, weights: &[u8], parent_sha: Option<&str>) -> PathB
     std::fs::create_dir_all(dir).unwrap();
     std::fs::write(dir.join("model.safetensors"), weights).unwrap();
     let sha = sha256_hex(weights);
-    std::fs::write(dir.join("model.sha256"), format!("{sha}  model.safetensors\n")).unwrap();
-    std::fs::write(dir.join("config.json"), r#"{"policy": "vla-flow", "format": "collab.vla.v1"}"#).unwrap();
+    std::fs::write(
+        dir.join("model.sha256"),
+        format!("{sha}  model.safetensors\n"),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("config.json"),
+        r#"{"policy": "vla-flow", "format": "collab.vla.v1"}"#,
+    )
+    .unwrap();
     std::fs::write(dir.join("normalization.json"), "{}").unwrap();
     let lineage = json!({
         "format": "collab.lineage.v1", "model": "vla-flow", "steps": 100,

@@ -52,8 +52,10 @@ fn results(path: &Path, weights_sha: &str, k: usize) -> PathBuf {
     let mut episodes = Vec::new();
     for t in tasks {
         for i in 0..8usize {
-            episodes.push(json!({"task": t, "variant": i, "seed": 17 + i, "success": i < k,
-                                 "steps": 50, "expert_steps": 0}));
+            episodes.push(
+                json!({"task": t, "variant": i, "seed": 17 + i, "success": i < k,
+                                 "steps": 50, "expert_steps": 0}),
+            );
         }
     }
     let v = json!({"schema": "collab.evaluation.v1",
@@ -68,8 +70,14 @@ fn results(path: &Path, weights_sha: &str, k: usize) -> PathBuf {
 fn registry_with(tmp: &Path, n: usize) -> PathBuf {
     let reg = tmp.join("reg");
     for k in 1..=n {
-        let ck = checkpoint(&tmp.join(format!("ck{k}")), format!("weights {k}").as_bytes());
-        let v = ok_json(&reg, &["register", "m", "--checkpoint", ck.to_str().unwrap()]);
+        let ck = checkpoint(
+            &tmp.join(format!("ck{k}")),
+            format!("weights {k}").as_bytes(),
+        );
+        let v = ok_json(
+            &reg,
+            &["register", "m", "--checkpoint", ck.to_str().unwrap()],
+        );
         assert_eq!(v["version"], k as i64);
         let res = results(
             &tmp.join(format!("res{k}.json")),
@@ -77,7 +85,10 @@ fn registry_with(tmp: &Path, n: usize) -> PathBuf {
             k - 1,
         );
         let r = format!("m@{k}");
-        ok_json(&reg, &["add-evaluation", &r, "--results", res.to_str().unwrap()]);
+        ok_json(
+            &reg,
+            &["add-evaluation", &r, "--results", res.to_str().unwrap()],
+        );
     }
     reg
 }
@@ -93,7 +104,13 @@ fn processes_promoting_at_once_leave_an_audit_log_without_gaps() {
             Command::new(BIN)
                 .args(["registry", "--registry"])
                 .arg(&reg)
-                .args(["promote", &format!("m@{k}"), "--to", "production", "--rules"])
+                .args([
+                    "promote",
+                    &format!("m@{k}"),
+                    "--to",
+                    "production",
+                    "--rules",
+                ])
                 .arg(&rules)
                 .stdout(std::process::Stdio::null())
                 .stderr(std::process::Stdio::piped())
@@ -117,7 +134,11 @@ fn processes_promoting_at_once_leave_an_audit_log_without_gaps() {
     for (i, e) in log.iter().enumerate() {
         assert_eq!(e["seq"], i as i64 + 1, "no gap, no duplicate");
         if i > 0 {
-            assert_eq!(e["from"], log[i - 1]["to"], "each move starts where the last ended");
+            assert_eq!(
+                e["from"],
+                log[i - 1]["to"],
+                "each move starts where the last ended"
+            );
         }
         let d = ok_json(&reg, &["decision", &e["decision"].to_string()]);
         assert_eq!(d["decision"]["outcome"], "pass");
@@ -138,21 +159,54 @@ fn a_person_sees_what_is_wrong() {
 
     let o = cli(&reg, &["show", "nope"]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("unknown model \"nope\""), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("unknown model \"nope\""),
+        "{}",
+        stderr(&o)
+    );
     let o = cli(&reg, &["resolve", "m@production"]);
-    assert!(stderr(&o).contains("no alias \"production\" (it has none)"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("no alias \"production\" (it has none)"),
+        "{}",
+        stderr(&o)
+    );
     let o = cli(&reg, &["resolve", "m@0"]);
     assert_eq!(o.status.code(), Some(2));
 
     let rules = tmp.path().join("bad.toml");
     std::fs::write(&rules, "# gate\nalpha = 0.05\nmin_gain = 0.1\n").unwrap();
-    let o = cli(&reg, &["gate", "m@2", "--against", "m@production", "--rules", rules.to_str().unwrap()]);
+    let o = cli(
+        &reg,
+        &[
+            "gate",
+            "m@2",
+            "--against",
+            "m@production",
+            "--rules",
+            rules.to_str().unwrap(),
+        ],
+    );
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("bad.toml:3: unknown field `min_gain`"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("bad.toml:3: unknown field `min_gain`"),
+        "{}",
+        stderr(&o)
+    );
 
     let o = cli(&reg, &["promote", "m@2", "--to", "production", "--force"]);
     assert_eq!(o.status.code(), Some(2), "--force needs --reason");
-    let o = cli(&reg, &["promote", "m@2", "--to", "production", "--force", "--reason", "first"]);
+    let o = cli(
+        &reg,
+        &[
+            "promote",
+            "m@2",
+            "--to",
+            "production",
+            "--force",
+            "--reason",
+            "first",
+        ],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let h = ok_json(&reg, &["history", "m", "--alias", "production"]);
     assert_eq!(h[0]["kind"], "force");
@@ -161,7 +215,12 @@ fn a_person_sees_what_is_wrong() {
 
     // The gate refuses m@1 (worse: 0 vs 1 success per task) with exit 1.
     let o = cli(&reg, &["promote", "m@1", "--to", "production"]);
-    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stdout));
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
     assert!(String::from_utf8_lossy(&o.stdout).contains("FAIL"));
 
     let empty = tmp.path().join("none");

@@ -13,7 +13,12 @@ use std::process::ExitCode;
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The registry directory (registry.db + artifacts/).
-    #[arg(long, global = true, env = "COLLAB_REGISTRY", default_value = "registry")]
+    #[arg(
+        long,
+        global = true,
+        env = "COLLAB_REGISTRY",
+        default_value = "registry"
+    )]
     pub registry: PathBuf,
     /// Print JSON instead of a table.
     #[arg(long, global = true)]
@@ -113,7 +118,9 @@ pub struct ModelRefArg(pub ModelRef);
 impl std::str::FromStr for ModelRefArg {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        s.parse::<ModelRef>().map(ModelRefArg).map_err(|e| e.to_string())
+        s.parse::<ModelRef>()
+            .map(ModelRefArg)
+            .map_err(|e| e.to_string())
     }
 }
 
@@ -127,7 +134,9 @@ fn rules_for(reg: &Registry, path: &Option<PathBuf>) -> anyhow::Result<Rules> {
 fn alias_of(r: &ModelRef, flag: &str) -> anyhow::Result<String> {
     match &r.selector {
         Selector::Alias(a) => Ok(a.clone()),
-        _ => anyhow::bail!("{flag} {r}: expected NAME@ALIAS (the alias whose holder is the incumbent)"),
+        _ => anyhow::bail!(
+            "{flag} {r}: expected NAME@ALIAS (the alias whose holder is the incumbent)"
+        ),
     }
 }
 
@@ -151,7 +160,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 let v = reg.version(&r)?;
                 let evals = reg.evaluations(&r)?;
                 if json {
-                    print_json(&json!({"version": v, "evaluations": print::eval_summaries(&evals)}))?;
+                    print_json(
+                        &json!({"version": v, "evaluations": print::eval_summaries(&evals)}),
+                    )?;
                 } else {
                     outln!("{}", print::version_detail(&v, &evals))?;
                 }
@@ -177,7 +188,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     v.model,
                     v.version,
                     v.weights_sha256,
-                    v.dataset.as_ref().map_or("no dataset".into(), |d| d.display()),
+                    v.dataset
+                        .as_ref()
+                        .map_or("no dataset".into(), |d| d.display()),
                     v.uri
                 );
             }
@@ -297,20 +310,27 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         Cmd::Decision { id } => {
             let d = Registry::open(dir)?.decision(id)?;
-            let recheck = gate::recheck(&d.evidence).map_err(|e| anyhow::anyhow!("decision {id}: {e}"))?;
+            let recheck =
+                gate::recheck(&d.evidence).map_err(|e| anyhow::anyhow!("decision {id}: {e}"))?;
             let agrees = recheck.as_ref().map(|j| j.outcome == d.outcome);
             if json {
                 print_json(&json!({"decision": d, "recheck": recheck, "recheck_agrees": agrees}))?;
             } else {
                 outln!("{}", print::decision(&d))?;
                 match agrees {
-                    Some(true) => outln!("re-checked from the stored evidence: {}", d.outcome.as_str())?,
+                    Some(true) => outln!(
+                        "re-checked from the stored evidence: {}",
+                        d.outcome.as_str()
+                    )?,
                     Some(false) => outln!(
                         "re-checked from the stored evidence: {} (stored: {})",
                         recheck.map_or("?", |j| j.outcome.as_str()),
                         d.outcome.as_str()
                     )?,
-                    None => outln!("nothing to re-check: the gate did not judge ({})", d.outcome.as_str())?,
+                    None => outln!(
+                        "nothing to re-check: the gate did not judge ({})",
+                        d.outcome.as_str()
+                    )?,
                 }
             }
             if agrees == Some(false) {

@@ -39,7 +39,9 @@ pub fn models(models: &[Model]) -> String {
 }
 
 pub fn versions(model: &Model, versions: &[Version]) -> String {
-    let mut t = table(["version", "aliases", "policy", "dataset", "parent", "steps", "loss", "weights", "created"]);
+    let mut t = table([
+        "version", "aliases", "policy", "dataset", "parent", "steps", "loss", "weights", "created",
+    ]);
     for v in versions {
         t.add_row(vec![
             v.version.to_string(),
@@ -67,7 +69,10 @@ pub fn version_detail(v: &Version, evals: &[Evaluation]) -> String {
         ("weights sha256", v.weights_sha256.clone()),
         ("size", format!("{} bytes", v.size)),
         ("parent", opt(v.parent.as_ref())),
-        ("dataset", v.dataset.as_ref().map_or("-".into(), |d| d.display())),
+        (
+            "dataset",
+            v.dataset.as_ref().map_or("-".into(), |d| d.display()),
+        ),
         (
             "dataset commit",
             opt(v.dataset.as_ref().and_then(|d| d.commit_sha256.clone())),
@@ -99,7 +104,15 @@ pub fn eval_summaries(evals: &[Evaluation]) -> Vec<Value> {
 }
 
 pub fn evaluations(evals: &[Evaluation]) -> String {
-    let mut t = table(["id", "suite / seed set / mode", "status", "episodes", "success", "expert share", "created"]);
+    let mut t = table([
+        "id",
+        "suite / seed set / mode",
+        "status",
+        "episodes",
+        "success",
+        "expert share",
+        "created",
+    ]);
     for e in evals {
         let n = e.episodes.len();
         let k = e.episodes.iter().filter(|o| o.success).count();
@@ -110,7 +123,11 @@ pub fn evaluations(evals: &[Evaluation]) -> String {
             e.setting(),
             e.status.as_str().into(),
             n.to_string(),
-            if n == 0 { "-".into() } else { format!("{:.1}%", 100.0 * k as f64 / n as f64) },
+            if n == 0 {
+                "-".into()
+            } else {
+                format!("{:.1}%", 100.0 * k as f64 / n as f64)
+            },
             crate::cli::output::fmt_share(expert as usize, steps as usize),
             e.created_at.clone(),
         ]);
@@ -153,7 +170,8 @@ pub fn decision(d: &Decision) -> String {
         d.model,
         d.candidate,
         d.alias,
-        d.incumbent.map_or("no holder".into(), |v| format!("{}@{v}", d.model)),
+        d.incumbent
+            .map_or("no holder".into(), |v| format!("{}@{v}", d.model)),
         d.outcome.as_str().to_uppercase()
     );
     for r in &d.reasons {
@@ -166,7 +184,8 @@ pub fn decision(d: &Decision) -> String {
                 row.task.clone(),
                 row.episodes.to_string(),
                 format!("{:.1}%", 100.0 * row.candidate_rate),
-                row.incumbent_rate.map_or("-".into(), |r| format!("{:.1}%", 100.0 * r)),
+                row.incumbent_rate
+                    .map_or("-".into(), |r| format!("{:.1}%", 100.0 * r)),
                 row.drop.map_or("-".into(), |r| format!("{:+.3}", r)),
             ]);
         }
@@ -174,7 +193,8 @@ pub fn decision(d: &Decision) -> String {
         out.push_str(&format!(
             "\nsuccess {:.1}% vs {}; gain {}; McNemar (exact, one-sided) b = {}, c = {}, p = {}",
             100.0 * j.candidate_rate,
-            j.incumbent_rate.map_or("-".into(), |r| format!("{:.1}%", 100.0 * r)),
+            j.incumbent_rate
+                .map_or("-".into(), |r| format!("{:.1}%", 100.0 * r)),
             j.gain.map_or("-".into(), |g| format!("{g:+.3}")),
             j.b,
             j.c,
@@ -204,12 +224,15 @@ pub fn event_line(e: &AliasEvent) -> String {
         e.kind.as_str(),
         e.who,
         e.why,
-        e.decision.map_or(String::new(), |d| format!(", decision {d}"))
+        e.decision
+            .map_or(String::new(), |d| format!(", decision {d}"))
     )
 }
 
 pub fn history(events: &[AliasEvent]) -> String {
-    let mut t = table(["seq", "alias", "from", "to", "kind", "who", "why", "decision", "at"]);
+    let mut t = table([
+        "seq", "alias", "from", "to", "kind", "who", "why", "decision", "at",
+    ]);
     for e in events {
         t.add_row(vec![
             e.seq.to_string(),
@@ -228,9 +251,20 @@ pub fn history(events: &[AliasEvent]) -> String {
 
 pub fn lineage(l: &Lineage) -> String {
     let v = &l.version;
-    let mut out = format!("{}@{} ({}, weights {})", v.model, v.version, v.policy, short(&v.weights_sha256));
+    let mut out = format!(
+        "{}@{} ({}, weights {})",
+        v.model,
+        v.version,
+        v.policy,
+        short(&v.weights_sha256)
+    );
     for a in &l.ancestors {
-        out.push_str(&format!("\n  <- fine-tuned from {}@{} ({})", a.model, a.version, short(&a.weights_sha256)));
+        out.push_str(&format!(
+            "\n  <- fine-tuned from {}@{} ({})",
+            a.model,
+            a.version,
+            short(&a.weights_sha256)
+        ));
     }
     let Some(d) = &l.dataset else {
         out.push_str("\n  no dataset recorded");
@@ -250,7 +284,15 @@ pub fn lineage(l: &Lineage) -> String {
         out.push_str(&format!("\n  episodes unavailable: {why}"));
         return out;
     }
-    let mut t = table(["episode", "task", "source", "expert kind", "operator", "success", "frames used"]);
+    let mut t = table([
+        "episode",
+        "task",
+        "source",
+        "expert kind",
+        "operator",
+        "success",
+        "frames used",
+    ]);
     for e in &d.episodes {
         t.add_row(vec![
             e.episode_index.to_string(),
@@ -263,7 +305,10 @@ pub fn lineage(l: &Lineage) -> String {
         ]);
     }
     let counts = |m: &std::collections::BTreeMap<String, usize>| {
-        m.iter().map(|(k, n)| format!("{k} ({n})")).collect::<Vec<_>>().join(", ")
+        m.iter()
+            .map(|(k, n)| format!("{k} ({n})"))
+            .collect::<Vec<_>>()
+            .join(", ")
     };
     out.push_str(&format!(
         "\n{t}\n{} episodes, {} frames; sources: {}; expert kinds: {}; operators: {}",
@@ -271,7 +316,11 @@ pub fn lineage(l: &Lineage) -> String {
         d.frames_used,
         counts(&d.sources),
         counts(&d.expert_kinds),
-        if d.operators.is_empty() { "-".into() } else { counts(&d.operators) }
+        if d.operators.is_empty() {
+            "-".into()
+        } else {
+            counts(&d.operators)
+        }
     ));
     out
 }

@@ -1,4 +1,5 @@
-//! Root package `collab`: composition only. The `collab-data` CLI (and, in later steps,
-//! the `collabd` service) wire the crates together; the crates hold the logic.
+//! Root package `collab`: composition only. The `collab-data` CLI and the `collabd` service
+//! wire the crates together; the crates hold the logic.
 
 pub mod cli;
+pub mod service;

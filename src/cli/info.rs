@@ -49,7 +49,7 @@ fn collab_totals(reader: &DatasetReader) -> Option<Collab> {
     Some(c)
 }
 
-fn summary(reader: &DatasetReader) -> Value {
+pub(crate) fn summary(reader: &DatasetReader) -> Value {
     let info = reader.info();
     let mut v = serde_json::to_value(info).unwrap_or(Value::Null);
     if let Some(c) = collab_totals(reader) {

@@ -15,7 +15,7 @@ pub struct Args {
     pub limit: Option<u64>,
 }
 
-fn commit_json(c: &Commit) -> Value {
+pub(crate) fn commit_json(c: &Commit) -> Value {
     json!({
         "version": c.version,
         "parent": c.parent,

@@ -1,7 +1,8 @@
 //! `collab-data registry`: the model registry from the command line. One function per
 //! subcommand; the tables are in `print.rs`; every command takes `--json`.
 
-mod print;
+pub(crate) mod print;
+pub(crate) use print::resolved_json;
 
 use super::output::{outln, print_json};
 use collab_registry::gate::{self, Rules};

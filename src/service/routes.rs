@@ -1,0 +1,284 @@
+//! The HTTP API: routes, their scopes, and the handlers (thin: each calls a crate from a
+//! blocking thread and returns its JSON).
+
+use super::auth;
+use super::error::ApiError;
+use super::state::{check_dataset_name, Shared};
+use super::upload::upload;
+use axum::extract::{DefaultBodyLimit, MatchedPath, Path, Request, State};
+use axum::http::StatusCode;
+use axum::middleware::{from_fn_with_state, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use collab_curate::{versions, DatasetReader};
+use collab_registry::{ModelRef, Rules, Selector};
+use serde::Deserialize;
+use serde_json::{json, Value};
+use std::time::Instant;
+
+pub fn router(state: Shared) -> Router {
+    let read = Router::new()
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics))
+        .route("/v1/datasets", get(datasets))
+        .route("/v1/datasets/{name}", get(dataset))
+        .route("/v1/datasets/{name}/versions", get(dataset_versions))
+        .route("/v1/models", get(models))
+        .route("/v1/models/{model}", get(model))
+        .route("/v1/models/{model}/evaluations", get(evaluations))
+        .route("/v1/models/{model}/history", get(history))
+        .route("/v1/decisions/{id}", get(decision))
+        .route_layer(from_fn_with_state(state.clone(), auth::read));
+    let ingest = Router::new()
+        .route("/v1/datasets/{name}/recordings", post(upload))
+        .route_layer(from_fn_with_state(state.clone(), auth::ingest))
+        .layer(DefaultBodyLimit::disable()); // upload.rs enforces max_upload_bytes itself
+    let admin = Router::new()
+        .route("/v1/models/{model}/promote", post(promote))
+        .route("/v1/models/{model}/rollback", post(rollback))
+        .route_layer(from_fn_with_state(state.clone(), auth::admin));
+    Router::new()
+        .route("/healthz", get(healthz))
+        .merge(read)
+        .merge(ingest)
+        .merge(admin)
+        .fallback(not_found)
+        .layer(from_fn_with_state(state.clone(), track))
+        .with_state(state)
+}
+
+/// Counts every request and its latency by route pattern.
+async fn track(State(s): State<Shared>, req: Request, next: Next) -> Response {
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
+    let t0 = Instant::now();
+    let resp = next.run(req).await;
+    let m = &s.metrics;
+    m.request_seconds
+        .with_label_values(&[&route])
+        .observe(t0.elapsed().as_secs_f64());
+    m.requests
+        .with_label_values(&[&route, resp.status().as_str()])
+        .inc();
+    resp
+}
+
+async fn not_found() -> ApiError {
+    ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such route")
+}
+
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(ApiError::internal)?
+}
+
+async fn healthz() -> Json<Value> {
+    Json(json!({"status": "ok"}))
+}
+
+async fn readyz(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {
+    blocking(move || {
+        s.with_registry(|r| r.models().map(|m| m.len()))?;
+        std::fs::create_dir_all(s.config.datasets_dir()).map_err(ApiError::internal)?;
+        Ok(Json(json!({"ready": true})))
+    })
+    .await
+}
+
+async fn metrics(State(s): State<Shared>) -> impl IntoResponse {
+    (
+        [(
+            axum::http::header::CONTENT_TYPE,
+            "text/plain; version=0.0.4",
+        )],
+        s.metrics.render(),
+    )
+}
+
+async fn datasets(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {
+    blocking(move || {
+        let mut names = Vec::new();
+        if let Ok(rd) = std::fs::read_dir(s.config.datasets_dir()) {
+            for e in rd.flatten() {
+                let n = e.file_name().to_string_lossy().into_owned();
+                if !n.ends_with(".collab") && !n.starts_with('.') {
+                    names.push(n);
+                }
+            }
+        }
+        names.sort();
+        Ok(Json(json!(names)))
+    })
+    .await
+}
+
+async fn dataset(
+    State(s): State<Shared>,
+    Path(name): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    check_dataset_name(&name)?;
+    blocking(move || {
+        let path = s.dataset_path(&name);
+        let reader = DatasetReader::open(&path)?;
+        let mut v = crate::cli::info::summary(&reader);
+        v["dataset"] = json!(name);
+        v["version"] = json!(reader.version());
+        Ok(Json(v))
+    })
+    .await
+}
+
+async fn dataset_versions(
+    State(s): State<Shared>,
+    Path(name): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    check_dataset_name(&name)?;
+    blocking(move || {
+        let log = versions::open_log(s.dataset_path(&name))?;
+        let Some(head) = log.head()? else {
+            return Ok(Json(json!([])));
+        };
+        let commits = (0..=head)
+            .rev()
+            .map(|v| log.get(v).map(|c| crate::cli::log::commit_json(&c)))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Json(json!(commits)))
+    })
+    .await
+}
+
+fn parse_ref(s: &str) -> Result<ModelRef, ApiError> {
+    s.parse::<ModelRef>().map_err(ApiError::from)
+}
+
+async fn models(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {
+    blocking(move || Ok(Json(json!(s.with_registry(|r| r.models())?)))).await
+}
+
+/// `GET /v1/models/NAME`: the model and its versions. `GET /v1/models/NAME@ALIAS` (or
+/// `@N`): the deployment query, resolved and its artifact checked.
+async fn model(
+    State(s): State<Shared>,
+    Path(model): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    let r = parse_ref(&model)?;
+    blocking(move || {
+        if model.contains('@') {
+            let res = s.with_registry(|reg| reg.resolve(&r))?;
+            Ok(Json(crate::cli::registry::resolved_json(&res)))
+        } else {
+            let (m, v) =
+                s.with_registry(|reg| Ok((reg.model(&r.name)?, reg.versions(&r.name)?)))?;
+            Ok(Json(json!({"model": m, "versions": v})))
+        }
+    })
+    .await
+}
+
+async fn evaluations(
+    State(s): State<Shared>,
+    Path(model): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    let r = parse_ref(&model)?;
+    blocking(move || Ok(Json(json!(s.with_registry(|reg| reg.evaluations(&r))?)))).await
+}
+
+async fn history(
+    State(s): State<Shared>,
+    Path(model): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    let r = parse_ref(&model)?;
+    blocking(move || {
+        Ok(Json(json!(
+            s.with_registry(|reg| reg.history(&r.name, None))?
+        )))
+    })
+    .await
+}
+
+async fn decision(State(s): State<Shared>, Path(id): Path<i64>) -> Result<Json<Value>, ApiError> {
+    blocking(move || Ok(Json(json!(s.with_registry(|reg| reg.decision(id))?)))).await
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PromoteBody {
+    alias: String,
+    /// Gate rules as TOML text (default: the registry's gate.toml, else the built-in rules).
+    rules: Option<String>,
+    #[serde(default)]
+    force: bool,
+    reason: Option<String>,
+    user: Option<String>,
+}
+
+async fn promote(
+    State(s): State<Shared>,
+    Path(model): Path<String>,
+    Json(body): Json<PromoteBody>,
+) -> Result<(StatusCode, Json<Value>), ApiError> {
+    let r = parse_ref(&model)?;
+    if matches!(r.selector, Selector::Latest) && !model.contains('@') {
+        return Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            "bad_request",
+            "promote NAME@VERSION (which version to promote)",
+        ));
+    }
+    blocking(move || {
+        let who = body.user.unwrap_or_else(|| "collabd".into());
+        let p = s.with_registry(|reg| {
+            if body.force {
+                reg.force(&r, &body.alias, &who, body.reason.as_deref().unwrap_or(""))
+            } else {
+                let rules = match &body.rules {
+                    Some(t) => Rules::parse(t, "request body rules")?,
+                    None => reg.default_rules()?,
+                };
+                reg.promote(&r, &body.alias, &rules, &who)
+            }
+        })?;
+        let status = if p.event.is_some() {
+            StatusCode::OK
+        } else {
+            StatusCode::CONFLICT
+        };
+        Ok((status, Json(json!(p))))
+    })
+    .await
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RollbackBody {
+    alias: String,
+    reason: Option<String>,
+    user: Option<String>,
+}
+
+async fn rollback(
+    State(s): State<Shared>,
+    Path(model): Path<String>,
+    Json(body): Json<RollbackBody>,
+) -> Result<Json<Value>, ApiError> {
+    let r = parse_ref(&model)?;
+    blocking(move || {
+        let who = body.user.unwrap_or_else(|| "collabd".into());
+        let e = s.with_registry(|reg| {
+            reg.rollback(
+                &r.name,
+                &body.alias,
+                &who,
+                body.reason.as_deref().unwrap_or(""),
+            )
+        })?;
+        Ok(Json(json!(e)))
+    })
+    .await
+}

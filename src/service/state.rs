@@ -1,0 +1,70 @@
+//! What every request handler shares.
+
+use super::config::Config;
+use super::metrics::Metrics;
+use collab_registry::Registry;
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+pub struct AppState {
+    pub config: Config,
+    pub metrics: Metrics,
+    /// The registry (SQLite handle); used from blocking threads only.
+    pub registry: Mutex<Option<Registry>>,
+    /// One lock per dataset: uploads to one dataset ingest one at a time (the log orders
+    /// them anyway; this keeps a burst from rebasing over and over).
+    pub dataset_locks: Mutex<HashMap<String, Arc<Mutex<()>>>>,
+}
+
+pub type Shared = Arc<AppState>;
+
+impl AppState {
+    pub fn new(config: Config) -> Self {
+        AppState {
+            config,
+            metrics: Metrics::new(),
+            registry: Mutex::new(None),
+            dataset_locks: Mutex::new(HashMap::new()),
+        }
+    }
+
+    pub fn dataset_path(&self, name: &str) -> PathBuf {
+        self.config.datasets_dir().join(name)
+    }
+
+    pub fn dataset_lock(&self, name: &str) -> Arc<Mutex<()>> {
+        let mut m = self.dataset_locks.lock().unwrap_or_else(|p| p.into_inner());
+        m.entry(name.into()).or_default().clone()
+    }
+
+    /// Runs `f` on the registry (opened on first use; created if missing).
+    pub fn with_registry<T>(
+        &self,
+        f: impl FnOnce(&mut Registry) -> collab_registry::Result<T>,
+    ) -> collab_registry::Result<T> {
+        let mut g = self.registry.lock().unwrap_or_else(|p| p.into_inner());
+        if g.is_none() {
+            *g = Some(Registry::create(self.config.registry_dir())?);
+        }
+        f(g.as_mut().expect("opened"))
+    }
+}
+
+/// Dataset names in URLs: `a-z A-Z 0-9 _ -`, 1-128 characters (no path tricks).
+pub fn check_dataset_name(name: &str) -> Result<(), super::error::ApiError> {
+    let ok = !name.is_empty()
+        && name.len() <= 128
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(super::error::ApiError::new(
+            axum::http::StatusCode::BAD_REQUEST,
+            "bad_request",
+            format!("dataset name {name:?}: expected 1-128 characters of A-Z a-z 0-9 _ -"),
+        ))
+    }
+}

@@ -1,0 +1,177 @@
+//! `POST /v1/datasets/{name}/recordings`: the MCAP body is streamed to disk (hashed on the
+//! way, refused past `max_upload_bytes` before the dataset is touched), then ingested by the
+//! one ingest pipeline. The result is kept under the content's sha256: the same bytes sent
+//! again are answered with the earlier result and add nothing.
+
+use super::error::ApiError;
+use super::state::{check_dataset_name, Shared};
+use axum::body::Body;
+use axum::extract::{Path, State};
+use axum::http::{header, HeaderMap, StatusCode};
+use axum::Json;
+use collab_curate::pipeline::{self, QuarantinePolicy, Settings, Status};
+use futures::StreamExt;
+use serde_json::{json, Value};
+use sha2::{Digest, Sha256};
+use std::sync::atomic::{AtomicU64, Ordering};
+use tokio::io::AsyncWriteExt;
+
+static UPLOADS: AtomicU64 = AtomicU64::new(0);
+
+fn too_large(limit: u64) -> ApiError {
+    ApiError::new(
+        StatusCode::PAYLOAD_TOO_LARGE,
+        "too_large",
+        format!("the recording is larger than max_upload_bytes = {limit}"),
+    )
+}
+
+pub async fn upload(
+    State(state): State<Shared>,
+    Path(name): Path<String>,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<(StatusCode, Json<Value>), ApiError> {
+    check_dataset_name(&name)?;
+    let limit = state.config.max_upload_bytes;
+    let declared = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
+    if declared.is_some_and(|n| n > limit) {
+        return Err(too_large(limit));
+    }
+    let dir = state.config.uploads_dir().join(&name);
+    tokio::fs::create_dir_all(dir.join("results"))
+        .await
+        .map_err(ApiError::internal)?;
+    let tmp = dir.join(format!(
+        ".incoming-{}-{}",
+        std::process::id(),
+        UPLOADS.fetch_add(1, Ordering::Relaxed)
+    ));
+    let streamed = stream_to(&tmp, body, limit).await;
+    let (sha, bytes) = match streamed {
+        Ok(v) => v,
+        Err(e) => {
+            let _ = tokio::fs::remove_file(&tmp).await;
+            return Err(e);
+        }
+    };
+    let result_path = dir.join("results").join(format!("{sha}.json"));
+    if let Ok(text) = tokio::fs::read_to_string(&result_path).await {
+        let _ = tokio::fs::remove_file(&tmp).await;
+        let mut v: Value = serde_json::from_str(&text).map_err(ApiError::internal)?;
+        v["replayed"] = json!(true);
+        return Ok((status_of(&v), Json(v)));
+    }
+    let file = dir.join(format!("{sha}.mcap"));
+    tokio::fs::rename(&tmp, &file)
+        .await
+        .map_err(ApiError::internal)?;
+    let st = state.clone();
+    let dataset = state.dataset_path(&name);
+    let ds_name = name.clone();
+    let report = tokio::task::spawn_blocking(move || {
+        let lock = st.dataset_lock(&name);
+        let _held = lock.lock().unwrap_or_else(|p| p.into_inner());
+        let settings = Settings {
+            quarantine: QuarantinePolicy::Dataset,
+            tool: concat!("collabd ", env!("CARGO_PKG_VERSION")).into(),
+            ..Settings::default()
+        };
+        pipeline::ingest(
+            &dataset,
+            std::slice::from_ref(&file),
+            &settings,
+            &mut pipeline::Silent,
+        )
+        .map(|r| (r, file))
+    })
+    .await
+    .map_err(ApiError::internal)?
+    .map_err(ApiError::internal)?;
+    let (report, file) = report;
+    let rec = report.recordings.first().cloned();
+    let status = rec.as_ref().map(|r| r.status);
+    let m = &state.metrics;
+    if let Some(r) = &rec {
+        m.ingested_episodes.inc_by(r.episodes_added as u64);
+        if matches!(
+            r.status,
+            Status::Ingested | Status::AlreadyPresent | Status::Truncated
+        ) {
+            m.ingested_bytes.inc_by(bytes);
+        }
+        if r.status == Status::Rejected {
+            m.rejections
+                .with_label_values(&[r.error_kind.as_deref().unwrap_or("unknown")])
+                .inc();
+        }
+    }
+    let v = json!({
+        "dataset": ds_name,
+        "sha256": sha,
+        "bytes": bytes,
+        "status": status,
+        "version": rec.as_ref().and_then(|r| r.version),
+        "episodes_added": rec.as_ref().map_or(0, |r| r.episodes_added),
+        "episodes_skipped": rec.as_ref().map_or(0, |r| r.episodes_skipped),
+        "recording": rec,
+        "failure": report.failure,
+        "replayed": false,
+    });
+    // Only a judged recording has a result worth replaying (not a run that could not proceed).
+    if report.failure.is_none() {
+        let tmp_result = result_path.with_extension("json.tmp");
+        std::fs::write(&tmp_result, v.to_string())
+            .and_then(|_| std::fs::rename(&tmp_result, &result_path))
+            .map_err(ApiError::internal)?;
+    }
+    if file.exists() {
+        let _ = std::fs::remove_file(&file); // accepted: its episodes are in the dataset now
+    }
+    Ok((status_of(&v), Json(v)))
+}
+
+fn status_of(v: &Value) -> StatusCode {
+    if !v["failure"].is_null() {
+        return StatusCode::SERVICE_UNAVAILABLE;
+    }
+    match v["status"].as_str() {
+        Some("rejected") => StatusCode::UNPROCESSABLE_ENTITY,
+        Some("publish_pending") => StatusCode::ACCEPTED,
+        _ => StatusCode::OK,
+    }
+}
+
+/// Streams `body` into `path`; returns (sha256, bytes). Refuses past `limit` bytes.
+async fn stream_to(
+    path: &std::path::Path,
+    body: Body,
+    limit: u64,
+) -> Result<(String, u64), ApiError> {
+    let mut f = tokio::fs::File::create(path)
+        .await
+        .map_err(ApiError::internal)?;
+    let mut h = Sha256::new();
+    let mut n = 0u64;
+    let mut stream = body.into_data_stream();
+    while let Some(chunk) = stream.next().await {
+        let chunk = chunk.map_err(|e| {
+            ApiError::new(
+                StatusCode::BAD_REQUEST,
+                "bad_request",
+                format!("reading the upload: {e}"),
+            )
+        })?;
+        n += chunk.len() as u64;
+        if n > limit {
+            return Err(too_large(limit));
+        }
+        h.update(&chunk);
+        f.write_all(&chunk).await.map_err(ApiError::internal)?;
+    }
+    f.sync_all().await.map_err(ApiError::internal)?;
+    Ok((format!("{:x}", h.finalize()), n))
+}

@@ -1,0 +1,356 @@
+//! `collabd` as a client meets it: a real server on loopback, real HTTP, real recordings
+//! ingested into real datasets, the registry behind the deployment query.
+
+#[path = "support/recordings.rs"]
+mod recordings;
+
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+const COLLABD: &str = env!("CARGO_BIN_EXE_collabd");
+const COLLAB_DATA: &str = env!("CARGO_BIN_EXE_collab-data");
+
+struct Server {
+    child: Child,
+    base: String,
+    tokens: Value,
+    dir: PathBuf,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// `collabd init` in `dir` (with `edit` applied to the config), then `serve` on a free port.
+fn start(dir: &Path, edit: impl Fn(String) -> String) -> Server {
+    let out = Command::new(COLLABD)
+        .args(["init", "--json", "--dir"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let init: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let cfg = dir.join("collabd.toml");
+    assert_eq!(init["config"].as_str().unwrap(), cfg.to_str().unwrap());
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    assert!(
+        !text.contains(init["tokens"]["admin"].as_str().unwrap()),
+        "tokens are stored hashed"
+    );
+    std::fs::write(&cfg, edit(text)).unwrap();
+    let mut child = Command::new(COLLABD)
+        .args(["serve", "--listen", "127.0.0.1:0", "--config"])
+        .arg(&cfg)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let v: Value = serde_json::from_str(&line).unwrap_or_else(|e| panic!("{e}: {line:?}"));
+    Server {
+        child,
+        base: format!("http://{}", v["listening"].as_str().unwrap()),
+        tokens: init["tokens"].clone(),
+        dir: dir.to_path_buf(),
+    }
+}
+
+fn agent() -> ureq::Agent {
+    ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .build()
+        .into()
+}
+
+impl Server {
+    fn token(&self, scope: &str) -> String {
+        format!("Bearer {}", self.tokens[scope].as_str().unwrap())
+    }
+
+    fn get(&self, path: &str, scope: Option<&str>) -> (u16, Value) {
+        let mut req = agent().get(format!("{}{path}", self.base));
+        if let Some(s) = scope {
+            req = req.header("Authorization", self.token(s));
+        }
+        let mut resp = req.call().unwrap();
+        let status = resp.status().as_u16();
+        let text = resp.body_mut().read_to_string().unwrap();
+        (
+            status,
+            serde_json::from_str(&text).unwrap_or(Value::String(text)),
+        )
+    }
+
+    fn post(&self, path: &str, scope: Option<&str>, body: &[u8]) -> (u16, Value) {
+        let mut req = agent().post(format!("{}{path}", self.base));
+        if body.first() == Some(&b'{') {
+            req = req.header("Content-Type", "application/json");
+        }
+        if let Some(s) = scope {
+            req = req.header("Authorization", self.token(s));
+        }
+        let mut resp = req.send(body).unwrap();
+        let status = resp.status().as_u16();
+        let text = resp.body_mut().read_to_string().unwrap();
+        (
+            status,
+            serde_json::from_str(&text).unwrap_or(Value::String(text)),
+        )
+    }
+}
+
+fn recording(dir: &Path, uid: &str, episodes: usize) -> Vec<u8> {
+    let p = dir.join(format!("{uid}.mcap"));
+    let spec = recordings::Spec {
+        episodes,
+        steps: 4,
+        ..Default::default()
+    };
+    recordings::write(&p, uid, &spec);
+    std::fs::read(p).unwrap()
+}
+
+#[test]
+fn every_route_needs_a_token_of_its_scope() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = start(tmp.path(), |t| t);
+    assert_eq!(s.get("/healthz", None).0, 200);
+    let reads = [
+        "/readyz",
+        "/metrics",
+        "/v1/datasets",
+        "/v1/datasets/d",
+        "/v1/datasets/d/versions",
+        "/v1/models",
+        "/v1/models/m",
+        "/v1/models/m@production",
+        "/v1/models/m/evaluations",
+        "/v1/models/m/history",
+        "/v1/decisions/1",
+    ];
+    for path in reads {
+        let (code, body) = s.get(path, None);
+        assert_eq!(code, 401, "{path}");
+        assert_eq!(body["error"]["code"], "unauthorized", "{path}");
+        assert_eq!(s.get(path, Some("ingest")).0, 403, "{path}");
+    }
+    let posts = [
+        ("/v1/datasets/d/recordings", "read"),
+        ("/v1/models/m@1/promote", "ingest"),
+        ("/v1/models/m/rollback", "read"),
+    ];
+    for (path, wrong) in posts {
+        assert_eq!(s.post(path, None, b"").0, 401, "{path}");
+        let (code, body) = s.post(path, Some(wrong), b"");
+        assert_eq!(code, 403, "{path}");
+        assert_eq!(body["error"]["code"], "forbidden");
+    }
+    let bad = agent()
+        .get(format!("{}/v1/models", s.base))
+        .header("Authorization", "Bearer not-a-token")
+        .call()
+        .unwrap();
+    assert_eq!(bad.status().as_u16(), 401);
+    assert_eq!(
+        s.get("/readyz", Some("read")),
+        (200, serde_json::json!({"ready": true}))
+    );
+    assert_eq!(s.get("/v1/models", Some("admin")).0, 200, "admin may read");
+}
+
+#[test]
+fn an_upload_lands_once_and_a_resend_is_answered_with_the_first_result() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = start(tmp.path(), |t| t);
+    let bytes = recording(tmp.path(), "up1", 2);
+    let (code, first) = s.post("/v1/datasets/demo/recordings", Some("ingest"), &bytes);
+    assert_eq!(code, 200, "{first}");
+    assert_eq!(
+        (first["status"].as_str(), first["version"].as_u64()),
+        (Some("ingested"), Some(1))
+    );
+    assert_eq!(first["episodes_added"], 2);
+    let (code, again) = s.post("/v1/datasets/demo/recordings", Some("ingest"), &bytes);
+    assert_eq!(code, 200);
+    assert_eq!(again["replayed"], true);
+    assert_eq!(
+        (again["version"].clone(), again["sha256"].clone()),
+        (first["version"].clone(), first["sha256"].clone())
+    );
+    let (_, info) = s.get("/v1/datasets/demo", Some("read"));
+    assert_eq!(
+        (info["total_episodes"].as_u64(), info["version"].as_u64()),
+        (Some(2), Some(1))
+    );
+    let (_, versions) = s.get("/v1/datasets/demo/versions", Some("read"));
+    assert_eq!(
+        versions.as_array().unwrap().len(),
+        2,
+        "version 0 (create) and 1"
+    );
+    // What the CLI sees is what the service wrote.
+    let out = Command::new(COLLAB_DATA)
+        .args(["info", "--json"])
+        .arg(s.dir.join("datasets/demo"))
+        .output()
+        .unwrap();
+    let cli: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(cli["total_frames"], info["total_frames"]);
+    let metrics = s.get("/metrics", Some("read")).1;
+    assert!(
+        metrics
+            .as_str()
+            .unwrap()
+            .contains("collab_ingested_episodes_total 2"),
+        "{metrics}"
+    );
+
+    // A damaged recording is rejected with where it is wrong, and quarantined.
+    let mut bad = recording(tmp.path(), "up2", 1);
+    bad[1] ^= 0xff; // the MCAP magic
+    let (code, rej) = s.post("/v1/datasets/demo/recordings", Some("ingest"), &bad);
+    assert_eq!(code, 422, "{rej}");
+    assert_eq!(rej["status"], "rejected");
+    assert!(
+        rej["recording"]["error"]
+            .as_str()
+            .unwrap()
+            .contains(".mcap"),
+        "{rej}"
+    );
+    assert_eq!(
+        s.get("/v1/datasets/demo", Some("read")).1["total_episodes"],
+        2
+    );
+}
+
+#[test]
+fn an_oversized_upload_is_refused_without_touching_the_dataset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = start(tmp.path(), |t| {
+        t.replace("max_upload_bytes = 1073741824", "max_upload_bytes = 1000")
+    });
+    let bytes = recording(tmp.path(), "big", 3);
+    assert!(bytes.len() > 1000);
+    let (code, body) = s.post("/v1/datasets/demo/recordings", Some("ingest"), &bytes);
+    assert_eq!(code, 413, "{body}");
+    assert_eq!(body["error"]["code"], "too_large");
+    assert!(!s.dir.join("datasets/demo").exists() && !s.dir.join("datasets/demo.collab").exists());
+    let left: Vec<_> = std::fs::read_dir(s.dir.join("uploads/demo"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| e.file_type().unwrap().is_file())
+        .collect();
+    assert!(left.is_empty(), "no partial upload left behind");
+}
+
+#[test]
+fn concurrent_clients_each_land_exactly_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = start(tmp.path(), |t| t);
+    let (clients, each) = (8usize, 20usize);
+    let bodies: Vec<Vec<Vec<u8>>> = (0..clients)
+        .map(|c| {
+            (0..each)
+                .map(|k| recording(tmp.path(), &format!("c{c}-r{k}"), 1))
+                .collect()
+        })
+        .collect();
+    std::thread::scope(|sc| {
+        for mine in &bodies {
+            let s = &s;
+            sc.spawn(move || {
+                for b in mine {
+                    let (code, v) = s.post("/v1/datasets/busy/recordings", Some("ingest"), b);
+                    assert_eq!(code, 200, "{v}");
+                    assert_eq!(v["episodes_added"], 1);
+                }
+            });
+        }
+    });
+    let (_, info) = s.get("/v1/datasets/busy", Some("read"));
+    assert_eq!(
+        info["total_episodes"].as_u64(),
+        Some((clients * each) as u64)
+    );
+    let out = Command::new(COLLAB_DATA)
+        .args(["episodes", "--json"])
+        .arg(s.dir.join("datasets/busy"))
+        .output()
+        .unwrap();
+    let eps: Vec<Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let uids: std::collections::BTreeSet<String> = eps
+        .iter()
+        .map(|e| e["episode_uid"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(uids.len(), clients * each, "each upload once");
+}
+
+#[test]
+fn deployments_ask_for_the_production_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = start(tmp.path(), |t| t);
+    let ck = tmp.path().join("ck");
+    std::fs::create_dir_all(&ck).unwrap();
+    std::fs::write(ck.join("model.safetensors"), b"weights").unwrap();
+    std::fs::write(ck.join("config.json"), r#"{"policy": "vla-flow"}"#).unwrap();
+    std::fs::write(
+        ck.join("lineage.json"),
+        r#"{"model": "vla-flow", "selection": {}}"#,
+    )
+    .unwrap();
+    let out = Command::new(COLLAB_DATA)
+        .args(["registry", "--registry"])
+        .arg(s.dir.join("registry"))
+        .args(["register", "m", "--json", "--checkpoint"])
+        .arg(&ck)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (code, body) = s.get("/v1/models/m@production", Some("read"));
+    assert_eq!(code, 404, "{body}");
+    assert!(body["error"]["message"]
+        .as_str()
+        .unwrap()
+        .contains("no alias \"production\""));
+    let (code, p) = s.post(
+        "/v1/models/m@1/promote",
+        Some("admin"),
+        br#"{"alias": "production", "force": true, "reason": "bootstrap"}"#,
+    );
+    assert_eq!(code, 200, "{p}");
+    assert_eq!(p["event"]["kind"], "force");
+    let (code, r) = s.get("/v1/models/m@production", Some("read"));
+    assert_eq!(code, 200, "{r}");
+    assert_eq!(
+        (r["version"].as_i64(), r["policy"].as_str()),
+        (Some(1), Some("vla-flow"))
+    );
+    assert_eq!(r["sha256"].as_str().unwrap().len(), 64);
+    assert!(r["uri"].as_str().unwrap().starts_with("file://"));
+    let (_, h) = s.get("/v1/models/m/history", Some("read"));
+    assert_eq!(h[0]["why"], "bootstrap");
+    let (code, _) = s.post(
+        "/v1/models/m/rollback",
+        Some("admin"),
+        br#"{"alias": "production"}"#,
+    );
+    assert_eq!(code, 409, "no previous holder");
+}

@@ -354,3 +354,97 @@ fn deployments_ask_for_the_production_checkpoint() {
     );
     assert_eq!(code, 409, "no previous holder");
 }
+
+/// A body that sends its first half, then waits for a go-ahead before the rest.
+struct Gated {
+    data: Vec<u8>,
+    pos: usize,
+    gate: Option<std::sync::mpsc::Receiver<()>>,
+}
+
+impl std::io::Read for Gated {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let half = self.data.len() / 2;
+        if self.pos >= half {
+            if let Some(g) = self.gate.take() {
+                let _ = g.recv();
+            }
+        }
+        let end = if self.gate.is_some() {
+            half
+        } else {
+            self.data.len()
+        };
+        let n = buf.len().min(end - self.pos);
+        buf[..n].copy_from_slice(&self.data[self.pos..self.pos + n]);
+        self.pos += n;
+        Ok(n)
+    }
+}
+
+#[test]
+fn sigterm_mid_upload_finishes_the_upload_then_exits_cleanly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = start(tmp.path(), |t| t);
+    let bytes = recording(tmp.path(), "term", 3);
+    let (go, gate) = std::sync::mpsc::channel();
+    let url = format!("{}/v1/datasets/demo/recordings", s.base);
+    let token = s.token("ingest");
+    let body = Gated {
+        data: bytes.clone(),
+        pos: 0,
+        gate: Some(gate),
+    };
+    let upload = std::thread::spawn(move || {
+        let mut resp = agent()
+            .post(url)
+            .header("Authorization", token)
+            .header("Content-Length", bytes.len().to_string())
+            .send(ureq::SendBody::from_owned_reader(body))
+            .unwrap();
+        (
+            resp.status().as_u16(),
+            resp.body_mut().read_json::<Value>().unwrap(),
+        )
+    });
+    // Wait (bounded) until the server is receiving the body, then ask it to stop.
+    let uploads = s.dir.join("uploads/demo");
+    let t0 = std::time::Instant::now();
+    loop {
+        let receiving = std::fs::read_dir(&uploads)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .any(|e| {
+                e.file_name().to_string_lossy().starts_with(".incoming")
+                    && e.metadata().map(|m| m.len() > 0).unwrap_or(false)
+            });
+        if receiving {
+            break;
+        }
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(30),
+            "the upload never started"
+        );
+        std::thread::yield_now();
+    }
+    let pid = s.child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    go.send(()).unwrap();
+    let (code, v) = upload.join().unwrap();
+    assert_eq!(code, 200, "the upload in flight finished: {v}");
+    assert_eq!(v["episodes_added"], 3);
+    let status = s.child.wait().unwrap();
+    assert!(status.success(), "exit 0 after SIGTERM, got {status}");
+    let out = Command::new(COLLAB_DATA)
+        .args(["info", "--json"])
+        .arg(s.dir.join("datasets/demo"))
+        .output()
+        .unwrap();
+    let info: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(info["total_episodes"], 3);
+}

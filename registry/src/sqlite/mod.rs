@@ -114,6 +114,7 @@ impl SqliteStore {
     }
 
     fn err(&self) -> impl Fn(rusqlite::Error) -> RegistryError + '_ {
+        // Clones the path only when there is an error (this runs on every read).
         move |source| RegistryError::Sqlite {
             path: self.path.clone(),
             source,
@@ -294,6 +295,15 @@ impl SqliteStore {
         let mut s = self.conn.prepare_cached(&sql).map_err(self.err())?;
         let rows = s.query_map(args, event_from_row).map_err(self.err())?;
         rows.collect::<rusqlite::Result<_>>().map_err(self.err())
+    }
+}
+
+/// `rusqlite::Error` -> `RegistryError::Sqlite` naming the database (for writers, which
+/// cannot borrow `self` while a transaction holds the connection).
+fn sql_at(path: PathBuf) -> impl Fn(rusqlite::Error) -> RegistryError {
+    move |source| RegistryError::Sqlite {
+        path: path.clone(),
+        source,
     }
 }
 
@@ -498,11 +508,7 @@ impl Store for SqliteStore {
             Some(k) => Some(self.version_id(k)?),
             None => None,
         };
-        let path = self.path.clone();
-        let e = move |source| RegistryError::Sqlite {
-            path: path.clone(),
-            source,
-        };
+        let e = sql_at(self.path.clone());
         let tx = self
             .conn
             .transaction_with_behavior(TransactionBehavior::Immediate)
@@ -563,11 +569,7 @@ impl Store for SqliteStore {
         let version_id = self.version_id(key)?;
         let at = now_rfc3339();
         let summary = to_json(&ev.summary, "evaluation summary")?;
-        let path = self.path.clone();
-        let e = move |source| RegistryError::Sqlite {
-            path: path.clone(),
-            source,
-        };
+        let e = sql_at(self.path.clone());
         let tx = self
             .conn
             .transaction_with_behavior(TransactionBehavior::Immediate)
@@ -686,11 +688,7 @@ impl Store for SqliteStore {
             None => None,
         };
         let at = now_rfc3339();
-        let path = self.path.clone();
-        let e = move |source| RegistryError::Sqlite {
-            path: path.clone(),
-            source,
-        };
+        let e = sql_at(self.path.clone());
         let tx = self
             .conn
             .transaction_with_behavior(TransactionBehavior::Immediate)
@@ -730,11 +728,7 @@ impl Store for SqliteStore {
             None => None,
         };
         let at = now_rfc3339();
-        let path = self.path.clone();
-        let e = move |source| RegistryError::Sqlite {
-            path: path.clone(),
-            source,
-        };
+        let e = sql_at(self.path.clone());
         let tx = self
             .conn
             .transaction_with_behavior(TransactionBehavior::Immediate)

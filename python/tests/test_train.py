@@ -261,3 +261,28 @@ def test_bad_input_each_a_clear_error(runs, dataset, tmp_path, capsys):
     _bad(init_args(tmp_path / "sizes"), capsys, "--init", "action size 3, expected 4")
     _bad(init_args(tmp_path / "nowhere"), capsys, "--init", "no such folder")
     assert not (tmp_path / "i" / "checkpoint").exists()
+
+
+def test_actor_weights_draw_in_proportion_and_resume_the_same_draws(dataset, tmp_path, capsys):
+    from collab.data.weights import actor_sample_weights
+    from collab.train.loop import EpochSampler
+
+    actors = np.array([0, 1, 1, 0, 1])
+    only_expert = torch.from_numpy(actor_sample_weights(actors, {"expert": 1.0, "policy": 0.0}))
+    s = EpochSampler(5, 0, weights=only_expert)
+    drawn = np.concatenate([s.next_batch(4) for _ in range(10)])
+    assert set(actors[drawn].tolist()) == {1}
+    a = EpochSampler(5, 0, weights=only_expert)
+    a.next_batch(7)
+    b = EpochSampler(5, 0, weights=only_expert, **a.position)
+    assert (a.next_batch(6) == b.next_batch(6)).all(), "a resumed sampler continues the same draws"
+
+    rc, _, err = run_cli(args(dataset, tmp_path / "w", "vla-continuous", "--actor-weights", "expert=3", "policy=1",
+                              steps=10), capsys)
+    assert rc == 0, err
+    assert lineage(tmp_path / "w")["actor_weights"] == {"expert": 3.0, "policy": 1.0}
+    for bad, msg in ((["robot=2"], "expert=W or policy=W"), (["expert=-1"], "finite and >= 0"),
+                     (["expert=x"], "not a number"), (["expert=0", "policy=0"], "every weight is 0")):
+        with pytest.raises(SystemExit, match="2"):
+            parse(args(dataset, tmp_path / "bad", "vla-continuous", "--actor-weights", *bad, steps=5))
+        assert msg in capsys.readouterr().err, bad

@@ -127,6 +127,12 @@ class TrainConfig:
         "episode=N[,M..], operator=O, min_expert_share=X, max_expert_share=X",
         metavar="KEY=VALUE",
     )
+    actor_weights: list[str] | None = option(
+        None,
+        "Sirius-style sampling weight per actor, ACTOR=W (repeatable): expert=2 policy=1 draws each expert "
+        "frame twice as often (default: every frame once per epoch)",
+        metavar="ACTOR=W",
+    )
     out: str | None = option(
         None, "run folder: train_state.pt (resume) and checkpoint/ (the trained policy)", metavar="DIR"
     )
@@ -201,6 +207,7 @@ class TrainConfig:
             raise TrainError("--register is empty (a model name)")
         if self.registry is not None and self.register is None:
             raise TrainError("--registry is the registry of --register NAME; give --register too")
+        self.actor_weight_map  # noqa: B018 - validates --actor-weights
         self.selection  # noqa: B018 - validates --select
         self.model_overrides  # noqa: B018
 
@@ -208,6 +215,30 @@ class TrainConfig:
     def selection(self) -> dict[str, Any]:
         """The FrameLoader select dict of ``--select``."""
         return parse_select(self.select)
+
+    @property
+    def actor_weight_map(self) -> dict[str, float] | None:
+        """``--actor-weights`` as ``{"expert": 2.0, "policy": 1.0}`` (None: uniform epochs)."""
+        if not self.actor_weights:
+            return None
+        out: dict[str, float] = {}
+        for item in self.actor_weights:
+            actor, sep, value = str(item).partition("=")
+            actor = actor.strip()
+            if not sep or actor not in ("expert", "policy"):
+                raise TrainError(f"--actor-weights {item!r}: expected expert=W or policy=W")
+            try:
+                w = float(value)
+            except ValueError:
+                raise TrainError(f"--actor-weights {item!r}: {value!r} is not a number") from None
+            if not (w >= 0 and math.isfinite(w)):
+                raise TrainError(f"--actor-weights {item!r}: a weight must be finite and >= 0")
+            if actor in out:
+                raise TrainError(f"--actor-weights: {actor} is given twice")
+            out[actor] = w
+        if all(w == 0 for w in out.values()) and len(out) == 2:
+            raise TrainError("--actor-weights: every weight is 0")
+        return out
 
     @property
     def model_overrides(self) -> dict[str, Any]:
@@ -233,6 +264,7 @@ class TrainConfig:
         d = {k: v for k, v in self.to_dict().items() if k not in NOT_FINGERPRINTED}
         d["select"] = self.selection
         d["model_arg"] = self.model_overrides
+        d["actor_weights"] = self.actor_weight_map
         return d
 
 

@@ -43,17 +43,23 @@ LINEAGE_FORMAT = "collab.lineage.v1"
 
 class EpochSampler:
     """Batches of positions in ``[0, n)``: epoch ``e`` is ``randperm(n)`` of a generator seeded
-    with ``(seed, e)``; batches run on across epoch boundaries. ``position`` (epoch, offset)
-    is all that a resume needs."""
+    with ``(seed, e)`` — or, with per-position ``weights`` (``--actor-weights``), ``n`` draws
+    with replacement in proportion to them (Sirius-style); batches run on across epoch
+    boundaries. ``position`` (epoch, offset) is all that a resume needs."""
 
-    def __init__(self, n: int, seed: int, epoch: int = 0, offset: int = 0) -> None:
+    def __init__(self, n: int, seed: int, epoch: int = 0, offset: int = 0,
+                 weights: torch.Tensor | None = None) -> None:
         self.n, self.seed, self.epoch, self.offset = n, seed, epoch, offset
+        self.weights = weights
         self._perm: torch.Tensor | None = None
 
     def _permutation(self) -> torch.Tensor:
         if self._perm is None:
             g = torch.Generator().manual_seed((self.seed * 1_000_003 + self.epoch) & (2**63 - 1))
-            self._perm = torch.randperm(self.n, generator=g)
+            if self.weights is None:
+                self._perm = torch.randperm(self.n, generator=g)
+            else:
+                self._perm = torch.multinomial(self.weights, self.n, replacement=True, generator=g)
         return self._perm
 
     def next_batch(self, size: int) -> np.ndarray:
@@ -307,12 +313,20 @@ def train(cfg: TrainConfig, *, stdout: TextIO | None = None) -> TrainResult:
         interval = {"sum": 0.0, "count": 0, "wait_s": 0.0, "time_s": 0.0}
         wall_before = 0.0
         sessions: list[int] = []
-        sampler = EpochSampler(n_frames, cfg.seed)
+        weights = None
+        if cfg.actor_weight_map:
+            from ..data.weights import actor_sample_weights
+
+            try:
+                weights = torch.from_numpy(actor_sample_weights(loader.actors(), cfg.actor_weight_map))
+            except ValueError as e:
+                raise TrainError(f"--actor-weights: {e}") from None
+        sampler = EpochSampler(n_frames, cfg.seed, weights=weights)
         if state is not None:
             opt.load_state_dict(state["optimizer"])
             restore_rng(state["rng"], gen)
             start = int(state["step"])
-            sampler = EpochSampler(n_frames, cfg.seed, **state["sampler"])
+            sampler = EpochSampler(n_frames, cfg.seed, weights=weights, **state["sampler"])
             loss_curve = list(state["loss_curve"])
             interval = dict(state["interval"])
             wall_before = float(state["wall_time_s"])
@@ -398,6 +412,7 @@ def train(cfg: TrainConfig, *, stdout: TextIO | None = None) -> TrainResult:
             "model": model_name,
             "dataset": dataset_rec,
             "selection": selection,
+            "actor_weights": cfg.actor_weight_map,
             "parent": parent,
             "steps": cfg.steps,
             "batch": cfg.batch,

@@ -347,6 +347,10 @@ fn deployments_ask_for_the_production_checkpoint() {
     assert!(r["uri"].as_str().unwrap().starts_with("file://"));
     let (_, h) = s.get("/v1/models/m/history", Some("read"));
     assert_eq!(h[0]["why"], "bootstrap");
+    assert_eq!(
+        h[0]["who"], "token admin",
+        "the audit log names the token, not the body"
+    );
     let (code, _) = s.post(
         "/v1/models/m/rollback",
         Some("admin"),

@@ -201,6 +201,7 @@ pub(crate) fn registry_err(py: Python<'_>, e: Error) -> PyErr {
             ("rollback", py.get_type::<RollbackError>())
         }
         Error::GateRefused(_) => ("gate_refused", py.get_type::<GateRefusedError>()),
+        Error::UnknownDecision(_) => ("unknown_decision", py.get_type::<NotFoundError>()),
         Error::Io { path, .. } => {
             f.path = path_str(path);
             ("io", py.get_type::<RegistryError>())

@@ -82,7 +82,14 @@ fn list_files(dir: &Path) -> Result<Vec<String>> {
             let entry = entry.map_err(io_at(&here))?;
             let name = entry.file_name();
             let rel_child = rel.join(&name);
-            let ty = entry.file_type().map_err(io_at(entry.path()))?;
+            // Follow links: a linked file is copied as the file it points at; a link to
+            // nothing is an error naming it, not a silently missing file.
+            let ty = fs::metadata(entry.path())
+                .map_err(|e| RegistryError::BadCheckpoint {
+                    path: entry.path(),
+                    reason: format!("cannot read it ({e}): a link to nothing?"),
+                })?
+                .file_type();
             if ty.is_dir() {
                 stack.push(rel_child);
             } else if ty.is_file() {
@@ -140,7 +147,8 @@ impl ArtifactStore {
         };
         let sha256 = manifest_sha256(&files);
         let dest = self.path_of(&sha256);
-        if dest.exists() {
+        let existed = dest.exists();
+        if existed {
             let _ = fs::remove_dir_all(&tmp);
         } else {
             let parent = dest.parent().expect("sha256/xx");
@@ -164,7 +172,9 @@ impl ArtifactStore {
             sha256,
             files,
         };
-        self.verify(&artifact, false)?;
+        // A copy that was already there (registered before, or left by a registration that
+        // never reached the database) is checked byte for byte before it is trusted.
+        self.verify(&artifact, existed)?;
         Ok(artifact)
     }
 
@@ -260,15 +270,18 @@ impl ArtifactStore {
     /// Copies the artifact to `dest` (a new folder), hashing every byte as it copies: what
     /// lands in `dest` is exactly what was registered, or nothing is left there.
     pub fn fetch(&self, artifact: &Artifact, dest: &Path) -> Result<()> {
-        if dest.exists() {
-            return Err(RegistryError::Io {
-                path: dest.to_path_buf(),
-                source: std::io::Error::new(
+        // create_dir fails if it exists: only a folder made here is ever cleaned up.
+        fs::create_dir(dest).map_err(|source| RegistryError::Io {
+            path: dest.to_path_buf(),
+            source: if source.kind() == std::io::ErrorKind::AlreadyExists {
+                std::io::Error::new(
                     std::io::ErrorKind::AlreadyExists,
                     "already exists (fetch writes a new folder)",
-                ),
-            });
-        }
+                )
+            } else {
+                source
+            },
+        })?;
         let src = self.path_of(&artifact.sha256);
         let result = (|| {
             for f in &artifact.files {

@@ -2,7 +2,6 @@
 //! weights), `config.json` (the policy), `lineage.json` (dataset version, parent, config,
 //! loss curve) and, when present, `model.sha256` (checked against the weights).
 
-use crate::artifacts::sha256_file;
 use crate::error::{RegistryError, Result};
 use crate::records::DatasetPin;
 use serde_json::{json, Value};
@@ -13,7 +12,9 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, Clone)]
 pub struct CheckpointInfo {
     pub dir: PathBuf,
-    pub weights_sha256: String,
+    /// What `model.sha256` says the weights hash to, if the folder has one (checked against
+    /// the registry's copy at registration).
+    pub recorded_weights_sha256: Option<String>,
     pub policy: String,
     pub lineage: Value,
     pub dataset: Option<DatasetPin>,
@@ -49,7 +50,15 @@ pub fn read_checkpoint(dir: &Path) -> Result<CheckpointInfo> {
     }
     let weights = dir.join("model.safetensors");
     if !weights.is_file() {
-        return Err(bad(dir, "no model.safetensors (the weights)"));
+        let dangling = fs::symlink_metadata(&weights).is_ok();
+        return Err(bad(
+            dir,
+            if dangling {
+                "model.safetensors is a link to nothing"
+            } else {
+                "no model.safetensors (the weights)"
+            },
+        ));
     }
     let config = read_json(dir, "config.json", "the policy's config")?;
     let lineage = read_json(
@@ -57,18 +66,9 @@ pub fn read_checkpoint(dir: &Path) -> Result<CheckpointInfo> {
         "lineage.json",
         "where the weights came from; `collab train` writes it",
     )?;
-    let (weights_sha256, _) = sha256_file(&weights)?;
-    if let Ok(recorded) = fs::read_to_string(dir.join("model.sha256")) {
-        let want = recorded.split_whitespace().next().unwrap_or("");
-        if want != weights_sha256 {
-            return Err(bad(
-                dir,
-                format!(
-                    "model.safetensors has sha256 {weights_sha256}, model.sha256 says {want:?}"
-                ),
-            ));
-        }
-    }
+    let recorded_weights_sha256 = fs::read_to_string(dir.join("model.sha256"))
+        .ok()
+        .map(|t| t.split_whitespace().next().unwrap_or("").to_string());
     let policy = config
         .get("policy")
         .or_else(|| lineage.get("model"))
@@ -104,7 +104,7 @@ pub fn read_checkpoint(dir: &Path) -> Result<CheckpointInfo> {
     });
     Ok(CheckpointInfo {
         dir: dir.to_path_buf(),
-        weights_sha256,
+        recorded_weights_sha256,
         policy,
         training_config: lineage.get("config").cloned().unwrap_or(Value::Null),
         dataset,

@@ -32,6 +32,8 @@ pub enum RegistryError {
         alias: String,
         known: Vec<String>,
     },
+    #[error("no decision {0} (`collab-data registry history NAME` names them)")]
+    UnknownDecision(i64),
     #[error("{0:?}: expected NAME, NAME@VERSION (a number), NAME@ALIAS or NAME@latest")]
     BadRef(String),
     #[error("{what} {value:?}: {reason}")]
@@ -80,6 +82,34 @@ pub enum RegistryError {
     },
     #[error(transparent)]
     Dataset(#[from] collab_curate::CurateError),
+}
+
+impl RegistryError {
+    /// A stable name for the kind of error (what the pyo3 layer and the service map on).
+    pub fn kind(&self) -> &'static str {
+        use RegistryError::*;
+        match self {
+            NoRegistry(_) => "no_registry",
+            SchemaTooNew { .. } => "schema_too_new",
+            Migration { .. } => "migration",
+            UnknownModel(_) => "unknown_model",
+            UnknownVersion { .. } => "unknown_version",
+            UnknownAlias { .. } => "unknown_alias",
+            UnknownDecision(_) => "unknown_decision",
+            BadRef(_) => "bad_ref",
+            BadName { .. } => "bad_name",
+            BadCheckpoint { .. } => "bad_checkpoint",
+            ArtifactCorrupt { .. } => "artifact_corrupt",
+            BadEvaluation { .. } => "bad_evaluation",
+            BadRules { .. } => "bad_rules",
+            Rollback { .. } => "rollback",
+            GateRefused(_) => "gate_refused",
+            Io { .. } => "io",
+            Sqlite { .. } => "sqlite",
+            Json { .. } => "json",
+            Dataset(_) => "dataset",
+        }
+    }
 }
 
 fn known_aliases(known: &[String]) -> String {

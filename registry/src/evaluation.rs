@@ -49,7 +49,8 @@ pub fn parse_evaluation(text: &str, source: &str, created_by: &str) -> Result<Ne
         let int = |k: &str| -> Result<i64> {
             field(k)?
                 .as_i64()
-                .ok_or_else(|| bad(format!("episodes[{i}].{k} is not an integer")))
+                .filter(|n| *n >= 0)
+                .ok_or_else(|| bad(format!("episodes[{i}].{k} is not an integer >= 0")))
         };
         let seed = match field("seed")? {
             Value::Number(n) if n.is_u64() || n.is_i64() => n.to_string(),
@@ -95,10 +96,14 @@ pub fn parse_evaluation(text: &str, source: &str, created_by: &str) -> Result<Ne
             .get("suite_fingerprint")
             .and_then(Value::as_str)
             .map(String::from),
-        weights_sha256: cfg
-            .pointer("/checkpoint/model_sha256")
-            .and_then(Value::as_str)
-            .map(String::from),
+        weights_sha256: Some(
+            cfg.pointer("/checkpoint/model_sha256")
+                .and_then(Value::as_str)
+                .map(String::from)
+                .ok_or_else(|| {
+                    bad("config.checkpoint.model_sha256 is missing: the registry pairs results with the weights they evaluated".into())
+                })?,
+        ),
         summary: v.get("summary").cloned().unwrap_or(Value::Null),
         episodes,
         source: Some(source.into()),

@@ -121,6 +121,32 @@ impl Registry {
         check_model_name(name)?;
         let info = read_checkpoint(checkpoint)?;
         let artifact = self.artifacts.ingest(checkpoint)?;
+        // The weights' hash is the registry copy's (hashed as it was copied), so what is
+        // recorded is exactly what deployments get, even if the folder changed meanwhile.
+        let bad = |reason: String| RegistryError::BadCheckpoint {
+            path: checkpoint.to_path_buf(),
+            reason,
+        };
+        for required in ["model.safetensors", "config.json", "lineage.json"] {
+            if !artifact.files.iter().any(|f| f.path == required) {
+                return Err(bad(format!(
+                    "{required} was not copied (a link to a folder or to nothing?)"
+                )));
+            }
+        }
+        let weights_sha256 = artifact
+            .files
+            .iter()
+            .find(|f| f.path == "model.safetensors")
+            .map(|f| f.sha256.clone())
+            .expect("checked above");
+        if let Some(want) = &info.recorded_weights_sha256 {
+            if *want != weights_sha256 {
+                return Err(bad(format!(
+                    "model.safetensors has sha256 {weights_sha256}, model.sha256 says {want:?}"
+                )));
+            }
+        }
         let parent = match &info.parent_weights_sha256 {
             Some(sha) => {
                 let found = self.store.versions_with_weights(sha)?;
@@ -136,7 +162,7 @@ impl Registry {
         let new = NewVersion {
             uri: self.artifacts.uri_of(&artifact.sha256),
             artifact,
-            weights_sha256: info.weights_sha256,
+            weights_sha256,
             policy: info.policy,
             parent,
             dataset: info.dataset,
@@ -344,6 +370,12 @@ impl Registry {
         }
         for _ in 0..CAS_RETRIES {
             let holder = self.holder(&cand.model, alias)?;
+            if holder.as_ref().is_some_and(|h| h.version == cand.version) {
+                return Err(RegistryError::GateRefused(format!(
+                    "{} already holds {alias}",
+                    cand.key()
+                )));
+            }
             let draft = DecisionDraft {
                 model: cand.model.clone(),
                 candidate: cand.version,
@@ -351,7 +383,7 @@ impl Registry {
                 alias: alias.into(),
                 outcome: Outcome::Forced,
                 reasons: vec![reason.into()],
-                evidence: json!({"forced": true, "refused": true, "reason": reason}),
+                evidence: json!({"forced": true, "reason": reason}),
                 created_by: who.into(),
             };
             let mv = AliasMove {

@@ -472,3 +472,77 @@ fn bad_input_names_what_is_wrong() {
         .to_string();
     assert!(e.contains("alias \"Production\""), "{e}");
 }
+
+#[test]
+fn review_fixes_hold() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (mut reg, shas) = with_versions(tmp.path(), 2);
+    // Results that do not say which weights they evaluated are refused.
+    let mut v = results_json(&TASKS, 2, "eval-v1", "policy", &shas[0], |_, _| true);
+    v["config"]["checkpoint"] = serde_json::json!({});
+    let e = collab_registry::parse_evaluation(&v.to_string(), "r.json", "t")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("config.checkpoint.model_sha256"), "{e}");
+    let mut v = results_json(&TASKS, 2, "eval-v1", "policy", &shas[0], |_, _| true);
+    v["episodes"][0]["steps"] = serde_json::json!(-5);
+    assert!(collab_registry::parse_evaluation(&v.to_string(), "r.json", "t").is_err());
+
+    // A linked weights file is copied as the file it points at.
+    let real = tmp.path().join("real.safetensors");
+    std::fs::write(&real, b"linked weights").unwrap();
+    let ck = checkpoint(&tmp.path().join("linked"), b"x", None);
+    std::fs::remove_file(ck.join("model.safetensors")).unwrap();
+    std::fs::remove_file(ck.join("model.sha256")).unwrap();
+    std::os::unix::fs::symlink(&real, ck.join("model.safetensors")).unwrap();
+    let linked = reg.register("m", &ck, "t").unwrap();
+    assert_eq!(linked.weights_sha256, sha256_hex(b"linked weights"));
+    let got = reg
+        .resolve(&ModelRef::version("m", linked.version))
+        .unwrap();
+    assert!(got.path.join("model.safetensors").is_file());
+    std::fs::remove_file(&real).unwrap();
+    let e = reg.register("m", &ck, "t").unwrap_err().to_string();
+    assert!(
+        e.contains("model.safetensors") && e.contains("link to nothing"),
+        "{e}"
+    );
+
+    // Forcing the holder onto itself is refused; a forced decision re-checks as not judged.
+    let p = reg.force(&r("m@1"), "production", "t", "first").unwrap();
+    assert_eq!(gate::recheck(&p.decision.evidence).unwrap(), None);
+    assert!(matches!(
+        reg.force(&r("m@1"), "production", "t", "again"),
+        Err(RegistryError::GateRefused(_))
+    ));
+    assert!(matches!(
+        reg.decision(999),
+        Err(RegistryError::UnknownDecision(999))
+    ));
+
+    // An incumbent whose evaluations hold no episode cannot be beaten by default.
+    let empty = |sha: &str| {
+        let mut v = results_json(&TASKS, 0, "eval-v1", "policy", sha, |_, _| true);
+        v["status"] = serde_json::json!("complete");
+        evaluation(&v)
+    };
+    reg.add_evaluation(&r("m@1"), &empty(&shas[0])).unwrap();
+    reg.add_evaluation(&r("m@2"), &empty(&shas[1])).unwrap();
+    let d = reg
+        .gate(
+            &r("m@2"),
+            "production",
+            &Rules::parse("min_episodes = 1\nalpha = 1.0\n", "r").unwrap(),
+            "t",
+        )
+        .unwrap();
+    assert_eq!(d.outcome, Outcome::Fail, "{:?}", d.reasons);
+    assert!(Rules::parse("min_episodes = 0\n", "r").is_err());
+
+    // fetch never writes into (or removes) a folder that exists.
+    let dest = tmp.path().join("exists");
+    std::fs::create_dir(&dest).unwrap();
+    std::fs::write(dest.join("mine.txt"), b"keep").unwrap();
+    assert!(reg.fetch(&r("m@1"), &dest).is_err());
+    assert_eq!(std::fs::read(dest.join("mine.txt")).unwrap(), b"keep");
+}

@@ -9,7 +9,11 @@ use axum::http::{header, StatusCode};
 use axum::middleware::Next;
 use axum::response::Response;
 
-fn check(state: &Shared, req: &Request, need: Scope) -> Result<(), ApiError> {
+/// Who called: the name of the token's entry in the config (what the audit log records).
+#[derive(Debug, Clone)]
+pub struct Caller(pub String);
+
+fn check(state: &Shared, req: &Request, need: Scope) -> Result<Caller, ApiError> {
     let presented = req
         .headers()
         .get(header::AUTHORIZATION)
@@ -23,27 +27,29 @@ fn check(state: &Shared, req: &Request, need: Scope) -> Result<(), ApiError> {
             "missing bearer token (Authorization: Bearer <token>)",
         ));
     };
-    match state.config.scope_of(token) {
+    match state.config.token(token) {
         None => Err(ApiError::new(
             StatusCode::UNAUTHORIZED,
             "unauthorized",
             "unknown token",
         )),
-        Some(s) if s.allows(need) => Ok(()),
-        Some(s) => Err(ApiError::new(
+        Some(t) if t.scope.allows(need) => Ok(Caller(t.name.clone())),
+        Some(t) => Err(ApiError::new(
             StatusCode::FORBIDDEN,
             "forbidden",
             format!(
                 "this route needs a {} token; this one is {}",
                 need.as_str(),
-                s.as_str()
+                t.scope.as_str()
             ),
         )),
     }
 }
 
 pub async fn read(State(s): State<Shared>, req: Request, next: Next) -> Result<Response, ApiError> {
-    check(&s, &req, Scope::Read)?;
+    let caller = check(&s, &req, Scope::Read)?;
+    let mut req = req;
+    req.extensions_mut().insert(caller);
     Ok(next.run(req).await)
 }
 
@@ -52,7 +58,9 @@ pub async fn ingest(
     req: Request,
     next: Next,
 ) -> Result<Response, ApiError> {
-    check(&s, &req, Scope::Ingest)?;
+    let caller = check(&s, &req, Scope::Ingest)?;
+    let mut req = req;
+    req.extensions_mut().insert(caller);
     Ok(next.run(req).await)
 }
 
@@ -61,6 +69,8 @@ pub async fn admin(
     req: Request,
     next: Next,
 ) -> Result<Response, ApiError> {
-    check(&s, &req, Scope::Admin)?;
+    let caller = check(&s, &req, Scope::Admin)?;
+    let mut req = req;
+    req.extensions_mut().insert(caller);
     Ok(next.run(req).await)
 }

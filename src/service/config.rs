@@ -111,13 +111,12 @@ impl Config {
         self.data_dir().join("uploads")
     }
 
-    /// The scope of a presented token, if it is one of ours.
-    pub fn scope_of(&self, token: &str) -> Option<Scope> {
+    /// The entry of a presented token, if it is one of ours.
+    pub fn token(&self, token: &str) -> Option<&TokenEntry> {
         let h = sha256_hex(token);
         self.tokens
             .iter()
             .find(|t| constant_time_eq(t.sha256.as_bytes(), h.as_bytes()))
-            .map(|t| t.scope)
     }
 }
 

@@ -39,9 +39,10 @@ impl From<RegistryError> for ApiError {
     fn from(e: RegistryError) -> Self {
         use RegistryError as E;
         let (status, code) = match &e {
-            E::UnknownModel(_) | E::UnknownVersion { .. } | E::UnknownAlias { .. } => {
-                (StatusCode::NOT_FOUND, "not_found")
-            }
+            E::UnknownModel(_)
+            | E::UnknownVersion { .. }
+            | E::UnknownAlias { .. }
+            | E::UnknownDecision(_) => (StatusCode::NOT_FOUND, "not_found"),
             E::NoRegistry(_) => (StatusCode::NOT_FOUND, "no_registry"),
             E::BadRef(_) | E::BadName { .. } | E::BadRules { .. } | E::BadEvaluation { .. } => {
                 (StatusCode::BAD_REQUEST, "bad_request")

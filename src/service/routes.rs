@@ -5,7 +5,7 @@ use super::auth;
 use super::error::ApiError;
 use super::state::{check_dataset_name, Shared};
 use super::upload::upload;
-use axum::extract::{DefaultBodyLimit, MatchedPath, Path, Request, State};
+use axum::extract::{DefaultBodyLimit, Extension, MatchedPath, Path, Request, State};
 use axum::http::StatusCode;
 use axum::middleware::{from_fn_with_state, Next};
 use axum::response::{IntoResponse, Response};
@@ -218,8 +218,17 @@ struct PromoteBody {
     user: Option<String>,
 }
 
+/// The audit log's "who": the token's name, and whom it acts for if the body says.
+fn who(caller: &auth::Caller, on_behalf_of: Option<String>) -> String {
+    match on_behalf_of {
+        Some(u) => format!("{u} (token {})", caller.0),
+        None => format!("token {}", caller.0),
+    }
+}
+
 async fn promote(
     State(s): State<Shared>,
+    Extension(caller): Extension<auth::Caller>,
     Path(model): Path<String>,
     Json(body): Json<PromoteBody>,
 ) -> Result<(StatusCode, Json<Value>), ApiError> {
@@ -232,7 +241,7 @@ async fn promote(
         ));
     }
     blocking(move || {
-        let who = body.user.unwrap_or_else(|| "collabd".into());
+        let who = who(&caller, body.user);
         let p = s.with_registry(|reg| {
             if body.force {
                 reg.force(&r, &body.alias, &who, body.reason.as_deref().unwrap_or(""))
@@ -264,12 +273,13 @@ struct RollbackBody {
 
 async fn rollback(
     State(s): State<Shared>,
+    Extension(caller): Extension<auth::Caller>,
     Path(model): Path<String>,
     Json(body): Json<RollbackBody>,
 ) -> Result<Json<Value>, ApiError> {
     let r = parse_ref(&model)?;
     blocking(move || {
-        let who = body.user.unwrap_or_else(|| "collabd".into());
+        let who = who(&caller, body.user);
         let e = s.with_registry(|reg| {
             reg.rollback(
                 &r.name,

@@ -18,6 +18,16 @@ use tokio::io::AsyncWriteExt;
 
 static UPLOADS: AtomicU64 = AtomicU64::new(0);
 
+/// Removes the file it names when dropped (a client that goes away mid-upload, an error):
+/// uploads never leave files behind.
+struct Cleanup(std::path::PathBuf);
+
+impl Drop for Cleanup {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
 fn too_large(limit: u64) -> ApiError {
     ApiError::new(
         StatusCode::PAYLOAD_TOO_LARGE,
@@ -45,55 +55,57 @@ pub async fn upload(
     tokio::fs::create_dir_all(dir.join("results"))
         .await
         .map_err(ApiError::internal)?;
-    let tmp = dir.join(format!(
-        ".incoming-{}-{}",
-        std::process::id(),
-        UPLOADS.fetch_add(1, Ordering::Relaxed)
-    ));
-    let streamed = stream_to(&tmp, body, limit).await;
-    let (sha, bytes) = match streamed {
-        Ok(v) => v,
-        Err(e) => {
-            let _ = tokio::fs::remove_file(&tmp).await;
-            return Err(e);
-        }
-    };
+    let n = UPLOADS.fetch_add(1, Ordering::Relaxed);
+    let tmp = Cleanup(dir.join(format!(".incoming-{}-{n}", std::process::id())));
+    let (sha, bytes) = stream_to(&tmp.0, body, limit).await?;
     let result_path = dir.join("results").join(format!("{sha}.json"));
-    if let Ok(text) = tokio::fs::read_to_string(&result_path).await {
-        let _ = tokio::fs::remove_file(&tmp).await;
-        let mut v: Value = serde_json::from_str(&text).map_err(ApiError::internal)?;
-        v["replayed"] = json!(true);
+    if let Some(v) = replay(&result_path) {
         return Ok((status_of(&v), Json(v)));
     }
-    let file = dir.join(format!("{sha}.mcap"));
-    tokio::fs::rename(&tmp, &file)
+    // Each request ingests its own file (two identical uploads at once never share one).
+    let file = Cleanup(dir.join(format!("{sha}-{n}.mcap")));
+    tokio::fs::rename(&tmp.0, &file.0)
         .await
         .map_err(ApiError::internal)?;
     let st = state.clone();
     let dataset = state.dataset_path(&name);
     let ds_name = name.clone();
-    let report = tokio::task::spawn_blocking(move || {
+    let rp = result_path.clone();
+    let outcome = tokio::task::spawn_blocking(move || {
         let lock = st.dataset_lock(&name);
         let _held = lock.lock().unwrap_or_else(|p| p.into_inner());
+        // The same bytes may have been ingested while this request waited for the lock.
+        if let Some(v) = replay(&rp) {
+            return Ok(Err(v));
+        }
         let settings = Settings {
             quarantine: QuarantinePolicy::Dataset,
             tool: concat!("collabd ", env!("CARGO_PKG_VERSION")).into(),
             ..Settings::default()
         };
-        pipeline::ingest(
-            &dataset,
-            std::slice::from_ref(&file),
-            &settings,
-            &mut pipeline::Silent,
-        )
-        .map(|r| (r, file))
+        let inputs = [file.0.clone()];
+        let report = pipeline::ingest(&dataset, &inputs, &settings, &mut pipeline::Silent)
+            .map_err(ApiError::internal)?;
+        let v = result_json(&ds_name, &sha, bytes, &report);
+        // Only a judged recording has a result worth replaying (not a run that could not
+        // proceed); written under the dataset's lock, before the next upload looks.
+        if report.failure.is_none() {
+            let tmp_result = rp.with_extension("json.tmp");
+            std::fs::write(&tmp_result, v.to_string())
+                .and_then(|_| std::fs::rename(&tmp_result, &rp))
+                .map_err(ApiError::internal)?;
+        }
+        Ok::<_, ApiError>(Ok((report, v, file)))
     })
     .await
-    .map_err(ApiError::internal)?
-    .map_err(ApiError::internal)?;
-    let (report, file) = report;
+    .map_err(ApiError::internal)??;
+    // `_file` is removed when it drops: accepted, its episodes are in the dataset now;
+    // rejected, the pipeline has moved it to the quarantine already.
+    let (report, v, _file) = match outcome {
+        Ok(v) => v,
+        Err(replayed) => return Ok((status_of(&replayed), Json(replayed))),
+    };
     let rec = report.recordings.first().cloned();
-    let status = rec.as_ref().map(|r| r.status);
     let m = &state.metrics;
     if let Some(r) = &rec {
         m.ingested_episodes.inc_by(r.episodes_added as u64);
@@ -109,29 +121,31 @@ pub async fn upload(
                 .inc();
         }
     }
-    let v = json!({
-        "dataset": ds_name,
+    Ok((status_of(&v), Json(v)))
+}
+
+fn result_json(dataset: &str, sha: &str, bytes: u64, report: &pipeline::Report) -> Value {
+    let rec = report.recordings.first();
+    json!({
+        "dataset": dataset,
         "sha256": sha,
         "bytes": bytes,
-        "status": status,
-        "version": rec.as_ref().and_then(|r| r.version),
-        "episodes_added": rec.as_ref().map_or(0, |r| r.episodes_added),
-        "episodes_skipped": rec.as_ref().map_or(0, |r| r.episodes_skipped),
+        "status": rec.map(|r| r.status),
+        "version": rec.and_then(|r| r.version),
+        "episodes_added": rec.map_or(0, |r| r.episodes_added),
+        "episodes_skipped": rec.map_or(0, |r| r.episodes_skipped),
         "recording": rec,
         "failure": report.failure,
         "replayed": false,
-    });
-    // Only a judged recording has a result worth replaying (not a run that could not proceed).
-    if report.failure.is_none() {
-        let tmp_result = result_path.with_extension("json.tmp");
-        std::fs::write(&tmp_result, v.to_string())
-            .and_then(|_| std::fs::rename(&tmp_result, &result_path))
-            .map_err(ApiError::internal)?;
-    }
-    if file.exists() {
-        let _ = std::fs::remove_file(&file); // accepted: its episodes are in the dataset now
-    }
-    Ok((status_of(&v), Json(v)))
+    })
+}
+
+/// The stored result of an earlier upload of the same bytes, marked as replayed.
+fn replay(result_path: &std::path::Path) -> Option<Value> {
+    let text = std::fs::read_to_string(result_path).ok()?;
+    let mut v: Value = serde_json::from_str(&text).ok()?;
+    v["replayed"] = json!(true);
+    Some(v)
 }
 
 fn status_of(v: &Value) -> StatusCode {

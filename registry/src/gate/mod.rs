@@ -75,9 +75,8 @@ fn rate(k: u64, n: u64) -> f64 {
 }
 
 /// The pure verdict: `pairs` are every paired episode (incumbent `None` throughout when the
-/// alias has no holder).
-pub fn judge(rules: &Rules, pairs: &[Pair]) -> Judgement {
-    let has_incumbent = pairs.iter().any(|p| p.incumbent.is_some());
+/// alias has no holder, `has_incumbent` false).
+pub fn judge(rules: &Rules, pairs: &[Pair], has_incumbent: bool) -> Judgement {
     let n = pairs.len() as u64;
     let mut by_task: BTreeMap<&str, (u64, u64, u64)> = BTreeMap::new();
     let (mut b, mut c, mut cand, mut inc) = (0u64, 0u64, 0u64, 0u64);
@@ -352,7 +351,7 @@ pub fn decide(
                 .collect()
         }
     };
-    let j = judge(rules, &pairs);
+    let j = judge(rules, &pairs, incumbent.is_some());
     let inc_eval = incumbent.and_then(|(_, evals)| {
         evals
             .iter()
@@ -368,6 +367,7 @@ pub fn decide(
             "candidate": eval_ref(cand),
             "incumbent": inc_eval.map(eval_ref),
             "pairs": pairs,
+            "has_incumbent": incumbent.is_some(),
             "judgement": j,
         }),
     }
@@ -377,7 +377,8 @@ pub fn decide(
 /// outcomes it recorded): `Some(judgement)` to compare with what was stored, `None` for a
 /// refusal (nothing was judged).
 pub fn recheck(evidence: &Value) -> Result<Option<Judgement>, String> {
-    if evidence.get("refused").and_then(Value::as_bool) == Some(true) {
+    let flag = |k: &str| evidence.get(k).and_then(Value::as_bool) == Some(true);
+    if flag("refused") || flag("forced") {
         return Ok(None);
     }
     let rules: Rules =
@@ -386,5 +387,9 @@ pub fn recheck(evidence: &Value) -> Result<Option<Judgement>, String> {
     let pairs: Vec<Pair> =
         serde_json::from_value(evidence.get("pairs").cloned().unwrap_or(Value::Null))
             .map_err(|e| format!("evidence.pairs: {e}"))?;
-    Ok(Some(judge(&rules, &pairs)))
+    let has_incumbent = evidence
+        .get("has_incumbent")
+        .and_then(Value::as_bool)
+        .unwrap_or_else(|| pairs.iter().any(|p| p.incumbent.is_some()));
+    Ok(Some(judge(&rules, &pairs, has_incumbent)))
 }

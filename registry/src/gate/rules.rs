@@ -8,7 +8,8 @@
 //! min_mean_gain = 0.0    # candidate - incumbent success rate over the paired episodes
 //! max_task_drop = 0.2    # no task's success rate may fall by more than this
 //! min_success = 0.5      # absolute floor on the candidate's success rate
-//! alpha = 0.05           # exact one-sided McNemar p-value must be <= alpha (omit: no test)
+//! alpha = 0.05           # exact one-sided McNemar p-value must be <= alpha (default 0.05;
+//!                        # 1.0: no significance required)
 //! ```
 
 use crate::error::{RegistryError, Result};
@@ -101,6 +102,9 @@ impl Rules {
             if !(0.0..=1.0).contains(&v) {
                 return Err(fail(key, format!("{v} is not a fraction in [0, 1]")));
             }
+        }
+        if rules.min_episodes == 0 {
+            return Err(fail("min_episodes", "must be at least 1".into()));
         }
         if !(-1.0..=1.0).contains(&rules.min_mean_gain) {
             return Err(fail(

@@ -702,7 +702,7 @@ impl Store for SqliteStore {
     fn decision(&self, id: i64) -> Result<Decision> {
         self.decisions_where("d.id = ?1", id)?
             .pop()
-            .ok_or_else(|| RegistryError::GateRefused(format!("no decision {id}")))
+            .ok_or(RegistryError::UnknownDecision(id))
     }
 
     fn decisions(&self, model: &str) -> Result<Vec<Decision>> {

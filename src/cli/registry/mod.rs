@@ -142,6 +142,22 @@ fn alias_of(r: &ModelRef, flag: &str) -> anyhow::Result<String> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    match run_command(args) {
+        // The gate could not decide (or the alias already holds it): a "no", exit 1.
+        Err(e)
+            if matches!(
+                e.downcast_ref::<collab_registry::RegistryError>(),
+                Some(collab_registry::RegistryError::GateRefused(_))
+            ) =>
+        {
+            eprintln!("refused: {e}");
+            Ok(ExitCode::from(1))
+        }
+        other => other,
+    }
+}
+
+fn run_command(args: Args) -> anyhow::Result<ExitCode> {
     let user = args.user.clone().unwrap_or_else(current_user);
     let json = args.json;
     let dir = &args.registry;

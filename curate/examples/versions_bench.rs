@@ -46,9 +46,28 @@ struct Args {
     steps: usize,
     #[arg(long, default_value_t = 32)]
     size: u32,
+    /// Compact (merge small files into a new version) after every this many commits (0: never).
+    #[arg(long, default_value_t = 0)]
+    compact_every: usize,
     /// Also write the figures to this JSON file.
     #[arg(long)]
     json: Option<String>,
+}
+
+/// Bytes of commits and of checkpoints in the log folder.
+fn log_bytes(dir: &std::path::Path) -> (u64, u64, usize) {
+    let (mut commits, mut cps, mut n) = (0, 0, 0);
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let len = e.metadata().unwrap().len();
+        let name = e.file_name().to_string_lossy().into_owned();
+        n += 1;
+        if name.contains("checkpoint") {
+            cps += len;
+        } else {
+            commits += len;
+        }
+    }
+    (commits, cps, n)
 }
 
 fn main() {
@@ -57,9 +76,10 @@ fn main() {
         episodes: per,
         steps,
         size,
+        compact_every,
         json: json_out,
     } = Args::parse();
-    let marks: Vec<usize> = [1, 10, 100, 1000, 10_000]
+    let marks: Vec<usize> = [1, 10, 100, 1000, 2000, 10_000]
         .into_iter()
         .filter(|m| *m <= commits)
         .collect();
@@ -87,7 +107,7 @@ fn main() {
         "appending {commits} commits of {per} episodes x {steps} steps ({size}x{size} PNG camera, 39-d state)"
     );
     println!(
-        "{:>8} {:>11} {:>9} {:>9} {:>10} {:>9} {:>10} {:>11} {:>11} {:>11} {:>12}",
+        "{:>8} {:>11} {:>9} {:>9} {:>10} {:>9} {:>10} {:>11} {:>11} {:>9} {:>11} {:>12} {:>9} {:>9}",
         "commits",
         "commit ms",
         "stage ms",
@@ -97,8 +117,11 @@ fn main() {
         "frames/s",
         "HEAD ms",
         "open ms",
+        "snap ms",
         "reader ms",
-        "replay-0 ms"
+        "replay-0 ms",
+        "log MB",
+        "cp MB"
     );
     let mut rows = Vec::new();
     let mut pending = Some(first);
@@ -114,6 +137,9 @@ fn main() {
         let t2 = Instant::now();
         ds.refresh_meta().unwrap();
         let t3 = Instant::now();
+        if compact_every > 0 && n % compact_every == 0 {
+            ds.compact(&versions::CompactOptions::default()).unwrap();
+        }
         stage_s.push((t1 - t0).as_secs_f64());
         put_s.push((t2 - t1).as_secs_f64());
         refresh_s.push((t3 - t2).as_secs_f64());
@@ -132,7 +158,10 @@ fn main() {
         let log = versions::open_log(&root).unwrap();
         let head_s = time(20, || log.head().unwrap());
         let open_s = time(5, || Dataset::open(&root).unwrap());
+        let head = log.head().unwrap().unwrap();
+        let snap_s = time(5, || log.snapshot(head).unwrap());
         let reader_s = time(5, || DatasetReader::open(&root).unwrap());
+        let (commit_b, cp_b, _) = log_bytes(&ds.store().join("_collab/log"));
         // The check every append runs first (stats every file, lists the store and the tree).
         let check_s = time(5, || {
             let p = versions::consistency::check(ds.layout(), ds.log(), ds.snapshot()).unwrap();
@@ -140,11 +169,11 @@ fn main() {
         });
         let replay_s = time(3, || {
             let mut s = Snapshot::from_first(&log.get(0).unwrap()).unwrap();
-            log.advance(&mut s, n as u64).unwrap();
+            log.advance(&mut s, head).unwrap();
             s
         });
         println!(
-            "{n:>8} {:>11.2} {:>9.2} {:>9.2} {:>10.2} {:>9.2} {:>10.0} {:>11.3} {:>11.2} {:>11.2} {:>12.2}",
+            "{n:>8} {:>11.2} {:>9.2} {:>9.2} {:>10.2} {:>9.2} {:>10.0} {:>11.3} {:>11.2} {:>9.2} {:>11.2} {:>12.2} {:>9.2} {:>9.2}",
             (st + pt + rt) * 1e3,
             st * 1e3,
             pt * 1e3,
@@ -153,29 +182,30 @@ fn main() {
             fps,
             head_s * 1e3,
             open_s * 1e3,
+            snap_s * 1e3,
             reader_s * 1e3,
-            replay_s * 1e3
+            replay_s * 1e3,
+            commit_b as f64 / 1e6,
+            cp_b as f64 / 1e6
         );
         rows.push(serde_json::json!({
             "commits": n, "commit_ms": (st + pt + rt) * 1e3, "stage_ms": st * 1e3, "put_ms": pt * 1e3,
             "refresh_ms": rt * 1e3, "check_ms": check_s * 1e3, "frames_per_s": fps, "resolve_head_ms": head_s * 1e3,
-            "open_ms": open_s * 1e3, "reader_open_ms": reader_s * 1e3, "replay_from_0_ms": replay_s * 1e3,
+            "open_ms": open_s * 1e3, "snapshot_ms": snap_s * 1e3, "reader_open_ms": reader_s * 1e3,
+            "replay_from_0_ms": replay_s * 1e3, "log_commits_mb": commit_b as f64 / 1e6,
+            "log_checkpoints_mb": cp_b as f64 / 1e6, "head": head, "compact_every": compact_every,
         }));
         frames = 0;
         stage_s.clear();
         put_s.clear();
         refresh_s.clear();
     }
-    let log_dir = ds.store().join("_collab/log");
-    let log_bytes: u64 = std::fs::read_dir(&log_dir)
-        .unwrap()
-        .flatten()
-        .map(|e| e.metadata().unwrap().len())
-        .sum();
+    let (c, cp, files) = log_bytes(&ds.store().join("_collab/log"));
     println!(
-        "log: {} files, {:.1} MB (commits carry their stats.json); frames/s is over the commits since the previous mark",
-        std::fs::read_dir(&log_dir).unwrap().count(),
-        log_bytes as f64 / 1e6
+        "log: {files} files, {:.1} MB ({:.1} MB commits, {:.1} MB checkpoints); frames/s is over the commits since the previous mark",
+        (c + cp) as f64 / 1e6,
+        c as f64 / 1e6,
+        cp as f64 / 1e6
     );
     if let Some(p) = json_out {
         std::fs::write(p, serde_json::to_vec_pretty(&rows).unwrap()).unwrap();

@@ -177,7 +177,7 @@ fn next_free(
     at
 }
 
-fn data_column_options(features: &Features) -> Vec<(ColumnPath, ColumnOptions)> {
+pub(crate) fn data_column_options(features: &Features) -> Vec<(ColumnPath, ColumnOptions)> {
     let mut out = Vec::new();
     let off = ColumnOptions {
         no_dictionary: true,

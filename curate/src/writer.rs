@@ -29,6 +29,7 @@ use crate::stats::Stats;
 use crate::tasks;
 use crate::versions::adopt;
 use crate::versions::commit::{Commit, Operation};
+use crate::versions::compact::{self, CompactOptions, CompactReport};
 use crate::versions::consistency;
 use crate::versions::fault;
 use crate::versions::log::{commit_path, Log};
@@ -663,6 +664,88 @@ impl Dataset {
         self.snap.apply(&c)?;
         self.stats = staged.stats_after.clone();
         Ok(version)
+    }
+
+    /// Merges the small data and episodes files at the end of the dataset into larger ones,
+    /// as a new version (`compact`) with the same frames and episodes: staged, committed
+    /// put-if-absent (redone on the new HEAD when an append commits first) and published
+    /// like an append. The replaced files stay for the older versions until `gc`. Returns
+    /// a report with `version` None when there was nothing worth merging.
+    #[tracing::instrument(level = "debug", skip_all, fields(dataset = %self.layout.live.display()))]
+    pub fn compact(&mut self, opts: &CompactOptions) -> Result<CompactReport> {
+        self.prepare_write()?;
+        // Finish what a crashed writer left (its files then are all in place).
+        self.refresh_meta()?;
+        let mut attempts = 0u32;
+        loop {
+            attempts += 1;
+            self.catch_up()?;
+            let in_staging = crate::versions::staged_files(&self.log, &self.root, &self.snap)?;
+            let Some(st) = compact::stage(&self.root, &in_staging, &self.snap, opts)? else {
+                return Ok(CompactReport {
+                    version: None,
+                    base_version: self.snap.version,
+                    data_files_removed: 0,
+                    data_files_added: 0,
+                    episodes_files_removed: 0,
+                    episodes_files_added: 0,
+                    episodes_rewritten: 0,
+                    bytes_written: 0,
+                    files_removed: Vec::new(),
+                    files_added: Vec::new(),
+                    attempts,
+                });
+            };
+            let version = st.base_version + 1;
+            let mut c = adopt::header(version, Operation::Compact, st.txn.clone());
+            c.staging = Some(st.staging.clone());
+            c.files_added = st.files.clone();
+            c.files_removed = st.files_removed.clone();
+            c.data_files_moved = st.data_files_moved.clone();
+            c.files_forgotten = self
+                .snap
+                .retired
+                .iter()
+                .filter(|r| !self.root.join(&r.path).exists())
+                .map(|r| r.path.clone())
+                .collect();
+            c.meta.total_episodes = self.snap.info.total_episodes;
+            c.meta.total_frames = self.snap.info.total_frames;
+            c.meta.total_tasks = self.snap.tasks.len() as u64;
+            let discard = |root: &Path| {
+                let _ = std::fs::remove_dir_all(root.join(&st.staging));
+            };
+            fault::point("before-commit")?;
+            match self.log.try_commit(&c) {
+                Ok(Put::Created) => {}
+                Ok(Put::AlreadyExists) if attempts < MAX_ATTEMPTS => {
+                    discard(&self.root);
+                    continue;
+                }
+                Ok(Put::AlreadyExists) => {
+                    discard(&self.root);
+                    return Err(CurateError::TooManyRetries { attempts });
+                }
+                Err(e) if e.is_injected_fault() => return Err(e),
+                Err(e) => {
+                    discard(&self.root);
+                    return Err(e);
+                }
+            }
+            fault::point("after-commit")?;
+            self.snap.apply(&c)?;
+            if let Err(e) = self.refresh_meta() {
+                return Err(if e.is_injected_fault() {
+                    e
+                } else {
+                    CurateError::PublishPending {
+                        version,
+                        source: Box::new(e),
+                    }
+                });
+            }
+            return Ok(st.report(Some(version), attempts));
+        }
     }
 
     /// Throws away staged files that will not be committed.

@@ -1,6 +1,7 @@
 //! The `collab-data` command line: one module per command, each `run(args) -> ExitCode`.
 
 mod checkout;
+mod compact;
 mod diff;
 mod episodes;
 mod frame;
@@ -67,6 +68,7 @@ pub enum Command {
     Repair(repair::Args),
     /// The model registry: versions, evaluations, the promotion gate, aliases, lineage.
     Registry(registry::Args),
+    Compact(compact::Args),
 }
 
 /// Who judged a recording, as quarantine reason files record it.
@@ -141,6 +143,7 @@ pub fn main() -> ExitCode {
         Command::Gc(a) => gc::run(a),
         Command::Repair(a) => repair::run(a),
         Command::Registry(a) => registry::run(a),
+        Command::Compact(a) => compact::run(a),
     };
     match result {
         Ok(code) => code,

@@ -43,6 +43,9 @@ pub(crate) fn header(version: u64, operation: Operation, txn: String) -> Commit 
         files_added: Vec::new(),
         episodes_added: Vec::new(),
         idempotency_keys: Vec::new(),
+        files_removed: Vec::new(),
+        data_files_moved: Default::default(),
+        files_forgotten: Vec::new(),
         meta: MetaState {
             total_episodes: 0,
             total_frames: 0,

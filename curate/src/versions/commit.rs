@@ -2,6 +2,8 @@
 //! version is written by exactly one writer and a commit is all-or-nothing. Schema
 //! `collab.log.v1` (docs/dataset-format.md, Versions).
 
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 
 use crate::info::DatasetInfo;
@@ -20,6 +22,10 @@ pub enum Operation {
     Adopt,
     /// Episodes added.
     Append,
+    /// Small files merged into larger ones (`collab-data compact`): the same frames and
+    /// episodes, other files. The files it replaces stay in the store for the older
+    /// versions that name them, until `gc` removes them.
+    Compact,
 }
 
 impl Operation {
@@ -28,6 +34,7 @@ impl Operation {
             Operation::Create => "create",
             Operation::Adopt => "adopt",
             Operation::Append => "append",
+            Operation::Compact => "compact",
         }
     }
 }
@@ -89,15 +96,19 @@ pub fn identity_key(recording_uid: &str, episode_uid: &str) -> Option<String> {
 
 /// The meta/ state after the commit, enough to rebuild `meta/info.json`, `stats.json` and
 /// `tasks.parquet` for this version from the log alone (no data file is read).
+///
+/// `S` is the type the stats are read as: [`Stats`], or [`serde::de::IgnoredAny`] when
+/// replaying commits whose stats a later commit replaces (they are skipped, not parsed).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MetaState {
+pub struct MetaState<S = Stats> {
     pub total_episodes: u64,
     pub total_frames: u64,
     pub total_tasks: u64,
     /// Tasks this commit adds, in task_index order (they follow the parent's).
     pub tasks_added: Vec<String>,
     /// meta/stats.json after this commit (None while the dataset has no episodes).
-    pub stats: Option<Stats>,
+    #[serde(default = "none")]
+    pub stats: Option<S>,
     /// Version 0 only: the dataset's repo id and its info.json (features, fps, sizes).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub repo_id: Option<String>,
@@ -105,9 +116,13 @@ pub struct MetaState {
     pub info: Option<DatasetInfo>,
 }
 
-/// One version.
+fn none<S>() -> Option<S> {
+    None
+}
+
+/// One version (`S`: see [`MetaState`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Commit {
+pub struct Commit<S = Stats> {
     pub format: String,
     pub version: u64,
     /// None for version 0.
@@ -129,7 +144,55 @@ pub struct Commit {
     /// `recording_uid/episode_uid@content_hash` of every episode added: a re-sent episode
     /// with the same key is skipped, one with the same uid and another hash refused.
     pub idempotency_keys: Vec<String>,
-    pub meta: MetaState,
+    /// Compact only: files this version no longer names (older versions still do).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub files_removed: Vec<String>,
+    /// Compact only: old data file -> the data file now holding its episodes' frames.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub data_files_moved: BTreeMap<String, String>,
+    /// Compact only: files earlier compactions retired that `gc` has removed since (the
+    /// versions naming them can no longer be checked out); dropped from the snapshot.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub files_forgotten: Vec<String>,
+    pub meta: MetaState<S>,
+}
+
+/// A commit read without its stats.
+pub(crate) type LightCommit = Commit<serde::de::IgnoredAny>;
+
+impl LightCommit {
+    /// The commit with its stats left out (`meta.stats` None), and whether it had some.
+    pub(crate) fn without_stats(self) -> (Commit, bool) {
+        let had = self.meta.stats.is_some();
+        let m = self.meta;
+        let c = Commit {
+            format: self.format,
+            version: self.version,
+            parent: self.parent,
+            timestamp: self.timestamp,
+            timestamp_ms: self.timestamp_ms,
+            operation: self.operation,
+            txn: self.txn,
+            writer: self.writer,
+            staging: self.staging,
+            files_added: self.files_added,
+            episodes_added: self.episodes_added,
+            idempotency_keys: self.idempotency_keys,
+            files_removed: self.files_removed,
+            data_files_moved: self.data_files_moved,
+            files_forgotten: self.files_forgotten,
+            meta: MetaState {
+                total_episodes: m.total_episodes,
+                total_frames: m.total_frames,
+                total_tasks: m.total_tasks,
+                tasks_added: m.tasks_added,
+                stats: None,
+                repo_id: m.repo_id,
+                info: m.info,
+            },
+        };
+        (c, had)
+    }
 }
 
 impl Commit {

@@ -160,11 +160,13 @@ pub fn check(layout: &Layout, log: &Log, head: &Snapshot) -> Result<Vec<Problem>
         }
     }
     let named: HashSet<&str> = head.files.iter().map(|f| f.path.as_str()).collect();
+    // Files a compaction replaced are still named by the versions before it.
+    let kept: HashSet<&str> = head.named_paths().collect();
     for dir in FILE_DIRS {
         let mut files = Vec::new();
         files_under(store, dir, &mut files);
         for rel in files {
-            if !named.contains(rel.as_str()) && !is_temp(&rel) {
+            if !kept.contains(rel.as_str()) && !is_temp(&rel) {
                 problems.push(Problem {
                     path: rel,
                     kind: ProblemKind::StrayFile,

@@ -100,13 +100,16 @@ pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
     };
     let mut committed_txns = HashSet::new();
     for v in 0..=head.version {
-        let c = log.get(v)?;
+        let (c, _) = log
+            .read_light(v)?
+            .ok_or_else(|| CurateError::log(super::log::commit_path(v), "missing from the log"))?;
         // A staging folder whose commit is not yet moved into place is still needed.
         let done = shown.is_some_and(|s| v <= s);
         committed_txns.insert((c.txn, done));
     }
     let now = SystemTime::now();
     let mut candidates: Vec<(String, &'static str, bool)> = Vec::new();
+    let mut retired: Vec<String> = Vec::new();
 
     if let Ok(rd) = std::fs::read_dir(root.join(STAGING_DIR)) {
         for e in rd.flatten() {
@@ -135,6 +138,42 @@ pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
         // object_store stages a put as `<name>#<n>` and renames or links it into place.
         if f.contains('#') {
             candidates.push((f, "temporary file of an interrupted commit", false));
+        }
+    }
+
+    // Files a compaction replaced: only the versions before it name them.
+    for r in &head.retired {
+        if root.join(&r.path).exists() {
+            let age_ms = super::adopt::now_ms().saturating_sub(r.timestamp_ms);
+            if age_ms >= grace.as_millis() as u64 {
+                retired.push(r.path.clone());
+                candidates.push((
+                    r.path.clone(),
+                    "replaced by a compaction older than the grace period (the versions before it can no longer be checked out)",
+                    true,
+                ));
+            }
+        }
+    }
+    // Checkpoints but the newest: older versions are then replayed from further back.
+    let newest_cp = log.last_checkpoint()?;
+    let mut cps: Vec<(u64, String)> = Vec::new();
+    if let Ok(rd) = std::fs::read_dir(root.join(super::log::LOG_DIR)) {
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if let Some(v) = name
+                .strip_suffix(".checkpoint.json")
+                .and_then(|n| n.parse::<u64>().ok())
+            {
+                cps.push((v, format!("{}/{name}", super::log::LOG_DIR)));
+            }
+        }
+    }
+    cps.sort();
+    let keep = newest_cp.or(cps.last().map(|c| c.0));
+    for (v, rel) in cps {
+        if Some(v) < keep {
+            candidates.push((rel, "checkpoint older than the newest", false));
         }
     }
 
@@ -176,6 +215,7 @@ pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
             age_s: age.as_secs(),
             why,
         };
+        let is_retired = retired.contains(&item.path);
         if !always && age < grace {
             report.kept.push(item);
             continue;
@@ -188,7 +228,7 @@ pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
             };
             res.map_err(|e| CurateError::io(&p, "remove", e))?;
         }
-        if !always && !item.path.starts_with(TREES_DIR) {
+        if (!always || is_retired) && !item.path.starts_with(TREES_DIR) {
             // (Staging of a commit in place, and trees, only held extra links.)
             report.bytes_freed += bytes;
         }

@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::commit::{Commit, LOG_FORMAT};
+use super::commit::{Commit, LightCommit, LOG_FORMAT};
 use super::snapshot::Snapshot;
 use super::store::{Put, Store};
 use crate::error::{CurateError, Result};
@@ -75,11 +75,22 @@ impl Log {
 
     /// One commit, or None if that version does not exist.
     pub fn read(&self, version: u64) -> Result<Option<Commit>> {
+        self.read_as::<crate::stats::Stats>(version)
+    }
+
+    /// One commit with its stats skipped (not parsed), and whether it had some.
+    pub(crate) fn read_light(&self, version: u64) -> Result<Option<(Commit, bool)>> {
+        Ok(self
+            .read_as::<serde::de::IgnoredAny>(version)?
+            .map(LightCommit::without_stats))
+    }
+
+    fn read_as<S: serde::de::DeserializeOwned>(&self, version: u64) -> Result<Option<Commit<S>>> {
         let rel = commit_path(version);
         let Some(bytes) = self.store.get(&rel)? else {
             return Ok(None);
         };
-        let c: Commit = serde_json::from_slice(&bytes)
+        let c: Commit<S> = serde_json::from_slice(&bytes)
             .map_err(|e| CurateError::log(&rel, format!("not a valid commit: {e}")))?;
         if c.format != LOG_FORMAT || c.version != version {
             return Err(CurateError::log(
@@ -205,11 +216,23 @@ impl Log {
         Ok(s)
     }
 
-    /// Applies the commits after `snap` up to `to`.
+    /// Applies the commits after `snap` up to `to`. Their stats are not parsed: only the
+    /// newest commit that carries stats is read in full (a commit's stats replace the ones
+    /// before, so the others are never needed).
     pub fn advance(&self, snap: &mut Snapshot, to: u64) -> Result<()> {
+        let mut newest_stats = None;
         while snap.version < to {
-            let c = self.get(snap.version + 1)?;
+            let v = snap.version + 1;
+            let (c, had_stats) = self
+                .read_light(v)?
+                .ok_or_else(|| CurateError::log(commit_path(v), "missing from the log"))?;
             snap.apply(&c)?;
+            if had_stats {
+                newest_stats = Some(v);
+            }
+        }
+        if let Some(v) = newest_stats {
+            snap.stats = self.get(v)?.meta.stats;
         }
         Ok(())
     }

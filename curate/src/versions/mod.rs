@@ -12,6 +12,7 @@
 pub(crate) mod adopt;
 pub mod checkout;
 pub mod commit;
+pub mod compact;
 pub mod consistency;
 pub mod diff;
 pub mod fault;
@@ -31,12 +32,13 @@ use crate::options::StoreOptions;
 
 pub use checkout::{checkout, checkout_ref, with_version_root, CheckoutReport};
 pub use commit::{Commit, EpisodeEntry, FileEntry, FileKind, MetaState, Operation};
+pub use compact::{CompactOptions, CompactReport};
 pub use consistency::{repair, Fix, Problem, ProblemKind, RepairReport};
 pub use diff::{diff, VersionDiff};
 pub use gc::{gc, GcItem, GcReport};
 pub use log::Log;
 pub use repair::RollForward;
-pub use snapshot::Snapshot;
+pub use snapshot::{RetiredFile, Snapshot};
 pub use verify::{verify, VerifyReport};
 
 /// The log of the dataset at `path` (the live path or its store; it need not have a log yet:

@@ -10,6 +10,16 @@ use crate::error::{CurateError, Result};
 use crate::info::DatasetInfo;
 use crate::stats::Stats;
 
+/// A file a compaction replaced.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RetiredFile {
+    pub path: String,
+    /// The compaction that replaced it.
+    pub version: u64,
+    /// When that compaction was committed (ms since the Unix epoch; `gc` compares).
+    pub timestamp_ms: u64,
+}
+
 /// A dataset at one version: its meta/ (info, tasks, stats), every file and every episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Snapshot {
@@ -29,6 +39,11 @@ pub struct Snapshot {
     pub episodes: Vec<EpisodeEntry>,
     /// The version that added each episode (parallel to `episodes`).
     pub added_in: Vec<u64>,
+    /// Files earlier versions name and this one does not (replaced by a compaction), with
+    /// the version that replaced them: they stay in the store for those versions until `gc`
+    /// removes them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub retired: Vec<RetiredFile>,
     /// Identity key -> position in `episodes` (rebuilt on load, not stored).
     #[serde(skip)]
     keys: HashMap<String, usize>,
@@ -60,6 +75,7 @@ impl Snapshot {
             files: c.files_added.clone(),
             episodes: c.episodes_added.clone(),
             added_in: vec![0; c.episodes_added.len()],
+            retired: Vec::new(),
             keys: HashMap::new(),
         };
         s.rebuild_keys();
@@ -122,8 +138,10 @@ impl Snapshot {
                 ),
             ));
         }
-        if c.operation != Operation::Append {
-            return Err(CurateError::log(here, "only version 0 may create or adopt"));
+        match c.operation {
+            Operation::Append => {}
+            Operation::Compact => return self.apply_compact(c),
+            _ => return Err(CurateError::log(here, "only version 0 may create or adopt")),
         }
         for e in &c.episodes_added {
             if let Some(k) = e.key() {
@@ -146,6 +164,84 @@ impl Snapshot {
         self.version = c.version;
         self.timestamp = c.timestamp.clone();
         self.set_totals(c, true)
+    }
+
+    /// A compaction: its files replace `files_removed`, episodes move to their new data
+    /// files; episodes, frames, tasks and stats stay as they were.
+    fn apply_compact(&mut self, c: &Commit) -> Result<()> {
+        let here = super::log::commit_path(c.version);
+        if !c.episodes_added.is_empty() || !c.meta.tasks_added.is_empty() {
+            return Err(CurateError::log(
+                here,
+                "a compaction adds no episodes and no tasks",
+            ));
+        }
+        for rel in &c.files_removed {
+            let Some(pos) = self.files.iter().position(|f| f.path == *rel) else {
+                return Err(CurateError::log(
+                    &here,
+                    format!(
+                        "removes {rel}, which version {} does not name",
+                        self.version
+                    ),
+                ));
+            };
+            self.files.remove(pos);
+            self.retired.push(RetiredFile {
+                path: rel.clone(),
+                version: c.version,
+                timestamp_ms: c.timestamp_ms,
+            });
+        }
+        if c.files_added
+            .iter()
+            .any(|f| self.files.iter().any(|g| g.path == f.path))
+        {
+            return Err(CurateError::log(
+                &here,
+                "adds a file the version before already names",
+            ));
+        }
+        self.files.extend(c.files_added.iter().cloned());
+        for e in &mut self.episodes {
+            if let Some(to) = c.data_files_moved.get(&e.data_file) {
+                e.data_file = to.clone();
+            }
+        }
+        let named: std::collections::HashSet<&str> =
+            self.files.iter().map(|f| f.path.as_str()).collect();
+        if let Some(e) = self
+            .episodes
+            .iter()
+            .find(|e| !named.contains(e.data_file.as_str()))
+        {
+            return Err(CurateError::log(
+                &here,
+                format!(
+                    "episode {} is left in {}, which this version does not name",
+                    e.episode_index, e.data_file
+                ),
+            ));
+        }
+        // Retired files gc has removed since: no version that is still checked out needs
+        // them, and the list stays as short as the retention window.
+        self.retired
+            .retain(|r| !c.files_forgotten.contains(&r.path));
+        if c.meta.stats.is_some() {
+            self.stats = c.meta.stats.clone();
+        }
+        self.version = c.version;
+        self.timestamp = c.timestamp.clone();
+        self.set_totals(c, true)
+    }
+
+    /// Every file some version still in the log names: this version's and the retired ones
+    /// (which `gc` may already have removed).
+    pub fn named_paths(&self) -> impl Iterator<Item = &str> {
+        self.files
+            .iter()
+            .map(|f| f.path.as_str())
+            .chain(self.retired.iter().map(|r| r.path.as_str()))
     }
 
     /// The committed episode with this identity (and its position), if any.

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::commit::{Commit, FileKind};
+use super::commit::{Commit, FileKind, Operation};
 use super::consistency::{Fix, ProblemKind};
 use super::log::{checkpoint_path, commit_path};
 use super::snapshot::Snapshot;
@@ -69,8 +69,9 @@ fn check_commit(r: &mut VerifyReport, before: Option<&Snapshot>, c: &Commit) {
     let (mut episodes, mut frames) = before.map_or((0i64, 0i64), |s| {
         (s.episodes.len() as i64, s.info.total_frames as i64)
     });
+    // Retired files too: a path an older version names never gets other bytes.
     let known: HashSet<&str> = before
-        .map(|s| s.files.iter().map(|f| f.path.as_str()).collect())
+        .map(|s| s.named_paths().collect())
         .unwrap_or_default();
     let mut tasks: Vec<String> = before.map(|s| s.tasks.clone()).unwrap_or_default();
     tasks.extend(c.meta.tasks_added.iter().cloned());
@@ -172,8 +173,48 @@ fn check_commit(r: &mut VerifyReport, before: Option<&Snapshot>, c: &Commit) {
                 );
             }
         }
-    } else if frames > 0 {
+    } else if frames > 0 && c.operation != Operation::Compact {
         r.bad(&here, "meta.stats", "missing, but the version has frames");
+    }
+    if c.operation == Operation::Compact {
+        check_compaction(r, before, c);
+    }
+}
+
+/// A compaction: it removes files the version before names, moves episodes only out of
+/// the data files it removes and into the ones it adds, and keeps the totals.
+fn check_compaction(r: &mut VerifyReport, before: Option<&Snapshot>, c: &Commit) {
+    let here = commit_path(c.version);
+    let Some(before) = before else {
+        r.bad(&here, "operation", "version 0 cannot be a compaction");
+        return;
+    };
+    let named: HashSet<&str> = before.files.iter().map(|f| f.path.as_str()).collect();
+    let removed: HashSet<&str> = c.files_removed.iter().map(String::as_str).collect();
+    let added: HashSet<&str> = c.files_added.iter().map(|f| f.path.as_str()).collect();
+    for rel in &c.files_removed {
+        if !named.contains(rel.as_str()) {
+            r.bad(
+                &here,
+                "files_removed",
+                format!("{rel} is not named by version {}", before.version),
+            );
+        }
+    }
+    for (from, to) in &c.data_files_moved {
+        if !removed.contains(from.as_str()) || !added.contains(to.as_str()) {
+            r.bad(
+                &here,
+                "data_files_moved",
+                format!("{from} -> {to}: must move a removed data file to an added one"),
+            );
+        }
+    }
+    if c.meta.total_episodes != before.info.total_episodes
+        || c.meta.total_frames != before.info.total_frames
+        || c.meta.total_tasks != before.info.total_tasks
+    {
+        r.bad(&here, "meta", "a compaction changed the totals");
     }
 }
 

@@ -315,42 +315,14 @@ impl Registry {
         who: &str,
     ) -> Result<Promotion> {
         let cand = self.candidate(candidate, alias)?;
-        for _ in 0..CAS_RETRIES {
-            let holder = self.holder(&cand.model, alias)?;
-            if holder.as_ref().is_some_and(|h| h.version == cand.version) {
-                return Err(RegistryError::GateRefused(format!(
-                    "{} already holds {alias}",
-                    cand.key()
-                )));
-            }
-            let draft = self.draft(&cand, alias, rules, holder.as_ref(), who)?;
-            if !draft.outcome.moves() {
-                let decision = self.store.insert_decision(&draft)?;
-                return Ok(Promotion {
-                    decision,
-                    event: None,
-                });
-            }
-            let mv = AliasMove {
-                model: cand.model.clone(),
-                alias: alias.into(),
-                expected_from: holder.as_ref().map(|h| h.version),
-                to: cand.version,
-                kind: MoveKind::Promote,
-                who: who.into(),
-                why: "the gate passed".into(),
-            };
-            if let Some((decision, event)) = self.store.move_alias(&mv, Some(&draft))? {
-                return Ok(Promotion {
-                    decision: decision.expect("stored with the move"),
-                    event: Some(event),
-                });
-            }
-        }
-        Err(RegistryError::GateRefused(format!(
-            "{alias} of {} kept moving while deciding ({CAS_RETRIES} tries)",
-            cand.model
-        )))
+        self.decide_and_move(
+            &cand,
+            alias,
+            who,
+            MoveKind::Promote,
+            "the gate passed",
+            |reg, holder| reg.draft(&cand, alias, rules, holder, who),
+        )
     }
 
     /// Moves `alias` to `candidate` without the gate; the decision and the audit entry say
@@ -368,6 +340,32 @@ impl Registry {
                 "a forced promotion needs --reason TEXT (it is audited)".into(),
             ));
         }
+        self.decide_and_move(&cand, alias, who, MoveKind::Force, reason, |_, holder| {
+            Ok(DecisionDraft {
+                model: cand.model.clone(),
+                candidate: cand.version,
+                incumbent: holder.map(|h| h.version),
+                alias: alias.into(),
+                outcome: Outcome::Forced,
+                reasons: vec![reason.into()],
+                evidence: json!({"forced": true, "reason": reason}),
+                created_by: who.into(),
+            })
+        })
+    }
+
+    /// The compare-and-swap loop behind `promote` and `force`: decide against the holder
+    /// seen now; a verdict that does not move is stored as it is; one that moves is stored
+    /// with the move only if the alias still points at that holder, else decide again.
+    fn decide_and_move(
+        &mut self,
+        cand: &Version,
+        alias: &str,
+        who: &str,
+        kind: MoveKind,
+        why: &str,
+        mut decide: impl FnMut(&Self, Option<&Version>) -> Result<DecisionDraft>,
+    ) -> Result<Promotion> {
         for _ in 0..CAS_RETRIES {
             let holder = self.holder(&cand.model, alias)?;
             if holder.as_ref().is_some_and(|h| h.version == cand.version) {
@@ -376,24 +374,22 @@ impl Registry {
                     cand.key()
                 )));
             }
-            let draft = DecisionDraft {
-                model: cand.model.clone(),
-                candidate: cand.version,
-                incumbent: holder.as_ref().map(|h| h.version),
-                alias: alias.into(),
-                outcome: Outcome::Forced,
-                reasons: vec![reason.into()],
-                evidence: json!({"forced": true, "reason": reason}),
-                created_by: who.into(),
-            };
+            let draft = decide(self, holder.as_ref())?;
+            if !draft.outcome.moves() {
+                let decision = self.store.insert_decision(&draft)?;
+                return Ok(Promotion {
+                    decision,
+                    event: None,
+                });
+            }
             let mv = AliasMove {
                 model: cand.model.clone(),
                 alias: alias.into(),
                 expected_from: holder.as_ref().map(|h| h.version),
                 to: cand.version,
-                kind: MoveKind::Force,
+                kind,
                 who: who.into(),
-                why: reason.into(),
+                why: why.into(),
             };
             if let Some((decision, event)) = self.store.move_alias(&mv, Some(&draft))? {
                 return Ok(Promotion {
@@ -403,7 +399,7 @@ impl Registry {
             }
         }
         Err(RegistryError::GateRefused(format!(
-            "{alias} of {} kept moving ({CAS_RETRIES} tries)",
+            "{alias} of {} kept moving while deciding ({CAS_RETRIES} tries)",
             cand.model
         )))
     }

@@ -5,6 +5,7 @@ use super::auth;
 use super::error::ApiError;
 use super::state::{check_dataset_name, Shared};
 use super::upload::upload;
+use axum::extract::rejection::{JsonRejection, PathRejection};
 use axum::extract::{DefaultBodyLimit, Extension, MatchedPath, Path, Request, State};
 use axum::http::StatusCode;
 use axum::middleware::{from_fn_with_state, Next};
@@ -202,7 +203,20 @@ async fn history(
     .await
 }
 
-async fn decision(State(s): State<Shared>, Path(id): Path<i64>) -> Result<Json<Value>, ApiError> {
+/// axum's own rejections (a malformed body or path) as our JSON errors.
+fn bad_json(e: JsonRejection) -> ApiError {
+    ApiError::new(e.status(), "bad_request", e.body_text())
+}
+
+fn bad_path(e: PathRejection) -> ApiError {
+    ApiError::new(e.status(), "bad_request", e.body_text())
+}
+
+async fn decision(
+    State(s): State<Shared>,
+    id: Result<Path<i64>, PathRejection>,
+) -> Result<Json<Value>, ApiError> {
+    let Path(id) = id.map_err(bad_path)?;
     blocking(move || Ok(Json(json!(s.with_registry(|reg| reg.decision(id))?)))).await
 }
 
@@ -230,8 +244,9 @@ async fn promote(
     State(s): State<Shared>,
     Extension(caller): Extension<auth::Caller>,
     Path(model): Path<String>,
-    Json(body): Json<PromoteBody>,
+    body: Result<Json<PromoteBody>, JsonRejection>,
 ) -> Result<(StatusCode, Json<Value>), ApiError> {
+    let Json(body) = body.map_err(bad_json)?;
     let r = parse_ref(&model)?;
     if matches!(r.selector, Selector::Latest) && !model.contains('@') {
         return Err(ApiError::new(
@@ -275,8 +290,9 @@ async fn rollback(
     State(s): State<Shared>,
     Extension(caller): Extension<auth::Caller>,
     Path(model): Path<String>,
-    Json(body): Json<RollbackBody>,
+    body: Result<Json<RollbackBody>, JsonRejection>,
 ) -> Result<Json<Value>, ApiError> {
+    let Json(body) = body.map_err(bad_json)?;
     let r = parse_ref(&model)?;
     blocking(move || {
         let who = who(&caller, body.user);

@@ -335,6 +335,10 @@ pub struct AliasMove {
     pub alias: String,
     /// The holder the caller saw (compare-and-swap: the move is skipped if it changed).
     pub expected_from: Option<i64>,
+    /// Also the newest audit entry of this alias the caller saw (None: not checked): a
+    /// rollback computed from history must not act on history that changed, even if the
+    /// holder moved away and back (A-B-A).
+    pub expected_last_seq: Option<i64>,
     pub to: i64,
     pub kind: MoveKind,
     pub who: String,

@@ -386,6 +386,7 @@ impl Registry {
                 model: cand.model.clone(),
                 alias: alias.into(),
                 expected_from: holder.as_ref().map(|h| h.version),
+                expected_last_seq: None,
                 to: cand.version,
                 kind,
                 who: who.into(),
@@ -437,6 +438,11 @@ impl Registry {
                 model: model.into(),
                 reason: format!("alias {alias:?} is not set"),
             })?;
+        let last_seq = self
+            .store
+            .history(model, Some(alias))?
+            .last()
+            .map(|e| e.seq);
         let prev = self
             .previous_holder(model, alias)?
             .ok_or_else(|| RegistryError::Rollback {
@@ -450,6 +456,7 @@ impl Registry {
             model: model.into(),
             alias: alias.into(),
             expected_from: Some(current.version),
+            expected_last_seq: last_seq,
             to: prev,
             kind: MoveKind::Rollback,
             who: who.into(),

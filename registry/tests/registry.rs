@@ -546,3 +546,40 @@ fn review_fixes_hold() {
     assert!(reg.fetch(&r("m@1"), &dest).is_err());
     assert_eq!(std::fs::read(dest.join("mine.txt")).unwrap(), b"keep");
 }
+
+#[test]
+fn a_move_judged_on_stale_history_writes_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (mut reg, _) = with_versions(tmp.path(), 3);
+    reg.force(&r("m@1"), "production", "t", "a").unwrap();
+    reg.force(&r("m@2"), "production", "t", "b").unwrap();
+    let seen = reg
+        .history("m", Some("production"))
+        .unwrap()
+        .last()
+        .unwrap()
+        .seq;
+    // Meanwhile production goes 2 -> 3 -> 2 (A-B-A): the holder is the same, history is not.
+    reg.force(&r("m@3"), "production", "t", "c").unwrap();
+    reg.force(&r("m@2"), "production", "t", "d").unwrap();
+    let mut store =
+        collab_registry::SqliteStore::open(&tmp.path().join("reg/registry.db"), false).unwrap();
+    let mv = collab_registry::AliasMove {
+        model: "m".into(),
+        alias: "production".into(),
+        expected_from: Some(2),
+        expected_last_seq: Some(seen),
+        to: 1,
+        kind: MoveKind::Rollback,
+        who: "t".into(),
+        why: "stale".into(),
+    };
+    use collab_registry::Store;
+    assert!(
+        store.move_alias(&mv, None).unwrap().is_none(),
+        "stale history: nothing written"
+    );
+    assert_eq!(reg.history("m", Some("production")).unwrap().len(), 4);
+    // A rollback that reads history now goes back to 3, the holder before the last move.
+    assert_eq!(reg.rollback("m", "production", "t", "").unwrap().to, 3);
+}

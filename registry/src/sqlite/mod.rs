@@ -745,6 +745,18 @@ impl Store for SqliteStore {
         if current.map(|(_, n)| n) != mv.expected_from {
             return Ok(None); // someone moved it since the caller looked: nothing written
         }
+        if let Some(seen) = mv.expected_last_seq {
+            let last: Option<i64> = tx
+                .query_row(
+                    "SELECT MAX(seq) FROM alias_events WHERE model_id = ?1 AND alias = ?2",
+                    params![model_id, mv.alias],
+                    |r| r.get(0),
+                )
+                .map_err(&e)?;
+            if last != Some(seen) {
+                return Ok(None); // it moved and came back: the caller's history is stale
+            }
+        }
         let decision_id = match decision {
             Some(d) => {
                 Some(insert_decision_tx(&tx, model_id, to_id, incumbent_id, d, &at)?.map_err(&e)?)

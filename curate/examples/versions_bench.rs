@@ -49,10 +49,6 @@ struct Args {
     /// Compact (merge small files into a new version) after every this many commits (0: never).
     #[arg(long, default_value_t = 0)]
     compact_every: usize,
-    /// Run gc (no grace period) before each mark's measurement: replaced files and
-    /// checkpoints but the newest removed (the log's retained size).
-    #[arg(long)]
-    gc: bool,
     /// Also write the figures to this JSON file.
     #[arg(long)]
     json: Option<String>,
@@ -81,7 +77,6 @@ fn main() {
         steps,
         size,
         compact_every,
-        gc,
         json: json_out,
     } = Args::parse();
     let marks: Vec<usize> = [1, 10, 100, 1000, 2000, 10_000]
@@ -160,9 +155,6 @@ fn main() {
             median(tail(&refresh_s)),
         );
         let fps = frames as f64 / stage_s.iter().chain(&put_s).chain(&refresh_s).sum::<f64>();
-        if gc {
-            collab_curate::gc(&root, std::time::Duration::ZERO, false).unwrap();
-        }
         let log = versions::open_log(&root).unwrap();
         let head_s = time(20, || log.head().unwrap());
         let open_s = time(5, || Dataset::open(&root).unwrap());

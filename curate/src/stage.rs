@@ -324,10 +324,17 @@ pub(crate) fn stage(
     episodes: &[Episode],
     cache: &mut StatsCache,
 ) -> Result<StagedAppend> {
+    in_new_staging(root, |txn| {
+        stage_files(root, snap, base_stats, episodes, cache, txn)
+    })
+}
+
+/// Runs `f` with a fresh transaction id whose staging folder it fills. A failed (not
+/// killed) stage removes its own files, so a retry after, say, a full disk does not need
+/// the space twice; a killed one leaves them for repair and gc, as a crash would.
+pub(crate) fn in_new_staging<T>(root: &Path, f: impl FnOnce(&str) -> Result<T>) -> Result<T> {
     let txn = collab_ingest::writer::new_uid();
-    match stage_files(root, snap, base_stats, episodes, cache, &txn) {
-        // A failed (not killed) stage removes its own files, so a retry after, say, a full
-        // disk does not need the space twice.
+    match f(&txn) {
         Err(e) if !e.is_injected_fault() => {
             let _ = std::fs::remove_dir_all(root.join(STAGING_DIR).join(&txn));
             Err(e)

@@ -30,7 +30,7 @@ use crate::episodes::int_at;
 use crate::error::{CurateError, Result};
 use crate::info::{self, DatasetInfo};
 use crate::parquet_io;
-use crate::stage::{file_digest, parse_chunk_file, STAGING_DIR};
+use crate::stage::{file_digest, in_new_staging, parse_chunk_file, STAGING_DIR};
 
 /// What to merge.
 #[derive(Debug, Clone, PartialEq)]
@@ -210,14 +210,7 @@ pub(crate) fn stage(
     snap: &Snapshot,
     opts: &CompactOptions,
 ) -> Result<Option<StagedCompaction>> {
-    let txn = collab_ingest::writer::new_uid();
-    match stage_files(root, staged_files, snap, opts, &txn) {
-        Err(e) if !e.is_injected_fault() => {
-            let _ = std::fs::remove_dir_all(root.join(STAGING_DIR).join(&txn));
-            Err(e)
-        }
-        r => r,
-    }
+    in_new_staging(root, |txn| stage_files(root, staged_files, snap, opts, txn))
 }
 
 fn stage_files(

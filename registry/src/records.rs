@@ -344,3 +344,28 @@ pub struct AliasMove {
     pub who: String,
     pub why: String,
 }
+
+/// A scheduler's persisted state (the service's state machine, kept as JSON: the registry
+/// does not interpret it). `revision` rises by one on every save.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SchedulerRow {
+    pub model: String,
+    pub state: Value,
+    pub revision: i64,
+    pub updated_at: String,
+}
+
+/// A job the service started: its spec and its newest status, as JSON.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct JobRecord {
+    pub id: String,
+    pub model: String,
+    /// `train`, `evaluate`, ...
+    pub kind: String,
+    /// `running`, `succeeded`, `failed`, ... (the status's state, for queries).
+    pub state: String,
+    pub spec: Value,
+    pub status: Option<Value>,
+    pub created_at: String,
+    pub updated_at: String,
+}

@@ -7,8 +7,8 @@ use crate::gate::{self, Rules};
 use crate::lineage::{self, Lineage};
 use crate::model_ref::{check_alias, check_model_name, ModelRef, Selector};
 use crate::records::{
-    AliasEvent, AliasMove, Decision, DecisionDraft, Evaluation, Model, MoveKind, NewEvaluation,
-    NewVersion, Outcome, Version,
+    AliasEvent, AliasMove, Decision, DecisionDraft, Evaluation, JobRecord, Model, MoveKind,
+    NewEvaluation, NewVersion, Outcome, SchedulerRow, Version,
 };
 use crate::sqlite::SqliteStore;
 use crate::store::Store;
@@ -482,6 +482,54 @@ impl Registry {
             check_alias(a)?;
         }
         self.store.history(model, alias)
+    }
+
+    /// A model's decisions, oldest first.
+    pub fn decisions(&self, model: &str) -> Result<Vec<Decision>> {
+        self.store.decisions(model)
+    }
+
+    /// The version of `model` with these weights, if one is registered (oldest first): lets
+    /// a caller that may run twice (a restarted service) register a checkpoint once.
+    pub fn version_with_weights(
+        &self,
+        model: &str,
+        weights_sha256: &str,
+    ) -> Result<Option<Version>> {
+        let found = self.store.versions_with_weights(weights_sha256)?;
+        match found.into_iter().find(|k| k.model == model) {
+            Some(k) => Ok(Some(
+                self.store.version(model, &Selector::Version(k.version))?,
+            )),
+            None => Ok(None),
+        }
+    }
+
+    /// The service's persisted scheduler state of `model` (see `Store::scheduler_state`).
+    pub fn scheduler_state(&self, model: &str) -> Result<Option<SchedulerRow>> {
+        self.store.scheduler_state(model)
+    }
+
+    /// Compare-and-swap save of a scheduler state (see `Store::save_scheduler_state`).
+    pub fn save_scheduler_state(
+        &mut self,
+        model: &str,
+        state: &serde_json::Value,
+        expected: Option<i64>,
+    ) -> Result<Option<i64>> {
+        self.store.save_scheduler_state(model, state, expected)
+    }
+
+    pub fn save_job(&mut self, job: &JobRecord) -> Result<()> {
+        self.store.save_job(job)
+    }
+
+    pub fn job(&self, id: &str) -> Result<Option<JobRecord>> {
+        self.store.job(id)
+    }
+
+    pub fn jobs(&self, model: Option<&str>, limit: usize) -> Result<Vec<JobRecord>> {
+        self.store.jobs(model, limit)
     }
 
     pub fn decision(&self, id: i64) -> Result<Decision> {

@@ -4,8 +4,8 @@
 use crate::error::Result;
 use crate::model_ref::Selector;
 use crate::records::{
-    AliasEvent, AliasMove, Artifact, Decision, DecisionDraft, Evaluation, Model, NewEvaluation,
-    NewVersion, Version, VersionKey,
+    AliasEvent, AliasMove, Artifact, Decision, DecisionDraft, Evaluation, JobRecord, Model,
+    NewEvaluation, NewVersion, SchedulerRow, Version, VersionKey,
 };
 
 /// The registry's storage. Every write is one transaction; `move_alias` is a compare-and-swap
@@ -53,4 +53,20 @@ pub trait Store: Send {
     fn history(&self, model: &str, alias: Option<&str>) -> Result<Vec<AliasEvent>>;
     /// The whole audit log, oldest first.
     fn audit_log(&self) -> Result<Vec<AliasEvent>>;
+    /// A model's scheduler state, if one was saved.
+    fn scheduler_state(&self, model: &str) -> Result<Option<SchedulerRow>>;
+    /// Saves a scheduler state if the stored revision is still `expected` (None: no row yet);
+    /// returns the new revision, or `None` (nothing written) when someone else saved first.
+    fn save_scheduler_state(
+        &mut self,
+        model: &str,
+        state: &serde_json::Value,
+        expected: Option<i64>,
+    ) -> Result<Option<i64>>;
+    /// Inserts or updates a job (by id).
+    fn save_job(&mut self, job: &JobRecord) -> Result<()>;
+    /// One job.
+    fn job(&self, id: &str) -> Result<Option<JobRecord>>;
+    /// Jobs, newest first (one model or all), at most `limit`.
+    fn jobs(&self, model: Option<&str>, limit: usize) -> Result<Vec<JobRecord>>;
 }

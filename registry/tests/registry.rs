@@ -583,3 +583,61 @@ fn a_move_judged_on_stale_history_writes_nothing() {
     // A rollback that reads history now goes back to 3, the holder before the last move.
     assert_eq!(reg.rollback("m", "production", "t", "").unwrap().to, 3);
 }
+
+#[test]
+fn scheduler_states_save_by_compare_and_swap_and_jobs_upsert() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (mut reg, shas) = with_versions(tmp.path(), 2);
+    assert!(reg.scheduler_state("m").unwrap().is_none());
+    let s1 = serde_json::json!({"phase": "collecting"});
+    assert_eq!(reg.save_scheduler_state("m", &s1, None).unwrap(), Some(1));
+    // A second service that read "no state" must not overwrite the first one's.
+    assert_eq!(reg.save_scheduler_state("m", &s1, None).unwrap(), None);
+    let s2 = serde_json::json!({"phase": "training"});
+    assert_eq!(
+        reg.save_scheduler_state("m", &s2, Some(1)).unwrap(),
+        Some(2)
+    );
+    assert_eq!(reg.save_scheduler_state("m", &s1, Some(1)).unwrap(), None);
+    let row = reg.scheduler_state("m").unwrap().unwrap();
+    assert_eq!((row.state, row.revision), (s2, 2));
+
+    let mut job = collab_registry::JobRecord {
+        id: "m-r1-train".into(),
+        model: "m".into(),
+        kind: "train".into(),
+        state: "running".into(),
+        spec: serde_json::json!({"args": ["train"]}),
+        status: None,
+        created_at: "2026-01-01T00:00:00Z".into(),
+        updated_at: "2026-01-01T00:00:00Z".into(),
+    };
+    reg.save_job(&job).unwrap();
+    job.state = "succeeded".into();
+    job.status = Some(serde_json::json!({"exit_code": 0}));
+    reg.save_job(&job).unwrap();
+    let later = collab_registry::JobRecord {
+        id: "m-r1-eval".into(),
+        created_at: "2026-01-01T00:01:00Z".into(),
+        ..job.clone()
+    };
+    reg.save_job(&later).unwrap();
+    assert_eq!(reg.job("m-r1-train").unwrap().unwrap(), job);
+    let ids: Vec<String> = reg
+        .jobs(Some("m"), 10)
+        .unwrap()
+        .into_iter()
+        .map(|j| j.id)
+        .collect();
+    assert_eq!(
+        ids,
+        ["m-r1-eval", "m-r1-train"],
+        "newest first, updated in place"
+    );
+    assert_eq!(reg.jobs(None, 1).unwrap().len(), 1);
+    assert!(reg.jobs(Some("other"), 10).unwrap().is_empty());
+
+    let found = reg.version_with_weights("m", &shas[1]).unwrap().unwrap();
+    assert_eq!(found.version, 2);
+    assert!(reg.version_with_weights("m", "00").unwrap().is_none());
+}

@@ -6,8 +6,8 @@ use crate::error::{RegistryError, Result};
 use crate::model_ref::Selector;
 use crate::records::{
     AliasEvent, AliasMove, Artifact, ArtifactFile, DatasetPin, Decision, DecisionDraft,
-    EpisodeOutcome, EvalStatus, Evaluation, Model, MoveKind, NewEvaluation, NewVersion, Outcome,
-    Version, VersionKey,
+    EpisodeOutcome, EvalStatus, Evaluation, JobRecord, Model, MoveKind, NewEvaluation, NewVersion,
+    Outcome, SchedulerRow, Version, VersionKey,
 };
 use crate::store::Store;
 use collab_ingest::writer::now_rfc3339;
@@ -24,11 +24,12 @@ pub fn migrations() -> Migrations<'static> {
         M::up(include_str!("m1_initial.sql")),
         M::up(include_str!("m2_append_only.sql")),
         M::up(include_str!("m3_alias_index.sql")),
+        M::up(include_str!("m4_scheduler.sql")),
     ])
 }
 
 /// The schema version this build writes (`PRAGMA user_version` after migrating).
-pub const SCHEMA_VERSION: i64 = 3;
+pub const SCHEMA_VERSION: i64 = 4;
 
 /// How long a writer waits for another's lock before giving up.
 pub const BUSY_TIMEOUT: Duration = Duration::from_secs(30);
@@ -821,5 +822,128 @@ impl Store for SqliteStore {
 
     fn audit_log(&self) -> Result<Vec<AliasEvent>> {
         self.events_where("1 = 1", &[])
+    }
+
+    fn scheduler_state(&self, model: &str) -> Result<Option<SchedulerRow>> {
+        self.conn
+            .query_row(
+                "SELECT model, state, revision, updated_at FROM scheduler_states WHERE model = ?1",
+                params![model],
+                |r| {
+                    Ok(SchedulerRow {
+                        model: r.get(0)?,
+                        state: json_col(r, 1)?,
+                        revision: r.get(2)?,
+                        updated_at: r.get(3)?,
+                    })
+                },
+            )
+            .optional()
+            .map_err(self.err())
+    }
+
+    fn save_scheduler_state(
+        &mut self,
+        model: &str,
+        state: &Value,
+        expected: Option<i64>,
+    ) -> Result<Option<i64>> {
+        let text = to_json(state, "scheduler state")?;
+        let e = sql_at(self.path.clone());
+        let tx = self
+            .conn
+            .transaction_with_behavior(TransactionBehavior::Immediate)
+            .map_err(&e)?;
+        let current: Option<i64> = tx
+            .query_row(
+                "SELECT revision FROM scheduler_states WHERE model = ?1",
+                params![model],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(&e)?;
+        if current != expected {
+            return Ok(None);
+        }
+        let next = current.unwrap_or(0) + 1;
+        tx.execute(
+            "INSERT INTO scheduler_states (model, state, revision, updated_at) VALUES (?1, ?2, ?3, ?4) \
+             ON CONFLICT (model) DO UPDATE SET state = excluded.state, revision = excluded.revision, \
+             updated_at = excluded.updated_at",
+            params![model, text, next, now_rfc3339()],
+        )
+        .map_err(&e)?;
+        tx.commit().map_err(&e)?;
+        Ok(Some(next))
+    }
+
+    fn save_job(&mut self, job: &JobRecord) -> Result<()> {
+        let spec = to_json(&job.spec, "job spec")?;
+        let status = match &job.status {
+            Some(s) => Some(to_json(s, "job status")?),
+            None => None,
+        };
+        self.conn
+            .execute(
+                "INSERT INTO jobs (id, model, kind, state, spec, status, created_at, updated_at) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8) ON CONFLICT (id) DO UPDATE SET \
+                 state = excluded.state, spec = excluded.spec, status = excluded.status, \
+                 updated_at = excluded.updated_at",
+                params![
+                    job.id,
+                    job.model,
+                    job.kind,
+                    job.state,
+                    spec,
+                    status,
+                    job.created_at,
+                    job.updated_at
+                ],
+            )
+            .map(|_| ())
+            .map_err(self.err())
+    }
+
+    fn job(&self, id: &str) -> Result<Option<JobRecord>> {
+        Ok(self.jobs_where("id = ?1", &[&id], 1)?.pop())
+    }
+
+    fn jobs(&self, model: Option<&str>, limit: usize) -> Result<Vec<JobRecord>> {
+        match model {
+            Some(m) => self.jobs_where("model = ?1", &[&m], limit),
+            None => self.jobs_where("1 = 1", &[], limit),
+        }
+    }
+}
+
+impl SqliteStore {
+    fn jobs_where(
+        &self,
+        clause: &str,
+        args: &[&dyn rusqlite::ToSql],
+        limit: usize,
+    ) -> Result<Vec<JobRecord>> {
+        let sql = format!(
+            "SELECT id, model, kind, state, spec, status, created_at, updated_at FROM jobs \
+             WHERE {clause} ORDER BY created_at DESC, id DESC LIMIT {limit}"
+        );
+        let mut st = self.conn.prepare_cached(&sql).map_err(self.err())?;
+        let rows = st
+            .query_map(args, |r| {
+                let status: Option<String> = r.get(5)?;
+                Ok(JobRecord {
+                    id: r.get(0)?,
+                    model: r.get(1)?,
+                    kind: r.get(2)?,
+                    state: r.get(3)?,
+                    spec: json_col(r, 4)?,
+                    status: status.and_then(|s| serde_json::from_str(&s).ok()),
+                    created_at: r.get(6)?,
+                    updated_at: r.get(7)?,
+                })
+            })
+            .map_err(self.err())?;
+        rows.collect::<rusqlite::Result<Vec<_>>>()
+            .map_err(self.err())
     }
 }

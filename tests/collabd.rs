@@ -47,13 +47,21 @@ fn start(dir: &Path, edit: impl Fn(String) -> String) -> Server {
         "tokens are stored hashed"
     );
     std::fs::write(&cfg, edit(text)).unwrap();
-    let mut child = Command::new(COLLABD)
-        .args(["serve", "--listen", "127.0.0.1:0", "--config"])
-        .arg(&cfg)
+    serve(dir, init["tokens"].clone(), &[])
+}
+
+/// `collabd serve` of the config in `dir` on a free port, with extra environment.
+fn serve(dir: &Path, tokens: Value, env: &[(&str, &str)]) -> Server {
+    let mut cmd = Command::new(COLLABD);
+    cmd.args(["serve", "--listen", "127.0.0.1:0", "--config"])
+        .arg(dir.join("collabd.toml"))
+        .env_remove("COLLAB_FAULT")
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+        .stderr(Stdio::null());
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let mut child = cmd.spawn().unwrap();
     let mut line = String::new();
     BufReader::new(child.stdout.take().unwrap())
         .read_line(&mut line)
@@ -62,7 +70,7 @@ fn start(dir: &Path, edit: impl Fn(String) -> String) -> Server {
     Server {
         child,
         base: format!("http://{}", v["listening"].as_str().unwrap()),
-        tokens: init["tokens"].clone(),
+        tokens,
         dir: dir.to_path_buf(),
     }
 }
@@ -139,6 +147,12 @@ fn every_route_needs_a_token_of_its_scope() {
         "/v1/models/m/evaluations",
         "/v1/models/m/history",
         "/v1/decisions/1",
+        "/v1/datasets/d/buffer",
+        "/v1/scheduler",
+        "/v1/scheduler/m",
+        "/v1/jobs",
+        "/v1/jobs/j",
+        "/v1/jobs/j/logs",
     ];
     for path in reads {
         let (code, body) = s.get(path, None);
@@ -150,6 +164,7 @@ fn every_route_needs_a_token_of_its_scope() {
         ("/v1/datasets/d/recordings", "read"),
         ("/v1/models/m@1/promote", "ingest"),
         ("/v1/models/m/rollback", "read"),
+        ("/v1/jobs/j/cancel", "ingest"),
     ];
     for (path, wrong) in posts {
         assert_eq!(s.post(path, None, b"").0, 401, "{path}");
@@ -451,4 +466,142 @@ fn sigterm_mid_upload_finishes_the_upload_then_exits_cleanly() {
         .unwrap();
     let info: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(info["total_episodes"], 3);
+}
+
+/// The dataset's episode count and `collab-data verify`'s verdict.
+fn episodes_and_verify(dataset: &Path) -> (u64, bool) {
+    let out = Command::new(COLLAB_DATA)
+        .args(["info", "--json"])
+        .arg(dataset)
+        .env_remove("COLLAB_FAULT")
+        .output()
+        .unwrap();
+    let info: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let verify = Command::new(COLLAB_DATA)
+        .arg("verify")
+        .arg(dataset)
+        .env_remove("COLLAB_FAULT")
+        .output()
+        .unwrap();
+    (
+        info["total_episodes"].as_u64().unwrap(),
+        verify.status.success(),
+    )
+}
+
+#[test]
+fn kill_9_mid_body_or_mid_commit_then_resend_lands_every_episode_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = start(tmp.path(), |t| t);
+    let tokens = s.tokens.clone();
+    let first = recording(tmp.path(), "k1", 3);
+    assert_eq!(
+        s.post("/v1/datasets/demo/recordings", Some("ingest"), &first)
+            .0,
+        200
+    );
+
+    // 1. Killed while the body streams in: nothing of it reaches the dataset, and the next
+    //    service removes the half-received file.
+    let second = recording(tmp.path(), "k2", 2);
+    let (_go, gate) = std::sync::mpsc::channel::<()>();
+    let url = format!("{}/v1/datasets/demo/recordings", s.base);
+    let token = s.token("ingest");
+    let body = Gated {
+        data: second.clone(),
+        pos: 0,
+        gate: Some(gate),
+    };
+    let len = second.len().to_string();
+    let client = std::thread::spawn(move || {
+        agent()
+            .post(url)
+            .header("Authorization", token)
+            .header("Content-Length", len)
+            .send(ureq::SendBody::from_owned_reader(body))
+            .is_err()
+    });
+    let uploads = s.dir.join("uploads/demo");
+    let t0 = std::time::Instant::now();
+    while !std::fs::read_dir(&uploads)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .any(|e| {
+            e.file_name().to_string_lossy().starts_with(".incoming")
+                && e.metadata().map(|m| m.len() > 0).unwrap_or(false)
+        })
+    {
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(30),
+            "the upload never started"
+        );
+        std::thread::yield_now();
+    }
+    s.child.kill().unwrap(); // SIGKILL
+    s.child.wait().unwrap();
+    drop(_go);
+    assert!(
+        client.join().unwrap(),
+        "the client sees the connection drop"
+    );
+    assert_eq!(episodes_and_verify(&s.dir.join("datasets/demo")), (3, true));
+
+    // 2. Killed inside the commit of an upload (the process aborts right after the log entry
+    //    is written, before the live tree switches: what kill -9 there leaves).
+    let mut s = serve(
+        tmp.path(),
+        tokens.clone(),
+        &[("COLLAB_FAULT", "after-commit")],
+    );
+    let leftovers: Vec<_> = std::fs::read_dir(&uploads)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(".incoming"))
+        .collect();
+    assert!(
+        leftovers.is_empty(),
+        "the dead service's half upload is removed"
+    );
+    let url = format!("{}/v1/datasets/demo/recordings", s.base);
+    let died = agent()
+        .post(&url)
+        .header("Authorization", s.token("ingest"))
+        .send(&second[..]);
+    assert!(died.is_err(), "the server died mid-commit: {died:?}");
+    let st = s.child.wait().unwrap();
+    assert!(!st.success(), "aborted at the kill point: {st}");
+
+    // 3. A fresh service; the client re-sends both recordings.
+    let s = serve(tmp.path(), tokens, &[]);
+    for (bytes, want_total) in [(&second, 5), (&first, 5)] {
+        let (code, v) = s.post("/v1/datasets/demo/recordings", Some("ingest"), bytes);
+        assert_eq!(code, 200, "{v}");
+        assert_eq!(
+            v["episodes_added"].as_u64().unwrap() + v["episodes_skipped"].as_u64().unwrap(),
+            if bytes.len() == second.len() { 2 } else { 3 },
+            "{v}"
+        );
+        assert_eq!(
+            episodes_and_verify(&s.dir.join("datasets/demo")),
+            (want_total, true)
+        );
+    }
+}
+
+#[test]
+fn a_second_service_on_the_same_data_folder_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let _s = start(tmp.path(), |t| t);
+    let out = Command::new(COLLABD)
+        .args(["serve", "--listen", "127.0.0.1:0", "--config"])
+        .arg(tmp.path().join("collabd.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("collabd.lock") && err.contains("another collabd"),
+        "{err}"
+    );
 }

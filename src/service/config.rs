@@ -51,6 +51,16 @@ pub struct Config {
     pub max_upload_bytes: u64,
     #[serde(default)]
     pub tokens: Vec<TokenEntry>,
+    /// How the service runs the Python commands (`collab train`, `collab evaluate`): the
+    /// program and its leading arguments, e.g. `[".venv/bin/python", "-m", "collab"]`.
+    #[serde(default = "default_collab")]
+    pub collab: Vec<String>,
+    /// Seconds between scheduler and inbox passes (an upload also wakes the scheduler).
+    #[serde(default = "default_poll_s")]
+    pub poll_s: f64,
+    /// Models the scheduler fine-tunes (none: the service only stores and serves).
+    #[serde(default)]
+    pub models: Vec<ModelConfig>,
     /// Where the file was read from (not in the file).
     #[serde(skip)]
     pub path: PathBuf,
@@ -64,6 +74,125 @@ fn default_data_dir() -> PathBuf {
 }
 fn default_max_upload() -> u64 {
     1 << 30
+}
+fn default_collab() -> Vec<String> {
+    vec!["collab".into()]
+}
+fn default_poll_s() -> f64 {
+    2.0
+}
+
+/// One model the scheduler keeps fine-tuning: Algorithm 1 of the paper, run continuously.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// The registry model (versions `NAME@1`, `NAME@2`, ...).
+    pub name: String,
+    /// The dataset (under `datasets/`) whose expert frames fill the buffer and train it.
+    pub dataset: String,
+    /// The alias deployments ask for and the gate guards.
+    #[serde(default = "default_alias")]
+    pub alias: String,
+    /// A round starts when the buffer holds at least this many expert frames and episodes.
+    pub buffer: BufferConfig,
+    #[serde(default)]
+    pub train: TrainConfig,
+    #[serde(default)]
+    pub evaluate: EvaluateConfig,
+    /// Gate rules (TOML, relative to this file); default: the registry's gate.toml, else the
+    /// built-in rules.
+    pub rules: Option<PathBuf>,
+}
+
+fn default_alias() -> String {
+    "production".into()
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct BufferConfig {
+    pub expert_frames: u64,
+    #[serde(default)]
+    pub expert_episodes: u64,
+}
+
+/// `collab train` of a round: from scratch (`policy`, `steps`) while the alias has no holder,
+/// else `--init` the holder's checkpoint for `finetune_steps` (S).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub policy: String,
+    pub steps: u64,
+    pub finetune_steps: u64,
+    /// `--select` items: the training mix (default: every expert frame, i.e. the initial
+    /// demonstrations and the collaboration experts' steps).
+    pub select: Vec<String>,
+    /// `--actor-weights` items (e.g. `expert=2`, `policy=1`).
+    pub actor_weights: Vec<String>,
+    /// More `collab train` arguments (`--batch 32`, `--model-arg d_model=64`, ...).
+    pub args: Vec<String>,
+    /// One attempt's limit in seconds (0: none).
+    pub timeout_s: u64,
+    /// Attempts after the first failure.
+    pub retries: u32,
+    /// Seconds before the first retry (doubling).
+    pub backoff_s: f64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            policy: "vla-discrete".into(),
+            steps: 2000,
+            finetune_steps: 500,
+            select: vec!["actor=expert".into()],
+            actor_weights: Vec::new(),
+            args: Vec::new(),
+            timeout_s: 0,
+            retries: 1,
+            backoff_s: 5.0,
+        }
+    }
+}
+
+/// The evaluation plan of a round: candidate and incumbent on the same seeds (an incumbent
+/// evaluation already on this plan is reused).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvaluateConfig {
+    pub suite: String,
+    /// Empty: every task of the suite.
+    pub tasks: Vec<String>,
+    pub seed_set: String,
+    pub episodes_per_task: u64,
+    /// `policy` or `collab:N`.
+    pub mode: String,
+    pub workers: u32,
+    /// More `collab evaluate` arguments (`--max-steps 150`, ...).
+    pub args: Vec<String>,
+    /// One attempt's limit in seconds (0: none).
+    pub timeout_s: u64,
+    /// Attempts after the first failure.
+    pub retries: u32,
+    /// Seconds before the first retry (doubling).
+    pub backoff_s: f64,
+}
+
+impl Default for EvaluateConfig {
+    fn default() -> Self {
+        EvaluateConfig {
+            suite: "MT10".into(),
+            tasks: Vec::new(),
+            seed_set: "eval-v1".into(),
+            episodes_per_task: 10,
+            mode: "policy".into(),
+            workers: 1,
+            args: Vec::new(),
+            timeout_s: 0,
+            retries: 1,
+            backoff_s: 5.0,
+        }
+    }
 }
 
 pub fn sha256_hex(s: &str) -> String {
@@ -80,7 +209,35 @@ impl Config {
             });
             anyhow::anyhow!("{}:{line}: {}", path.display(), e.message().trim())
         })?;
-        c.path = path.to_path_buf();
+        // Absolute, so job command lines and replies name the same files from any folder.
+        c.path = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+        for m in &c.models {
+            let name_ok = !m.name.is_empty()
+                && m.name.len() <= 128
+                && m.name
+                    .bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'));
+            if !name_ok {
+                anyhow::bail!(
+                    "{}: [[models]] name {:?}: expected 1-128 characters of A-Z a-z 0-9 _ - .",
+                    path.display(),
+                    m.name
+                );
+            }
+            if c.models.iter().filter(|o| o.name == m.name).count() > 1 {
+                anyhow::bail!(
+                    "{}: [[models]] name {:?} is given twice",
+                    path.display(),
+                    m.name
+                );
+            }
+        }
+        if c.collab.is_empty() {
+            anyhow::bail!(
+                "{}: collab = []: name the program that runs `collab` (e.g. [\"collab\"])",
+                path.display()
+            );
+        }
         if c.tokens.is_empty() {
             anyhow::bail!("{}: no [[tokens]]: every route but /healthz needs one (`collabd init` writes them)", path.display());
         }
@@ -89,14 +246,7 @@ impl Config {
 
     /// `data_dir`, resolved against the config file's folder.
     pub fn data_dir(&self) -> PathBuf {
-        if self.data_dir.is_absolute() {
-            self.data_dir.clone()
-        } else {
-            self.path
-                .parent()
-                .unwrap_or(Path::new("."))
-                .join(&self.data_dir)
-        }
+        self.resolve(&self.data_dir)
     }
 
     pub fn datasets_dir(&self) -> PathBuf {
@@ -109,6 +259,25 @@ impl Config {
 
     pub fn uploads_dir(&self) -> PathBuf {
         self.data_dir().join("uploads")
+    }
+
+    /// Job folders (logs, training runs, evaluation results).
+    pub fn jobs_dir(&self) -> PathBuf {
+        self.data_dir().join("jobs")
+    }
+
+    /// `inbox/<dataset>/`: recordings dropped here are ingested, then moved to `processed/`.
+    pub fn inbox_dir(&self) -> PathBuf {
+        self.data_dir().join("inbox")
+    }
+
+    /// A path from the config, resolved against the config file's folder.
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            self.path.parent().unwrap_or(Path::new(".")).join(p)
+        }
     }
 
     /// The entry of a presented token, if it is one of ours.
@@ -142,6 +311,33 @@ pub fn render(listen: &str, tokens: &[TokenEntry]) -> String {
          data_dir = \".\"\n\
          # Largest accepted recording upload, in bytes (1 GiB).\n\
          max_upload_bytes = {}\n\n\
+         # How jobs run the Python commands (collab train / collab evaluate).\n\
+         collab = [\"collab\"]\n\
+         # Seconds between scheduler and inbox passes (an upload also wakes the scheduler).\n\
+         poll_s = 2.0\n\n\
+         # Models the scheduler keeps fine-tuning (uncomment and edit; see docs/collabd.md):\n\
+         # [[models]]\n\
+         # name = \"mt10\"                 # registry model\n\
+         # dataset = \"mt10\"              # datasets/<dataset>: its expert frames fill the buffer\n\
+         # alias = \"production\"          # what deployments resolve, and the gate guards\n\
+         # rules = \"gate.toml\"           # gate rules (default: the registry's gate.toml or built-in)\n\
+         # [models.buffer]\n\
+         # expert_frames = 2000           # a round starts when both are met\n\
+         # expert_episodes = 10\n\
+         # [models.train]                 # collab train: from scratch while the alias is empty, else --init\n\
+         # policy = \"vla-discrete\"\n\
+         # steps = 2000                   # first round\n\
+         # finetune_steps = 500           # later rounds (S)\n\
+         # select = [\"actor=expert\"]      # the mix: demonstrations + the experts' collaboration steps\n\
+         # args = [\"--batch\", \"64\"]\n\
+         # timeout_s = 7200\n\
+         # retries = 1\n\
+         # [models.evaluate]              # collab evaluate: candidate and incumbent on the same seeds\n\
+         # suite = \"MT10\"\n\
+         # seed_set = \"eval-v1\"\n\
+         # episodes_per_task = 10\n\
+         # mode = \"policy\"\n\
+         # workers = 2\n\n\
          # Bearer tokens, stored as sha256; scopes: read, ingest, admin (admin may do everything).\n",
         default_max_upload()
     );

@@ -1,6 +1,8 @@
 //! Prometheus series, all prefixed `collab_`.
 
-use prometheus::{Encoder, HistogramOpts, HistogramVec, IntCounter, IntCounterVec, Opts, Registry};
+use prometheus::{
+    Encoder, HistogramOpts, HistogramVec, IntCounter, IntCounterVec, IntGaugeVec, Opts, Registry,
+};
 
 pub struct Metrics {
     registry: Registry,
@@ -9,6 +11,8 @@ pub struct Metrics {
     pub rejections: IntCounterVec,
     pub requests: IntCounterVec,
     pub request_seconds: HistogramVec,
+    pub buffer_expert_frames: IntGaugeVec,
+    pub job_seconds: HistogramVec,
 }
 
 impl Metrics {
@@ -51,6 +55,31 @@ impl Metrics {
             &["route"],
         )
         .expect("valid metric");
+        let buffer_expert_frames = IntGaugeVec::new(
+            Opts::new(
+                "collab_buffer_expert_frames",
+                "Expert frames committed since the model's last training trigger",
+            ),
+            &["model"],
+        )
+        .expect("valid metric");
+        let job_seconds = HistogramVec::new(
+            HistogramOpts::new(
+                "collab_job_duration_seconds",
+                "Scheduler jobs, by kind and outcome",
+            )
+            .buckets(vec![
+                1.0, 10.0, 30.0, 60.0, 300.0, 900.0, 1800.0, 3600.0, 7200.0, 14400.0,
+            ]),
+            &["kind", "outcome"],
+        )
+        .expect("valid metric");
+        registry
+            .register(Box::new(buffer_expert_frames.clone()))
+            .expect("unique");
+        registry
+            .register(Box::new(job_seconds.clone()))
+            .expect("unique");
         for c in [&ingested_episodes, &ingested_bytes] {
             registry.register(Box::new(c.clone())).expect("unique");
         }
@@ -70,6 +99,8 @@ impl Metrics {
             rejections,
             requests,
             request_seconds,
+            buffer_expert_frames,
+            job_seconds,
         }
     }
 

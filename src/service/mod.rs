@@ -5,8 +5,10 @@
 mod auth;
 pub mod config;
 mod error;
+mod inbox;
 mod metrics;
 mod routes;
+mod scheduler;
 mod state;
 mod upload;
 
@@ -110,20 +112,52 @@ async fn serve(config: PathBuf, listen: Option<String>) -> anyhow::Result<()> {
     if let Some(l) = listen {
         cfg.listen = l;
     }
-    for d in [cfg.datasets_dir(), cfg.uploads_dir()] {
+    for d in [
+        cfg.datasets_dir(),
+        cfg.uploads_dir(),
+        cfg.jobs_dir(),
+        cfg.inbox_dir(),
+    ] {
         std::fs::create_dir_all(&d).map_err(|e| anyhow::anyhow!("{}: {e}", d.display()))?;
     }
+    // One service per data folder: two would both run the scheduler's jobs and each take
+    // the other's in-flight uploads for a dead service's leftovers.
+    let lock_path = cfg.data_dir().join("collabd.lock");
+    let lock = std::fs::File::create(&lock_path)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", lock_path.display()))?;
+    if lock.try_lock().is_err() {
+        anyhow::bail!(
+            "{}: another collabd serves this data folder (it holds the lock)",
+            lock_path.display()
+        );
+    }
+    upload::remove_leftovers(&cfg.uploads_dir());
     let listener = tokio::net::TcpListener::bind(&cfg.listen)
         .await
         .map_err(|e| anyhow::anyhow!("listen on {}: {e}", cfg.listen))?;
     let addr = listener.local_addr()?;
     let state = Arc::new(state::AppState::new(cfg));
-    let app = routes::router(state);
+    let app = routes::router(state.clone());
+    let worker = state.clone();
+    let scheduler = std::thread::Builder::new()
+        .name("scheduler".into())
+        .spawn(move || scheduler::run(&worker))?;
     println!("{}", json!({"listening": addr.to_string()}));
     tracing::info!("collabd listening on http://{addr}");
-    axum::serve(listener, app)
+    let served = axum::serve(listener, app)
         .with_graceful_shutdown(shutdown_signal())
-        .await?;
+        .await;
+    // Requests have finished; the scheduler ends its pass (its state is saved after every
+    // transition), then its jobs are stopped: the saved state names them, and the next
+    // start runs them again (training resumes from its last training state).
+    state.scheduler.stop();
+    let _ = tokio::task::spawn_blocking(move || {
+        let _ = scheduler.join();
+        state.scheduler.interrupt_all(&state);
+    })
+    .await;
+    served?;
+    drop(lock);
     Ok(())
 }
 

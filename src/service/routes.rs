@@ -3,10 +3,11 @@
 
 use super::auth;
 use super::error::ApiError;
+use super::scheduler;
 use super::state::{check_dataset_name, Shared};
 use super::upload::upload;
-use axum::extract::rejection::{JsonRejection, PathRejection};
-use axum::extract::{DefaultBodyLimit, Extension, MatchedPath, Path, Request, State};
+use axum::extract::rejection::{JsonRejection, PathRejection, QueryRejection};
+use axum::extract::{DefaultBodyLimit, Extension, MatchedPath, Path, Query, Request, State};
 use axum::http::StatusCode;
 use axum::middleware::{from_fn_with_state, Next};
 use axum::response::{IntoResponse, Response};
@@ -30,6 +31,12 @@ pub fn router(state: Shared) -> Router {
         .route("/v1/models/{model}/evaluations", get(evaluations))
         .route("/v1/models/{model}/history", get(history))
         .route("/v1/decisions/{id}", get(decision))
+        .route("/v1/datasets/{name}/buffer", get(buffer))
+        .route("/v1/scheduler", get(scheduler_all))
+        .route("/v1/scheduler/{model}", get(scheduler_one))
+        .route("/v1/jobs", get(jobs))
+        .route("/v1/jobs/{id}", get(job))
+        .route("/v1/jobs/{id}/logs", get(job_logs))
         .route_layer(from_fn_with_state(state.clone(), auth::read));
     let ingest = Router::new()
         .route("/v1/datasets/{name}/recordings", post(upload))
@@ -38,6 +45,7 @@ pub fn router(state: Shared) -> Router {
     let admin = Router::new()
         .route("/v1/models/{model}/promote", post(promote))
         .route("/v1/models/{model}/rollback", post(rollback))
+        .route("/v1/jobs/{id}/cancel", post(cancel_job))
         .route_layer(from_fn_with_state(state.clone(), auth::admin));
     Router::new()
         .route("/healthz", get(healthz))
@@ -305,6 +313,201 @@ async fn rollback(
             )
         })?;
         Ok(Json(json!(e)))
+    })
+    .await
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BufferQuery {
+    /// Count from this dataset version (default: the whole dataset).
+    since: Option<u64>,
+}
+
+/// `GET /v1/datasets/NAME/buffer?since=V`: expert frames and episodes committed after V.
+async fn buffer(
+    State(s): State<Shared>,
+    Path(name): Path<String>,
+    q: Result<Query<BufferQuery>, QueryRejection>,
+) -> Result<Json<Value>, ApiError> {
+    check_dataset_name(&name)?;
+    let Query(q) = q.map_err(|e| ApiError::new(e.status(), "bad_request", e.body_text()))?;
+    blocking(move || {
+        let fill =
+            collab_trainer::expert_buffer(&s.dataset_path(&name), q.since).map_err(
+                |e| match e {
+                    collab_trainer::TrainerError::Dataset(c) => ApiError::from(c),
+                    other => ApiError::internal(other),
+                },
+            )?;
+        Ok(Json(json!(fill)))
+    })
+    .await
+}
+
+/// One model's scheduler: its saved state, the buffer as last counted, the thresholds.
+fn scheduler_json(s: &Shared, m: &super::config::ModelConfig) -> Result<Value, ApiError> {
+    let (state, revision) = s.with_registry(|reg| {
+        Ok(match reg.scheduler_state(&m.name)? {
+            Some(row) => (row.state, Some(row.revision)),
+            None => (json!(collab_trainer::SchedulerState::new(&m.name)), None),
+        })
+    })?;
+    Ok(json!({
+        "model": m.name,
+        "dataset": m.dataset,
+        "alias": m.alias,
+        "state": state,
+        "revision": revision,
+        "buffer": s.scheduler.fill(&m.name),
+        "thresholds": m.buffer,
+    }))
+}
+
+async fn scheduler_all(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {
+    blocking(move || {
+        let all = s
+            .config
+            .models
+            .iter()
+            .map(|m| scheduler_json(&s, m))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Json(json!(all)))
+    })
+    .await
+}
+
+async fn scheduler_one(
+    State(s): State<Shared>,
+    Path(model): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    blocking(move || {
+        let m = s
+            .config
+            .models
+            .iter()
+            .find(|m| m.name == model)
+            .ok_or_else(|| {
+                ApiError::new(
+                    StatusCode::NOT_FOUND,
+                    "not_found",
+                    format!("no [[models]] entry named {model:?} in the config"),
+                )
+            })?;
+        Ok(Json(scheduler_json(&s, m)?))
+    })
+    .await
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct JobsQuery {
+    model: Option<String>,
+    limit: Option<usize>,
+}
+
+async fn jobs(
+    State(s): State<Shared>,
+    q: Result<Query<JobsQuery>, QueryRejection>,
+) -> Result<Json<Value>, ApiError> {
+    let Query(q) = q.map_err(|e| ApiError::new(e.status(), "bad_request", e.body_text()))?;
+    blocking(move || {
+        let recs = s.with_registry(|reg| reg.jobs(q.model.as_deref(), q.limit.unwrap_or(100)))?;
+        let out: Vec<Value> = recs.iter().map(|r| scheduler::job_json(&s, r)).collect();
+        Ok(Json(json!(out)))
+    })
+    .await
+}
+
+fn find_job(s: &Shared, id: &str) -> Result<collab_registry::JobRecord, ApiError> {
+    s.with_registry(|reg| reg.job(id))?.ok_or_else(|| {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            "not_found",
+            format!("no job {id:?} (GET /v1/jobs lists them)"),
+        )
+    })
+}
+
+async fn job(State(s): State<Shared>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
+    blocking(move || Ok(Json(scheduler::job_json(&s, &find_job(&s, &id)?)))).await
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LogsQuery {
+    /// `stdout` (default) or `stderr`.
+    stream: Option<String>,
+    /// The last this many bytes (default 65536).
+    tail: Option<u64>,
+}
+
+/// `GET /v1/jobs/ID/logs?stream=stderr&tail=N`: the newest attempt's log, as text.
+async fn job_logs(
+    State(s): State<Shared>,
+    Path(id): Path<String>,
+    q: Result<Query<LogsQuery>, QueryRejection>,
+) -> Result<Response, ApiError> {
+    let Query(q) = q.map_err(|e| ApiError::new(e.status(), "bad_request", e.body_text()))?;
+    blocking(move || {
+        let j = scheduler::job_json(&s, &find_job(&s, &id)?);
+        let key = match q.stream.as_deref().unwrap_or("stdout") {
+            "stdout" => "stdout_log",
+            "stderr" => "stderr_log",
+            other => {
+                return Err(ApiError::new(
+                    StatusCode::BAD_REQUEST,
+                    "bad_request",
+                    format!("stream={other:?}: expected stdout or stderr"),
+                ))
+            }
+        };
+        let Some(path) = j["status"][key].as_str().map(std::path::PathBuf::from) else {
+            return Ok("".into_response());
+        };
+        let text = tail(&path, q.tail.unwrap_or(65536)).map_err(ApiError::internal)?;
+        Ok((
+            [(
+                axum::http::header::CONTENT_TYPE,
+                "text/plain; charset=utf-8",
+            )],
+            text,
+        )
+            .into_response())
+    })
+    .await
+}
+
+fn tail(path: &std::path::Path, n: u64) -> std::io::Result<String> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut f = match std::fs::File::open(path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(String::new()),
+        Err(e) => return Err(e),
+    };
+    let len = f.metadata()?.len();
+    f.seek(SeekFrom::Start(len.saturating_sub(n)))?;
+    let mut buf = Vec::new();
+    f.read_to_end(&mut buf)?;
+    Ok(String::from_utf8_lossy(&buf).into_owned())
+}
+
+/// `POST /v1/jobs/ID/cancel` (admin): the job's process group is killed; its round ends
+/// rejected.
+async fn cancel_job(
+    State(s): State<Shared>,
+    Path(id): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    blocking(move || {
+        let rec = find_job(&s, &id)?;
+        if !s.scheduler.cancel(&id) {
+            return Err(ApiError::new(
+                StatusCode::CONFLICT,
+                "conflict",
+                format!("job {id:?} is not running (state {})", rec.state),
+            ));
+        }
+        Ok(Json(json!({"id": id, "cancelled": true})))
     })
     .await
 }

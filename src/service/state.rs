@@ -2,6 +2,7 @@
 
 use super::config::Config;
 use super::metrics::Metrics;
+use super::scheduler::Scheduler;
 use collab_registry::Registry;
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -15,6 +16,8 @@ pub struct AppState {
     /// One lock per dataset: uploads to one dataset ingest one at a time (the log orders
     /// them anyway; this keeps a burst from rebasing over and over).
     pub dataset_locks: Mutex<HashMap<String, Arc<Mutex<()>>>>,
+    /// The flywheel's jobs and wake-up signal (its thread is started by `serve`).
+    pub scheduler: Scheduler,
 }
 
 pub type Shared = Arc<AppState>;
@@ -26,6 +29,7 @@ impl AppState {
             metrics: Metrics::new(),
             registry: Mutex::new(None),
             dataset_locks: Mutex::new(HashMap::new()),
+            scheduler: Scheduler::default(),
         }
     }
 

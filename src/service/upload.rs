@@ -4,7 +4,7 @@
 //! again are answered with the earlier result and add nothing.
 
 use super::error::ApiError;
-use super::state::{check_dataset_name, Shared};
+use super::state::{check_dataset_name, AppState, Shared};
 use axum::body::Body;
 use axum::extract::{Path, State};
 use axum::http::{header, HeaderMap, StatusCode};
@@ -78,14 +78,7 @@ pub async fn upload(
         if let Some(v) = replay(&rp) {
             return Ok(Err(v));
         }
-        let settings = Settings {
-            quarantine: QuarantinePolicy::Dataset,
-            tool: concat!("collabd ", env!("CARGO_PKG_VERSION")).into(),
-            ..Settings::default()
-        };
-        let inputs = [file.0.clone()];
-        let report = pipeline::ingest(&dataset, &inputs, &settings, &mut pipeline::Silent)
-            .map_err(ApiError::internal)?;
+        let report = ingest_file(&dataset, &file.0)?;
         let v = result_json(&ds_name, &sha, bytes, &report);
         // Only a judged recording has a result worth replaying (not a run that could not
         // proceed); written under the dataset's lock, before the next upload looks.
@@ -105,23 +98,51 @@ pub async fn upload(
         Ok(v) => v,
         Err(replayed) => return Ok((status_of(&replayed), Json(replayed))),
     };
-    let rec = report.recordings.first().cloned();
-    let m = &state.metrics;
-    if let Some(r) = &rec {
-        m.ingested_episodes.inc_by(r.episodes_added as u64);
-        if matches!(
-            r.status,
-            Status::Ingested | Status::AlreadyPresent | Status::Truncated
-        ) {
-            m.ingested_bytes.inc_by(bytes);
-        }
-        if r.status == Status::Rejected {
-            m.rejections
-                .with_label_values(&[r.error_kind.as_deref().unwrap_or("unknown")])
-                .inc();
-        }
-    }
+    count(&state, &report, bytes);
     Ok((status_of(&v), Json(v)))
+}
+
+/// Ingests one recording into `dataset` through the pipeline (the caller holds the
+/// dataset's lock): what uploads and the inbox share.
+pub fn ingest_file(
+    dataset: &std::path::Path,
+    file: &std::path::Path,
+) -> Result<pipeline::Report, ApiError> {
+    let settings = Settings {
+        quarantine: QuarantinePolicy::Dataset,
+        tool: concat!("collabd ", env!("CARGO_PKG_VERSION")).into(),
+        ..Settings::default()
+    };
+    pipeline::ingest(
+        dataset,
+        &[file.to_path_buf()],
+        &settings,
+        &mut pipeline::Silent,
+    )
+    .map_err(ApiError::internal)
+}
+
+/// Counts an ingest in the metrics and wakes the scheduler when it committed.
+pub fn count(state: &AppState, report: &pipeline::Report, bytes: u64) {
+    let m = &state.metrics;
+    let Some(r) = report.recordings.first() else {
+        return;
+    };
+    m.ingested_episodes.inc_by(r.episodes_added as u64);
+    if matches!(
+        r.status,
+        Status::Ingested | Status::AlreadyPresent | Status::Truncated
+    ) {
+        m.ingested_bytes.inc_by(bytes);
+    }
+    if r.status == Status::Rejected {
+        m.rejections
+            .with_label_values(&[r.error_kind.as_deref().unwrap_or("unknown")])
+            .inc();
+    }
+    if r.episodes_added > 0 {
+        state.scheduler.wake();
+    }
 }
 
 fn result_json(dataset: &str, sha: &str, bytes: u64, report: &pipeline::Report) -> Value {
@@ -188,4 +209,25 @@ async fn stream_to(
     }
     f.sync_all().await.map_err(ApiError::internal)?;
     Ok((format!("{:x}", h.finalize()), n))
+}
+
+/// Removes what a service killed mid-upload left in `uploads/<dataset>/` (its in-flight
+/// bodies and the copies it was ingesting; results stay, they answer re-sends). Only called
+/// while holding the data folder's lock, so no live upload owns these files.
+pub fn remove_leftovers(uploads: &std::path::Path) {
+    let Ok(datasets) = std::fs::read_dir(uploads) else {
+        return;
+    };
+    for d in datasets.flatten() {
+        let Ok(files) = std::fs::read_dir(d.path()) else {
+            continue;
+        };
+        for f in files.flatten() {
+            let name = f.file_name().to_string_lossy().into_owned();
+            if name.starts_with(".incoming-") || name.ends_with(".mcap") {
+                tracing::info!(file = %f.path().display(), "removing a dead service's upload leftover");
+                let _ = std::fs::remove_file(f.path());
+            }
+        }
+    }
 }

@@ -13,6 +13,7 @@ use serde_json::Value;
 use std::fs::File;
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
@@ -130,6 +131,10 @@ impl JobRunner for LocalRunner {
             })?;
         Ok(Box::new(LocalHandle { shared }))
     }
+
+    fn stop_stale(&self, spec: &JobSpec) -> Result<bool> {
+        kill_stale(&spec.log_dir, &spec.id)
+    }
 }
 
 /// A running attempt: its process group and the reader thread.
@@ -164,6 +169,12 @@ fn spawn_attempt(spec: &JobSpec, attempt: u32, shared: &Arc<Shared>) -> Result<A
         source,
     })?;
     let pgid = child.id() as i32;
+    // Written so a restarted service can stop this group if the service died under it
+    // (`kill_stale`); a pid file that fails to write only loses that clean-up.
+    let _ = std::fs::write(
+        pid_file(&spec.log_dir, &spec.id),
+        format!("{pgid} {}\n", start_time(pgid).unwrap_or(0)),
+    );
     let stdout = child.stdout.take().expect("piped");
     {
         let mut g = shared.lock();
@@ -210,6 +221,68 @@ fn spawn_attempt(spec: &JobSpec, attempt: u32, shared: &Arc<Shared>) -> Result<A
     Ok(Attempt { pgid, reader })
 }
 
+fn pid_file(log_dir: &Path, id: &str) -> PathBuf {
+    log_dir.join(format!("{id}.pgid"))
+}
+
+/// A process's start time (clock ticks since boot, `/proc/PID/stat` field 22): with the pid,
+/// it names one process even after the pid is reused.
+fn start_time(pid: i32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name (field 2) is in parentheses and may hold spaces.
+    let rest = &stat[stat.rfind(')')? + 1..];
+    rest.split_whitespace().nth(19)?.parse().ok()
+}
+
+/// Stops what is left of job `id`'s last attempt if a previous service started it and died
+/// (its process group outlives the service: each job runs in its own group). Returns
+/// whether a live group was found and killed; waits until its leader has exited.
+pub fn kill_stale(log_dir: &Path, id: &str) -> Result<bool> {
+    let path = pid_file(log_dir, id);
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+        Err(e) => return Err(io_at(&path)(e)),
+    };
+    let mut it = text.split_whitespace().map(str::parse::<u64>);
+    let (Some(Ok(pgid)), Some(Ok(started))) = (it.next(), it.next()) else {
+        let _ = std::fs::remove_file(&path);
+        return Ok(false);
+    };
+    let pgid = pgid as i32;
+    let alive = pgid > 1 && start_time(pgid) == Some(started) && !is_zombie(pgid);
+    if alive {
+        // Open a pidfd first so the wait below is for this very process.
+        // SAFETY: plain syscalls on a pid; failures are checked.
+        let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, pgid, 0) } as i32;
+        kill_group(pgid);
+        if fd >= 0 {
+            let mut pfd = libc::pollfd {
+                fd,
+                events: libc::POLLIN,
+                revents: 0,
+            };
+            // SAFETY: one valid pollfd; readable when the process has exited.
+            unsafe {
+                libc::poll(&mut pfd, 1, 10_000);
+                libc::close(fd);
+            }
+        }
+    }
+    let _ = std::fs::remove_file(&path);
+    Ok(alive)
+}
+
+fn is_zombie(pid: i32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| {
+            let rest = s[s.rfind(')')? + 1..].to_string();
+            rest.split_whitespace().next().map(|st| st == "Z")
+        })
+        .unwrap_or(false)
+}
+
 fn kill_group(pgid: i32) {
     // SAFETY: killpg only sends a signal; ESRCH (already gone) is fine.
     unsafe {
@@ -246,7 +319,7 @@ fn wait_attempt(spec: &JobSpec, shared: &Shared, started: Instant) -> End {
 
 /// Ends an attempt: kills what is left of its process group and waits for its exit and
 /// the last of its output.
-fn reap(shared: &Shared, attempt: Attempt) -> Option<std::process::ExitStatus> {
+fn reap(spec: &JobSpec, shared: &Shared, attempt: Attempt) -> Option<std::process::ExitStatus> {
     kill_group(attempt.pgid);
     let mut g = shared.lock();
     while g.exited.is_none() {
@@ -255,6 +328,7 @@ fn reap(shared: &Shared, attempt: Attempt) -> Option<std::process::ExitStatus> {
     let st = g.exited;
     drop(g);
     let _ = attempt.reader.join();
+    let _ = std::fs::remove_file(pid_file(&spec.log_dir, &spec.id));
     st
 }
 
@@ -284,7 +358,7 @@ fn supervise(spec: JobSpec, shared: Arc<Shared>, first: Attempt) {
         };
         let started = Instant::now();
         let end = wait_attempt(&spec, &shared, started);
-        let status = reap(&shared, running);
+        let status = reap(&spec, &shared, running);
         let (state, code, error) = match end {
             End::Exited(st) if st.success() => (JobState::Succeeded, Some(0), None),
             End::Exited(st) => (JobState::Failed, st.code(), Some(describe(&st))),

@@ -8,6 +8,10 @@ use crate::job::{JobSpec, JobStatus};
 pub trait JobRunner: Send + Sync {
     /// Starts `spec` and returns at once; the job runs (and retries) in the background.
     fn start(&self, spec: JobSpec) -> Result<Box<dyn JobHandle>>;
+
+    /// Stops whatever a previous service process left running of `spec` (it died without
+    /// reaping its job). Returns whether something was stopped.
+    fn stop_stale(&self, spec: &JobSpec) -> Result<bool>;
 }
 
 /// A started job.

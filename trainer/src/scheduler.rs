@@ -54,6 +54,13 @@ pub struct SchedulerState {
     pub candidate: Option<i64>,
     /// Completed rounds.
     pub rounds: u64,
+    /// The alias holder when the round started (the fine-tune's `--init`, the gate's
+    /// incumbent); None in a bootstrap round (trained from scratch).
+    #[serde(default)]
+    pub incumbent: Option<i64>,
+    /// The gate decision that ended the last round.
+    #[serde(default)]
+    pub decision: Option<i64>,
 }
 
 impl SchedulerState {
@@ -66,6 +73,8 @@ impl SchedulerState {
             job: None,
             candidate: None,
             rounds: 0,
+            incumbent: None,
+            decision: None,
         }
     }
 
@@ -84,6 +93,7 @@ impl SchedulerState {
     pub fn start_training(&mut self, head_version: u64, job: &str) -> Result<()> {
         self.expect(&[Phase::Collecting], Phase::Training)?;
         self.phase = Phase::Training;
+        self.decision = None;
         self.training_version = Some(head_version);
         self.since_version = Some(head_version);
         self.job = Some(job.into());
@@ -101,7 +111,7 @@ impl SchedulerState {
     }
 
     /// `evaluating -> promoted | rejected`.
-    pub fn decided(&mut self, promoted: bool) -> Result<()> {
+    pub fn decided(&mut self, promoted: bool, decision: Option<i64>) -> Result<()> {
         let to = if promoted {
             Phase::Promoted
         } else {
@@ -110,7 +120,15 @@ impl SchedulerState {
         self.expect(&[Phase::Evaluating], to)?;
         self.phase = to;
         self.job = None;
+        self.decision = decision;
         self.rounds += 1;
+        Ok(())
+    }
+
+    /// While evaluating: the job now waited for (the incumbent's, then the candidate's).
+    pub fn wait_for(&mut self, job: &str) -> Result<()> {
+        self.expect(&[Phase::Evaluating], Phase::Evaluating)?;
+        self.job = Some(job.into());
         Ok(())
     }
 
@@ -168,8 +186,8 @@ mod tests {
         );
         s.start_evaluating(2, "eval-1").unwrap();
         assert!(s.collect().is_err(), "undecided");
-        s.decided(true).unwrap();
-        assert!(s.decided(false).is_err(), "decided once");
+        s.decided(true, Some(1)).unwrap();
+        assert!(s.decided(false, None).is_err(), "decided once");
         s.collect().unwrap();
         assert_eq!(
             (s.phase, s.rounds, s.candidate),

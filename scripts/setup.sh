@@ -33,6 +33,30 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
 
+# Headless Chromium for the browser tests (tests/browser.py drives it through Playwright's
+# executable_path; Playwright's own browser download does not work here): Debian's package,
+# installed when missing and apt-get can run (root or passwordless sudo). Without it those
+# tests skip and say why.
+if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
+  SUDO=()
+  if [ "$(id -u)" -ne 0 ]; then
+    if command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then SUDO=(sudo -n); else SUDO=(none); fi
+  fi
+  if [ "${SUDO[*]}" = none ]; then
+    echo "setup: chromium is missing and apt-get needs root: the browser tests will skip (apt-get install chromium)" >&2
+  else
+    echo "setup: installing chromium (apt-get)"
+    APT_LOG=$(mktemp)
+    if "${SUDO[@]}" env DEBIAN_FRONTEND=noninteractive apt-get update -qq >"$APT_LOG" 2>&1 &&
+       "${SUDO[@]}" env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >>"$APT_LOG" 2>&1; then
+      rm -f "$APT_LOG"
+    else
+      tail -n 20 "$APT_LOG" >&2
+      echo "setup: apt-get install chromium failed (log: $APT_LOG): the browser tests will skip" >&2
+    fi
+  fi
+fi
+
 STAMP=$VENV/.requirements.sha
 WANT=$(sha256sum python/requirements-dev.txt | cut -d' ' -f1)
 if [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ]; then

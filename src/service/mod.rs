@@ -10,6 +10,7 @@ mod metrics;
 mod routes;
 mod scheduler;
 mod state;
+pub mod status_page;
 mod upload;
 
 use clap::{Parser, Subcommand};

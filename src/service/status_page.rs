@@ -131,6 +131,7 @@ tr.empty td { color: var(--muted); font-style: italic; }
 .outcome-refused { background: #fdf0d9; color: #8a5a0c; }
 .state-running { background: #e3ecfb; color: #1d4fa8; }
 .state-succeeded { background: #dff3e7; color: #17693a; }
+.state-retrying { background: #fdf0d9; color: #8a5a0c; }
 .state-failed, .state-cancelled, .state-timed_out { background: #f9e0dd; color: #9c2a1f; }
 .buffer { display: grid; grid-template-columns: max-content minmax(160px, 360px) max-content; gap: 4px 12px;
   align-items: center; }

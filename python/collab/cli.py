@@ -8,6 +8,7 @@
     collab inspect recordings/x.mcap                       # validate and summarize recordings
     collab evaluate --policy noisy-scripted --suite MT10 --seed-set eval-v1 --episodes-per-task 10 \\
                     --mode policy|collab:N [--expert scripted] [--workers 2] [--out results.json]
+    collab flywheel [--dir flywheel-run] [--quick]           # collabd + demonstrations + v1 + collaboration + v2
     collab train --dataset DIR@VERSION --model vla-discrete|vla-continuous|vla-flow [--init CKPT] \\
                  --steps S --batch B [--select actor=expert ...] --out DIR [--progress-json]
 
@@ -106,6 +107,11 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, _Command]]:
     e.groups["evaluate"] = add_dataclass_arguments(e.parser, EvalConfig)
     e.groups["output"] = add_dataclass_arguments(e.parser, OutputOptions)
 
+    f = command("flywheel", "the whole loop on the embedded default: collabd, demonstrations, v1, collaboration, v2")
+    from .service.flywheel import FlywheelConfig
+
+    f.groups["flywheel"] = add_dataclass_arguments(f.parser, FlywheelConfig)
+
     t = command("train", "train a VLA policy on a dataset version (resumable: rerun the same command)")
     t.groups["train"] = add_dataclass_arguments(t.parser, TrainConfig, exclude=["select"])
     # --select repeats (each KEY=VALUE adds to the selection), which the generated flags do not do.
@@ -143,6 +149,13 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
         out["output"] = build(OutputOptions, given_["output"])
         try:
             out["evaluate"] = build(EvalConfig, given_["evaluate"])
+        except ValueError as e:
+            cmd.parser.error(str(e))
+    elif ns.cmd == "flywheel":
+        from .service.flywheel import FlywheelConfig
+
+        try:
+            out["flywheel"] = build(FlywheelConfig, given_["flywheel"])
         except ValueError as e:
             cmd.parser.error(str(e))
     elif ns.cmd == "train":
@@ -246,6 +259,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .evaluate.command import run_command
 
         return run_command(a["evaluate"], as_json=a["output"].json, progress=a["output"].progress)
+    if cmd == "flywheel":
+        from .service.flywheel import run as run_flywheel
+
+        run_flywheel(a["flywheel"])
+        return 0
     if cmd == "train":
         from .train.command import run_command as train_command
 

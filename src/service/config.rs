@@ -129,8 +129,11 @@ pub struct TrainConfig {
     pub select: Vec<String>,
     /// `--actor-weights` items (e.g. `expert=2`, `policy=1`).
     pub actor_weights: Vec<String>,
-    /// More `collab train` arguments (`--batch 32`, `--model-arg d_model=64`, ...).
+    /// More `collab train` arguments, every round (`--batch 32`, `--lr 1e-4`, ...).
     pub args: Vec<String>,
+    /// Arguments of the from-scratch round only: the architecture (`--chunk 1`,
+    /// `--model-arg d_model=64`, ...), which a fine-tune takes from its `--init` checkpoint.
+    pub scratch_args: Vec<String>,
     /// One attempt's limit in seconds (0: none).
     pub timeout_s: u64,
     /// Attempts after the first failure.
@@ -148,6 +151,7 @@ impl Default for TrainConfig {
             select: vec!["actor=expert".into()],
             actor_weights: Vec::new(),
             args: Vec::new(),
+            scratch_args: Vec::new(),
             timeout_s: 0,
             retries: 1,
             backoff_s: 5.0,
@@ -329,7 +333,8 @@ pub fn render(listen: &str, tokens: &[TokenEntry]) -> String {
          # steps = 2000                   # first round\n\
          # finetune_steps = 500           # later rounds (S)\n\
          # select = [\"actor=expert\"]      # the mix: demonstrations + the experts' collaboration steps\n\
-         # args = [\"--batch\", \"64\"]\n\
+         # args = [\"--batch\", \"64\"]     # every round\n\
+         # scratch_args = [\"--chunk\", \"1\"] # the from-scratch round only (the architecture)\n\
          # timeout_s = 7200\n\
          # retries = 1\n\
          # [models.evaluate]              # collab evaluate: candidate and incumbent on the same seeds\n\

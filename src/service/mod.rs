@@ -10,7 +10,8 @@ mod metrics;
 mod routes;
 mod scheduler;
 mod state;
-pub mod status_page;
+mod status;
+mod status_page;
 mod upload;
 
 use clap::{Parser, Subcommand};

@@ -47,8 +47,12 @@ pub fn router(state: Shared) -> Router {
         .route("/v1/models/{model}/rollback", post(rollback))
         .route("/v1/jobs/{id}/cancel", post(cancel_job))
         .route_layer(from_fn_with_state(state.clone(), auth::admin));
+    let page = Router::new()
+        .route("/", get(super::status::page))
+        .route_layer(from_fn_with_state(state.clone(), auth::page));
     Router::new()
         .route("/healthz", get(healthz))
+        .merge(page)
         .merge(read)
         .merge(ingest)
         .merge(admin)

@@ -346,12 +346,15 @@ fn train_spec(
             "--steps".into(),
             t.finetune_steps.to_string(),
         ]),
-        None => args.extend([
-            "--model".into(),
-            t.policy.clone(),
-            "--steps".into(),
-            t.steps.to_string(),
-        ]),
+        None => {
+            args.extend([
+                "--model".into(),
+                t.policy.clone(),
+                "--steps".into(),
+                t.steps.to_string(),
+            ]);
+            args.extend(t.scratch_args.iter().cloned());
+        }
     }
     for (flag, items) in [
         ("--select", &t.select),
@@ -538,6 +541,12 @@ fn register_once(reg: &mut Registry, model: &str, ckpt: &std::path::Path) -> any
         return Ok(v.version);
     }
     Ok(reg.register(model, ckpt, WHO)?.version)
+}
+
+/// `SUITE/SEED_SET/MODE` of the model's plan (as `Evaluation::setting` prints it).
+pub fn plan_setting(m: &ModelConfig) -> String {
+    let p = &m.evaluate;
+    format!("{}/{}/{}", p.suite, p.seed_set, p.mode)
 }
 
 /// Whether `ev` is an evaluation on the model's plan (same suite, seeds, mode, tasks and

@@ -96,14 +96,19 @@ impl JobRunner for LocalRunner {
     fn start(&self, spec: JobSpec) -> Result<Box<dyn JobHandle>> {
         check_spec(&spec)?;
         std::fs::create_dir_all(&spec.log_dir).map_err(io_at(&spec.log_dir))?;
-        let (stdout_log, stderr_log) = log_paths(&spec, 1);
+        // A job run again (by a restarted service) numbers its attempts on from the last
+        // one's, so every attempt's logs are kept.
+        let first = (1..)
+            .find(|k| !log_paths(&spec, *k).0.exists())
+            .expect("a free attempt number");
+        let (stdout_log, stderr_log) = log_paths(&spec, first);
         let shared = Arc::new(Shared {
             inner: Mutex::new(Inner {
                 status: JobStatus {
                     id: spec.id.clone(),
                     kind: spec.kind,
                     state: JobState::Running,
-                    attempt: 1,
+                    attempt: first,
                     progress: None,
                     last_event: None,
                     fraction: None,
@@ -119,11 +124,11 @@ impl JobRunner for LocalRunner {
             changed: Condvar::new(),
         });
         // Spawn the first attempt here so a program that cannot start is an error now.
-        let first = spawn_attempt(&spec, 1, &shared)?;
+        let running = spawn_attempt(&spec, first, &shared)?;
         let s = shared.clone();
         std::thread::Builder::new()
             .name(format!("job-{}", spec.id))
-            .spawn(move || supervise(spec, s, first))
+            .spawn(move || supervise(spec, s, running, first))
             .map_err(|e| TrainerError::Spawn {
                 job: "supervisor".into(),
                 program: "thread".into(),
@@ -340,11 +345,11 @@ fn describe(st: &std::process::ExitStatus) -> String {
     }
 }
 
-fn supervise(spec: JobSpec, shared: Arc<Shared>, first: Attempt) {
+fn supervise(spec: JobSpec, shared: Arc<Shared>, running: Attempt, first: u32) {
     let t0 = Instant::now();
     let mut backoff = spec.backoff;
-    let mut current = Some(first);
-    let mut attempt = 1;
+    let mut current = Some(running);
+    let mut attempt = first;
     loop {
         let running = match current.take() {
             Some(a) => a,
@@ -372,8 +377,8 @@ fn supervise(spec: JobSpec, shared: Arc<Shared>, first: Attempt) {
             ),
             End::Cancelled => (JobState::Cancelled, None, Some("cancelled".into())),
         };
-        let retry =
-            matches!(state, JobState::Failed | JobState::TimedOut) && attempt <= spec.retries;
+        let retry = matches!(state, JobState::Failed | JobState::TimedOut)
+            && attempt - first < spec.retries;
         if !retry {
             finish(&shared, t0, state, code, error);
             return;

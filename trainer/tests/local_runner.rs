@@ -147,3 +147,74 @@ fn bad_specs_are_refused_before_anything_runs() {
         .unwrap();
     assert!(matches!(e, TrainerError::BadSpec { .. }), "{e}");
 }
+
+#[test]
+fn a_dead_services_job_is_stopped_and_run_again_with_its_logs_kept() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = sh(
+        "stale",
+        "echo started; sleep 60 & echo $! > child.pid; sleep 60",
+        tmp.path(),
+    );
+    s.cwd = Some(tmp.path().to_path_buf());
+    // The "old service": its job runs; then a new service finds it through the pid file.
+    let old = LocalRunner.start(s.clone()).unwrap();
+    let pid_file = tmp.path().join("stale.pgid");
+    let t0 = Instant::now();
+    while !(pid_file.exists() && tmp.path().join("child.pid").exists()) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the job never started"
+        );
+        std::thread::yield_now();
+    }
+    let child: i32 = std::fs::read_to_string(tmp.path().join("child.pid"))
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
+    assert!(
+        LocalRunner.stop_stale(&s).unwrap(),
+        "a live group was found"
+    );
+    let st = old.wait();
+    assert_eq!(st.state, JobState::Failed);
+    assert_eq!(st.error.as_deref(), Some("killed by signal 9"));
+    // The whole group went, the background child too (a zombie at most, until reaped; the
+    // signal reaches it asynchronously, so allow it a moment).
+    let gone = || {
+        std::fs::read_to_string(format!("/proc/{child}/stat"))
+            .map(|t| t.rsplit(") ").next().is_some_and(|r| r.starts_with('Z')))
+            .unwrap_or(true)
+    };
+    let t0 = Instant::now();
+    while !gone() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "the group's other process was killed"
+        );
+        std::thread::yield_now();
+    }
+    assert!(!LocalRunner.stop_stale(&s).unwrap(), "nothing left to stop");
+
+    s.args = vec!["-c".into(), "echo again".into()];
+    let st = LocalRunner.start(s).unwrap().wait();
+    assert_eq!((st.state, st.attempt), (JobState::Succeeded, 2));
+    assert!(st.stdout_log.ends_with("stale.attempt-2.stdout.log"));
+    let first = std::fs::read_to_string(tmp.path().join("stale.attempt-1.stdout.log")).unwrap();
+    assert_eq!(first, "started\n", "the first run's log is kept");
+}
+
+#[test]
+fn a_pid_file_of_a_reused_pid_is_not_killed() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Our own pid with a start time that is not ours: a pid reused since the file was written.
+    std::fs::write(
+        tmp.path().join("reused.pgid"),
+        format!("{} 1\n", std::process::id()),
+    )
+    .unwrap();
+    let s = sh("reused", "true", tmp.path());
+    assert!(!LocalRunner.stop_stale(&s).unwrap());
+    assert!(!tmp.path().join("reused.pgid").exists());
+}

@@ -605,3 +605,101 @@ fn a_second_service_on_the_same_data_folder_is_refused() {
         "{err}"
     );
 }
+
+#[test]
+fn the_status_page_takes_a_read_token_once_and_then_its_cookie() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = start(tmp.path(), |t| t);
+    let no_redirects = || -> ureq::Agent {
+        ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            .max_redirects(0)
+            .build()
+            .into()
+    };
+    assert_eq!(s.get("/", None).0, 401);
+    let read = s.tokens["read"].as_str().unwrap();
+    let resp = no_redirects()
+        .get(format!("{}/?token={read}", s.base))
+        .call()
+        .unwrap();
+    assert_eq!(resp.status().as_u16(), 303);
+    assert_eq!(resp.headers()["location"], "/");
+    let cookie = resp.headers()["set-cookie"].to_str().unwrap().to_string();
+    assert!(
+        cookie.contains("HttpOnly") && cookie.contains(read),
+        "{cookie}"
+    );
+    let pair = cookie.split(';').next().unwrap().to_string();
+    let mut page = no_redirects()
+        .get(format!("{}/", s.base))
+        .header("Cookie", &pair)
+        .call()
+        .unwrap();
+    assert_eq!(page.status().as_u16(), 200);
+    assert!(page.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/html"));
+    let html = page.body_mut().read_to_string().unwrap();
+    assert!(
+        html.starts_with("<!DOCTYPE html>") || html.starts_with("<!doctype html>"),
+        "{}",
+        &html[..80]
+    );
+    // The cookie opens the page only, never the API; a wrong token in it is refused.
+    let api = no_redirects()
+        .get(format!("{}/v1/models", s.base))
+        .header("Cookie", &pair)
+        .call()
+        .unwrap();
+    assert_eq!(api.status().as_u16(), 401);
+    let bad = no_redirects()
+        .get(format!("{}/?token=nope", s.base))
+        .call()
+        .unwrap();
+    assert_eq!(bad.status().as_u16(), 401);
+    assert_eq!(s.get("/", Some("read")).0, 200, "a bearer header works too");
+}
+
+#[test]
+fn the_inbox_ingests_dropped_recordings_and_quarantines_bad_ones() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = start(tmp.path(), |t| t.replace("poll_s = 2.0", "poll_s = 0.1"));
+    let inbox = s.dir.join("inbox/demo");
+    std::fs::create_dir_all(&inbox).unwrap();
+    let good = recording(tmp.path(), "inbox-good", 2);
+    // Written whole elsewhere, then renamed in (what the docs ask of writers); a `.part`
+    // file being written is left alone.
+    std::fs::write(tmp.path().join("a.tmp"), &good).unwrap();
+    std::fs::write(inbox.join("b.mcap.part"), &good[..good.len() / 2]).unwrap();
+    std::fs::rename(tmp.path().join("a.tmp"), inbox.join("a.mcap")).unwrap();
+    std::fs::write(inbox.join("c.mcap"), b"not an mcap file").unwrap();
+    let t0 = std::time::Instant::now();
+    while !(s.dir.join("inbox/demo/processed/a.mcap").exists() && !inbox.join("c.mcap").exists()) {
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(60),
+            "the inbox was not processed"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(
+        inbox.join("b.mcap.part").exists(),
+        "partial files are ignored"
+    );
+    let (episodes, verified) = episodes_and_verify(&s.dir.join("datasets/demo"));
+    assert_eq!((episodes, verified), (2, true));
+    let q = Command::new(COLLAB_DATA)
+        .args(["quarantine", "ls", "--json"])
+        .arg(s.dir.join("datasets/demo"))
+        .output()
+        .unwrap();
+    let listed = String::from_utf8_lossy(&q.stdout);
+    assert!(
+        listed.contains("c.mcap"),
+        "the bad file is in the quarantine: {listed}"
+    );
+    let (_, m) = s.get("/metrics", Some("read"));
+    let text = m.as_str().unwrap();
+    assert!(text.contains("collab_ingested_episodes_total 2"), "{text}");
+}

@@ -676,7 +676,9 @@ fn the_inbox_ingests_dropped_recordings_and_quarantines_bad_ones() {
     std::fs::rename(tmp.path().join("a.tmp"), inbox.join("a.mcap")).unwrap();
     std::fs::write(inbox.join("c.mcap"), b"not an mcap file").unwrap();
     let t0 = std::time::Instant::now();
-    while !(s.dir.join("inbox/demo/processed/a.mcap").exists() && !inbox.join("c.mcap").exists()) {
+    let done =
+        || s.dir.join("inbox/demo/processed/a.mcap").exists() && !inbox.join("c.mcap").exists();
+    while !done() {
         assert!(
             t0.elapsed() < std::time::Duration::from_secs(60),
             "the inbox was not processed"

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 
-from collab.service import Daemon
+from collab.service import CollabdError, Daemon
 from conftest import ROOT, collab_data, collab_data_json
 
 pytest.importorskip("torch")
@@ -156,6 +156,11 @@ def test_every_job_completed_once_and_the_incumbent_evaluation_was_reused(flywhe
     assert all(j["state"] == "succeeded" for j in jobs.values()), {k: j["state"] for k, j in jobs.items()}
     c = flywheel["client"]
     assert [len(c.evaluations(f"m@{v}")) for v in (1, 2)] == [1, 1], "each version evaluated once"
+    with pytest.raises(CollabdError) as e:
+        c.request("POST", "/v1/jobs/m-r1-train/cancel")
+    assert e.value.status == 409 and "not running" in e.value.message
+    log = c.job_log("m-r1-train", stream="stdout")
+    assert '"event": "progress"' in log and log.rstrip().endswith("}"), log[-500:]
     assert len(flywheel["versions"]) == 2, "each round registered one version"
     # The killed training resumed from its training state rather than starting over, and
     # every attempt's log is kept.

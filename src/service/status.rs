@@ -199,7 +199,7 @@ fn model_status(
             }
             let production = vs
                 .iter()
-                .find(|v| v.aliases.iter().any(|a| *a == m.alias))
+                .find(|v| v.aliases.contains(&m.alias))
                 .map(|v| v.version);
             (rows, production)
         }

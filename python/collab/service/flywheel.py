@@ -33,6 +33,7 @@ class FlywheelConfig:
     collab_per_task: int = option(10, "collaboration episodes per task (round 2's data)")
     n: int = option(4, "collaboration schedule: N policy steps, then 1 expert step")
     image_size: int = option(64, "camera resolution")
+    state: str = option("proprio", "observation.state: proprio (4-d, the paper's) or full (39-d, learns faster)")
     policy: str = option("vla-discrete", "the head trained from scratch in round 1")
     steps: int = option(2000, "round 1 training steps (from scratch)")
     finetune_steps: int = option(600, "round 2 fine-tuning steps (S), from the production checkpoint")
@@ -47,7 +48,8 @@ class FlywheelConfig:
         if self.quick:
             self.tasks = self.tasks or ["reach-v3", "drawer-close-v3"]
             self.demos_per_task, self.collab_per_task, self.eval_per_task = 6, 6, 3
-            self.image_size, self.steps, self.finetune_steps, self.batch = 32, 300, 200, 32
+            self.image_size, self.steps, self.finetune_steps, self.batch = 32, 600, 200, 32
+            self.state = "full"
             self.max_steps = min(self.max_steps, 200)
         self.tasks = list(self.tasks or DEFAULT_TASKS)
         for name in ("demos_per_task", "collab_per_task", "n", "steps", "finetune_steps", "eval_per_task", "workers"):
@@ -85,9 +87,10 @@ args = ["--max-steps", "{cfg.max_steps}"]
 """
 
 
-#: The gate of this demo: paired on the same seeds, no average loss, no task dropping by
-#: more than half; significance is left out at these episode counts (see docs/registry.md).
-GATE = 'mode = "policy"\nmin_episodes = 1\nmin_mean_gain = 0.0\nmax_task_drop = 0.5\n'
+#: The gate of this demo: paired on the same seeds, no average loss and no task dropping by
+#: more than half. Significance (McNemar, `alpha`) is switched off: at 50 paired episodes a
+#: gain of a few points cannot reach it (docs/registry.md); a production gate keeps it.
+GATE = 'mode = "policy"\nmin_episodes = 1\nmin_mean_gain = 0.0\nmax_task_drop = 0.5\nalpha = 1.0\n'
 
 
 def _collab(args: list[str], capture: bool = False) -> str:
@@ -123,8 +126,8 @@ class _Progress:
                 self.seen[j["id"]] = j["state"]
             if j["state"] == "running" and st.get("fraction") is not None:
                 if self.bar is None:
-                    self.bar = self.tqdm(total=1000, desc=j["id"], unit="‰", leave=False)
-                self.bar.n = int(st["fraction"] * 1000)
+                    self.bar = self.tqdm(total=100, desc=j["id"], unit="%", leave=False)
+                self.bar.n = int(st["fraction"] * 100)
                 self.bar.refresh()
 
     def close(self) -> None:
@@ -162,7 +165,7 @@ def run(cfg: FlywheelConfig) -> dict[str, Any]:
         admin = daemon.client("admin")
         page = f"{daemon.url}/?token={daemon.tokens['read']}"
         print(f"collabd: {daemon.url}  (status page: {page})")
-        env = ["--suite", "MT10", "--tasks", *cfg.tasks, "--image-size", str(cfg.image_size), "--state", "proprio",
+        env = ["--suite", "MT10", "--tasks", *cfg.tasks, "--image-size", str(cfg.image_size), "--state", cfg.state,
                "--workers", str(cfg.workers), "--max-steps", str(cfg.max_steps)]
 
         print(f"1/5 collecting {cfg.demos_per_task} scripted demonstrations per task ({len(cfg.tasks)} tasks)")
@@ -194,7 +197,6 @@ def run(cfg: FlywheelConfig) -> dict[str, Any]:
 
         print("4/5 round 2: collabd fine-tunes v2 from production, evaluates it on the same seeds, gates it")
         t0 = time.monotonic()
-        prog = _Progress(admin)
         final = admin.wait_round("flywheel", 2, timeout=6 * 3600, on_tick=prog)
         prog.close()
         times["round 2 (fine-tune + evaluate + gate)"] = time.monotonic() - t0

@@ -126,9 +126,10 @@ class _Progress:
                 self.seen[j["id"]] = j["state"]
             if j["state"] == "running" and st.get("fraction") is not None:
                 if self.bar is None:
-                    self.bar = self.tqdm(total=100, desc=j["id"], unit="%", leave=False)
-                self.bar.n = int(st["fraction"] * 100)
-                self.bar.refresh()
+                    self.bar = self.tqdm(total=100, desc=j["id"], unit="%", leave=False, mininterval=1.0)
+                pct = int(st["fraction"] * 100)
+                if pct != self.bar.n:
+                    self.bar.update(pct - self.bar.n)
 
     def close(self) -> None:
         if self.bar is not None:

@@ -427,26 +427,7 @@ fn sigterm_mid_upload_finishes_the_upload_then_exits_cleanly() {
         )
     });
     // Wait (bounded) until the server is receiving the body, then ask it to stop.
-    let uploads = s.dir.join("uploads/demo");
-    let t0 = std::time::Instant::now();
-    loop {
-        let receiving = std::fs::read_dir(&uploads)
-            .into_iter()
-            .flatten()
-            .flatten()
-            .any(|e| {
-                e.file_name().to_string_lossy().starts_with(".incoming")
-                    && e.metadata().map(|m| m.len() > 0).unwrap_or(false)
-            });
-        if receiving {
-            break;
-        }
-        assert!(
-            t0.elapsed() < std::time::Duration::from_secs(30),
-            "the upload never started"
-        );
-        std::thread::yield_now();
-    }
+    wait_receiving(&s.dir.join("uploads/demo"));
     let pid = s.child.id().to_string();
     assert!(Command::new("kill")
         .args(["-TERM", &pid])
@@ -466,6 +447,28 @@ fn sigterm_mid_upload_finishes_the_upload_then_exits_cleanly() {
         .unwrap();
     let info: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(info["total_episodes"], 3);
+}
+
+/// Waits (bounded) until the server is receiving an upload's body into `uploads`.
+fn wait_receiving(uploads: &Path) {
+    let t0 = std::time::Instant::now();
+    let receiving = || {
+        std::fs::read_dir(uploads)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .any(|e| {
+                e.file_name().to_string_lossy().starts_with(".incoming")
+                    && e.metadata().map(|m| m.len() > 0).unwrap_or(false)
+            })
+    };
+    while !receiving() {
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(30),
+            "the upload never started"
+        );
+        std::thread::yield_now();
+    }
 }
 
 /// The dataset's episode count and `collab-data verify`'s verdict.
@@ -522,22 +525,7 @@ fn kill_9_mid_body_or_mid_commit_then_resend_lands_every_episode_once() {
             .is_err()
     });
     let uploads = s.dir.join("uploads/demo");
-    let t0 = std::time::Instant::now();
-    while !std::fs::read_dir(&uploads)
-        .into_iter()
-        .flatten()
-        .flatten()
-        .any(|e| {
-            e.file_name().to_string_lossy().starts_with(".incoming")
-                && e.metadata().map(|m| m.len() > 0).unwrap_or(false)
-        })
-    {
-        assert!(
-            t0.elapsed() < std::time::Duration::from_secs(30),
-            "the upload never started"
-        );
-        std::thread::yield_now();
-    }
+    wait_receiving(&uploads);
     s.child.kill().unwrap(); // SIGKILL
     s.child.wait().unwrap();
     drop(_go);

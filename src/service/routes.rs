@@ -181,15 +181,16 @@ async fn model(
     Path(model): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
     let r = parse_ref(&model)?;
+    if model.contains('@') {
+        // The deployment query answers inline: one indexed SQLite read and a few stats
+        // (tens of µs, measured by bench/registry_resolve.py), less than the hand-off to the
+        // blocking pool and back costs (bench/deploy_query_vs_mlflow.py).
+        let res = s.with_registry(|reg| reg.resolve(&r))?;
+        return Ok(Json(crate::cli::registry::resolved_json(&res)));
+    }
     blocking(move || {
-        if model.contains('@') {
-            let res = s.with_registry(|reg| reg.resolve(&r))?;
-            Ok(Json(crate::cli::registry::resolved_json(&res)))
-        } else {
-            let (m, v) =
-                s.with_registry(|reg| Ok((reg.model(&r.name)?, reg.versions(&r.name)?)))?;
-            Ok(Json(json!({"model": m, "versions": v})))
-        }
+        let (m, v) = s.with_registry(|reg| Ok((reg.model(&r.name)?, reg.versions(&r.name)?)))?;
+        Ok(Json(json!({"model": m, "versions": v})))
     })
     .await
 }
@@ -217,6 +218,10 @@ async fn history(
 
 /// axum's own rejections (a malformed body or path) as our JSON errors.
 fn bad_json(e: JsonRejection) -> ApiError {
+    ApiError::new(e.status(), "bad_request", e.body_text())
+}
+
+fn bad_query(e: QueryRejection) -> ApiError {
     ApiError::new(e.status(), "bad_request", e.body_text())
 }
 
@@ -335,7 +340,7 @@ async fn buffer(
     q: Result<Query<BufferQuery>, QueryRejection>,
 ) -> Result<Json<Value>, ApiError> {
     check_dataset_name(&name)?;
-    let Query(q) = q.map_err(|e| ApiError::new(e.status(), "bad_request", e.body_text()))?;
+    let Query(q) = q.map_err(bad_query)?;
     blocking(move || {
         let fill =
             collab_trainer::expert_buffer(&s.dataset_path(&name), q.since).map_err(
@@ -414,7 +419,7 @@ async fn jobs(
     State(s): State<Shared>,
     q: Result<Query<JobsQuery>, QueryRejection>,
 ) -> Result<Json<Value>, ApiError> {
-    let Query(q) = q.map_err(|e| ApiError::new(e.status(), "bad_request", e.body_text()))?;
+    let Query(q) = q.map_err(bad_query)?;
     blocking(move || {
         let recs = s.with_registry(|reg| reg.jobs(q.model.as_deref(), q.limit.unwrap_or(100)))?;
         let out: Vec<Value> = recs.iter().map(|r| scheduler::job_json(&s, r)).collect();
@@ -452,7 +457,7 @@ async fn job_logs(
     Path(id): Path<String>,
     q: Result<Query<LogsQuery>, QueryRejection>,
 ) -> Result<Response, ApiError> {
-    let Query(q) = q.map_err(|e| ApiError::new(e.status(), "bad_request", e.body_text()))?;
+    let Query(q) = q.map_err(bad_query)?;
     blocking(move || {
         let j = scheduler::job_json(&s, &find_job(&s, &id)?);
         let key = match q.stream.as_deref().unwrap_or("stdout") {

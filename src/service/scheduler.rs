@@ -486,11 +486,17 @@ fn ensure_job(
     Ok(None)
 }
 
-fn state_name(s: JobState) -> String {
-    serde_json::to_value(s)
+/// A unit enum's serde name (`JobState::TimedOut` -> `timed_out`, `Phase::Collecting` ->
+/// `collecting`): the names the API and the job table use.
+pub fn serde_name(v: impl serde::Serialize) -> String {
+    serde_json::to_value(v)
         .ok()
         .and_then(|v| v.as_str().map(String::from))
         .unwrap_or_default()
+}
+
+fn state_name(s: JobState) -> String {
+    serde_name(s)
 }
 
 fn training(

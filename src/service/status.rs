@@ -209,10 +209,7 @@ fn model_status(
     Ok(ModelStatus {
         name: m.name.clone(),
         dataset: m.dataset.clone(),
-        phase: serde_json::to_value(state.phase)
-            .ok()
-            .and_then(|v| v.as_str().map(String::from))
-            .unwrap_or_default(),
+        phase: super::scheduler::serde_name(state.phase),
         rounds: state.rounds,
         buffer,
         production,

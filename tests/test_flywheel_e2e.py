@@ -156,7 +156,7 @@ def test_every_job_completed_once_and_the_incumbent_evaluation_was_reused(flywhe
     assert all(j["state"] == "succeeded" for j in jobs.values()), {k: j["state"] for k, j in jobs.items()}
     c = flywheel["client"]
     assert [len(c.evaluations(f"m@{v}")) for v in (1, 2)] == [1, 1], "each version evaluated once"
-    with pytest.raises(CollabdError) as e:
+    with pytest.raises(CollabdError, match="409 conflict") as e:
         c.request("POST", "/v1/jobs/m-r1-train/cancel")
     assert e.value.status == 409 and "not running" in e.value.message
     log = c.job_log("m-r1-train", stream="stdout")

@@ -11,6 +11,8 @@
     collab flywheel [--dir flywheel-run] [--quick]           # collabd + demonstrations + v1 + collaboration + v2
     collab train --dataset DIR@VERSION --model vla-discrete|vla-continuous|vla-flow [--init CKPT] \\
                  --steps S --batch B [--select actor=expert ...] --out DIR [--progress-json]
+    collab bci evaluate --targets 8 --window 2.0 --snr-db -10 --trials 160 [--fs 128] [--channels 8] \\
+                        [--harmonics 3] [--seed 0] [--json]  # CCA and FBCCA on simulated SSVEP EEG
 
 The flags of ``collect`` and ``run`` are generated from `collab.runner.RunConfig` (and its
 `EnvConfig` / `RecordConfig`) by `collab.dataclass_cli`: every config field is a flag
@@ -31,6 +33,7 @@ from typing import Any
 
 from .dataclass_cli import add_dataclass_arguments, build, given, option
 from .evaluate.config import EvalConfig
+from .experts.bci.config import BCIEvaluateConfig
 from .runner.config import RunConfig, SuiteName
 from .train.config import TrainConfig
 
@@ -57,6 +60,11 @@ class SeedsOptions:
     seed_set: str = option("eval-v1", "named seed set")
     episodes_per_task: int | None = option(None, "first K variants per task (default: all 50)", metavar="K")
     fingerprint: bool = option(False, "also build the suite and print its fingerprint (needs collab[sim])")
+
+
+@dataclass
+class JsonOption:
+    json: bool = option(False, "print the result as JSON (instead of the table)")
 
 
 @dataclass
@@ -118,7 +126,22 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, _Command]]:
     sel = next(f for f in dataclasses.fields(TrainConfig) if f.name == "select")
     t.parser.add_argument("--select", action="extend", nargs="+", default=argparse.SUPPRESS, dest="select",
                           metavar="KEY=VALUE", help=sel.metadata["help"])
+
+    # `collab bci evaluate`: a command group with its own subcommands.
+    help_ = "the SSVEP brain-computer-interface expert (docs/bci.md)"
+    b = sub.add_parser("bci", help=help_, description=help_)
+    bsub = b.add_subparsers(dest="bci_cmd", required=True, metavar="{evaluate}")
+    help_ = "CCA and FBCCA accuracy and ITR on simulated SSVEP EEG (the same trials for both)"
+    be = bsub.add_parser("evaluate", help=help_, description=help_)
+    cmds["bci evaluate"] = _Command(be, {})
+    cmds["bci evaluate"].groups["bci"] = add_dataclass_arguments(be, BCIEvaluateConfig)
+    cmds["bci evaluate"].groups["output"] = add_dataclass_arguments(be, JsonOption)
     return ap, cmds
+
+
+def _command_name(ns: argparse.Namespace) -> str:
+    """The command's key in `_parser`'s table: ``"run"``, or ``"bci evaluate"`` for a group."""
+    return f"bci {ns.bci_cmd}" if ns.cmd == "bci" else ns.cmd
 
 
 def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
@@ -126,7 +149,8 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
     group is the `RunConfig` the command runs."""
     ap, cmds = _parser()
     ns = ap.parse_args(argv)
-    cmd = cmds[ns.cmd]
+    cmd_name = _command_name(ns)
+    cmd = cmds[cmd_name]
     given_ = {name: given(ns, args) for name, args in cmd.groups.items()}
     out: dict[str, Any] = {}
     if ns.cmd in ("collect", "run"):
@@ -166,7 +190,13 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
             out["train"] = build(TrainConfig, values)
         except ValueError as e:
             cmd.parser.error(str(e))
-    return ns.cmd, out
+    elif cmd_name == "bci evaluate":
+        out["output"] = build(JsonOption, given_["output"])
+        try:
+            out["bci"] = build(BCIEvaluateConfig, given_["bci"])
+        except ValueError as e:
+            cmd.parser.error(str(e))
+    return cmd_name, out
 
 
 def _cmd_run(cfg: RunConfig, output: OutputOptions, given: Sequence[str] = (), cmd: str = "run") -> int:
@@ -268,6 +298,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .train.command import run_command as train_command
 
         return train_command(a["train"])
+    if cmd == "bci evaluate":
+        from .experts.bci.evaluate import run_command as bci_evaluate
+
+        return bci_evaluate(a["bci"], as_json=a["output"].json)
     return 2  # pragma: no cover - argparse allows only the commands above
 
 

@@ -22,6 +22,8 @@ LIGHT_MODULES = [
     "collab.envs.suites",
     "collab.errors",
     "collab.experts",
+    "collab.experts.bci",
+    "collab.experts.bci.config",
     "collab.factory",
     "collab.policies",
     "collab.record",

@@ -1,0 +1,41 @@
+"""The SSVEP brain-computer-interface expert's signal processing (docs/bci.md).
+
+- `ssvep`: the target set (8 stimulus frequencies on 8..15 Hz -> +-x, +-y, +-z, gripper
+  open / close) and the sine/cosine references;
+- `decode`: CCA and filter-bank CCA decoders;
+- `simulate`: simulated SSVEP EEG at a per-channel SNR and a simulated user who attends the
+  target a scripted expert's move maps to;
+- `metrics`: accuracy and Wolpaw's information transfer rate;
+- `evaluate`: ``collab bci evaluate``.
+
+Importing this package loads numpy only; scipy is imported when an FBCCA decoder is built.
+"""
+
+from .config import BCIEvaluateConfig, DecoderConfig, SimConfig
+from .decode import CCADecoder, Decision, FBCCADecoder, canonical_correlations, make_decoder
+from .metrics import accuracy, itr_bits_per_min, wolpaw_bits
+from .simulate import BCIDecision, SimulatedBCI, SimulatedUser, signal_power, simulate_ssvep
+from .ssvep import MOVES, TargetSet, frequencies, references
+
+__all__ = [
+    "MOVES",
+    "BCIDecision",
+    "BCIEvaluateConfig",
+    "CCADecoder",
+    "Decision",
+    "DecoderConfig",
+    "FBCCADecoder",
+    "SimConfig",
+    "SimulatedBCI",
+    "SimulatedUser",
+    "TargetSet",
+    "accuracy",
+    "canonical_correlations",
+    "frequencies",
+    "itr_bits_per_min",
+    "make_decoder",
+    "references",
+    "signal_power",
+    "simulate_ssvep",
+    "wolpaw_bits",
+]

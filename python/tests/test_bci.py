@@ -13,6 +13,7 @@ import json
 import math
 import subprocess
 import sys
+import types
 import warnings
 
 import numpy as np
@@ -299,3 +300,71 @@ def test_importing_the_cli_loads_neither_scipy_nor_torch(subprocess_env):
     assert out.returncode == 0, out.stderr
     top = out.stdout
     assert "'scipy'" not in top and "'torch'" not in top and "'sklearn'" not in top
+
+
+# --- the LSL inlet (a stand-in pylsl: no headset, no liblsl here) ---------------------------
+
+
+class _FakeInfo:
+    def __init__(self, channels: int, rate: float) -> None:
+        self._c, self._r = channels, rate
+
+    def channel_count(self) -> int:
+        return self._c
+
+    def nominal_srate(self) -> float:
+        return self._r
+
+    def name(self) -> str:
+        return "fake-eeg"
+
+
+def _fake_pylsl(streams: list[_FakeInfo], data: np.ndarray | None = None) -> types.ModuleType:
+    m = types.ModuleType("pylsl")
+    m.resolve_byprop = lambda prop, value, timeout: streams
+
+    class StreamInlet:
+        def __init__(self, info, max_buflen):
+            self.pos = 0
+
+        def pull_chunk(self, timeout, max_samples):
+            chunk = data[self.pos : self.pos + 100]  # 100-sample chunks
+            self.pos += len(chunk)
+            return chunk.tolist(), list(range(len(chunk)))
+
+        def close_stream(self):
+            pass
+
+    m.StreamInlet = StreamInlet
+    return m
+
+
+def test_an_lsl_stream_of_the_wrong_channel_count_or_rate_is_refused(monkeypatch):
+    from collab.experts.bci.lsl import LSLInlet, StreamMismatch
+
+    for info, msg in [
+        (_FakeInfo(4, 128.0), r"LSL stream 'fake-eeg' has 4 channels but the decoder has channels=8"),
+        (_FakeInfo(8, 256.0), r"LSL stream 'fake-eeg' samples at 256 Hz but the decoder has fs=128 Hz"),
+        (_FakeInfo(8, 0.0), r"irregular sampling rate"),
+    ]:
+        monkeypatch.setitem(sys.modules, "pylsl", _fake_pylsl([info]))
+        with pytest.raises(StreamMismatch, match=msg):
+            LSLInlet(DecoderConfig())
+    monkeypatch.setitem(sys.modules, "pylsl", _fake_pylsl([]))
+    with pytest.raises(TimeoutError, match=r"no LSL stream with type='EEG'"):
+        LSLInlet(DecoderConfig(), timeout_s=0.1)
+
+
+def test_the_lsl_inlet_assembles_decodable_windows(monkeypatch):
+    from collab.experts.bci.lsl import LSLInlet
+
+    x, _ = _trials(3, SNR_DB, seed=4)  # targets 0, 1, 2 streamed back to back: 768 samples
+    stream = x.reshape(-1, 8)
+    monkeypatch.setitem(sys.modules, "pylsl", _fake_pylsl([_FakeInfo(8, 128.0)], stream))
+    inlet = LSLInlet(DecoderConfig())
+    np.testing.assert_array_equal(inlet.window(), stream[44:300])  # 3 chunks pulled, the newest 256 kept
+    w = inlet.window()
+    np.testing.assert_array_equal(w, stream[344:600])  # only samples after the last window
+    assert CCADecoder().decide(w).move == "-x"  # mostly target 1 (9 Hz)
+    with pytest.raises(TimeoutError, match=r"168 of 256 samples after 0.2 s"):
+        inlet.window(timeout_s=0.2)  # the stream ran dry

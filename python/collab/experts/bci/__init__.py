@@ -6,7 +6,8 @@
 - `simulate`: simulated SSVEP EEG at a per-channel SNR and a simulated user who attends the
   target a scripted expert's move maps to;
 - `metrics`: accuracy and Wolpaw's information transfer rate;
-- `evaluate`: ``collab bci evaluate``.
+- `evaluate`: ``collab bci evaluate``;
+- `lsl`: a Lab Streaming Layer inlet for headsets (pylsl, imported when one opens).
 
 Importing this package loads numpy only; scipy is imported when an FBCCA decoder is built.
 """

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
-import types
 import warnings
 
 import numpy as np
@@ -302,69 +302,50 @@ def test_importing_the_cli_loads_neither_scipy_nor_torch(subprocess_env):
     assert "'scipy'" not in top and "'torch'" not in top and "'sklearn'" not in top
 
 
-# --- the LSL inlet (a stand-in pylsl: no headset, no liblsl here) ---------------------------
+# --- the LSL inlet, against real LSL outlets on this machine (pylsl ships liblsl) ---------
 
 
-class _FakeInfo:
-    def __init__(self, channels: int, rate: float) -> None:
-        self._c, self._r = channels, rate
-
-    def channel_count(self) -> int:
-        return self._c
-
-    def nominal_srate(self) -> float:
-        return self._r
-
-    def name(self) -> str:
-        return "fake-eeg"
+def _outlet(name: str, channels: int, rate: float):
+    pylsl = pytest.importorskip("pylsl")
+    info = pylsl.StreamInfo(name, "EEG", channels, rate, "float32", f"{name}-{os.getpid()}")
+    return pylsl.StreamOutlet(info)
 
 
-def _fake_pylsl(streams: list[_FakeInfo], data: np.ndarray | None = None) -> types.ModuleType:
-    m = types.ModuleType("pylsl")
-    m.resolve_byprop = lambda prop, value, timeout: streams
-
-    class StreamInlet:
-        def __init__(self, info, max_buflen):
-            self.pos = 0
-
-        def pull_chunk(self, timeout, max_samples):
-            chunk = data[self.pos : self.pos + 100]  # 100-sample chunks
-            self.pos += len(chunk)
-            return chunk.tolist(), list(range(len(chunk)))
-
-        def close_stream(self):
-            pass
-
-    m.StreamInlet = StreamInlet
-    return m
-
-
-def test_an_lsl_stream_of_the_wrong_channel_count_or_rate_is_refused(monkeypatch):
+def test_an_lsl_stream_of_the_wrong_channel_count_or_rate_is_refused():
     from collab.experts.bci.lsl import LSLInlet, StreamMismatch
 
-    for info, msg in [
-        (_FakeInfo(4, 128.0), r"LSL stream 'fake-eeg' has 4 channels but the decoder has channels=8"),
-        (_FakeInfo(8, 256.0), r"LSL stream 'fake-eeg' samples at 256 Hz but the decoder has fs=128 Hz"),
-        (_FakeInfo(8, 0.0), r"irregular sampling rate"),
-    ]:
-        monkeypatch.setitem(sys.modules, "pylsl", _fake_pylsl([info]))
+    tag = f"collab-test-{os.getpid()}"
+    cases = [
+        (4, 128.0, r"has 4 channels but the decoder has channels=8"),
+        (8, 256.0, r"samples at 256 Hz but the decoder has fs=128 Hz"),
+        (8, 0.0, r"irregular sampling rate"),
+    ]
+    for k, (channels, rate, msg) in enumerate(cases):
+        out = _outlet(f"{tag}-{k}", channels, rate)
         with pytest.raises(StreamMismatch, match=msg):
-            LSLInlet(DecoderConfig())
-    monkeypatch.setitem(sys.modules, "pylsl", _fake_pylsl([]))
-    with pytest.raises(TimeoutError, match=r"no LSL stream with type='EEG'"):
-        LSLInlet(DecoderConfig(), timeout_s=0.1)
+            LSLInlet(DecoderConfig(), name=f"{tag}-{k}", timeout_s=5.0)
+        del out
+    with pytest.raises(TimeoutError, match=r"no LSL stream with name='nobody-streams-this'"):
+        LSLInlet(DecoderConfig(), name="nobody-streams-this", timeout_s=0.2)
 
 
-def test_the_lsl_inlet_assembles_decodable_windows(monkeypatch):
+def test_the_lsl_inlet_assembles_decodable_windows():
     from collab.experts.bci.lsl import LSLInlet
 
-    x, _ = _trials(3, SNR_DB, seed=4)  # targets 0, 1, 2 streamed back to back: 768 samples
-    stream = x.reshape(-1, 8)
-    monkeypatch.setitem(sys.modules, "pylsl", _fake_pylsl([_FakeInfo(8, 128.0)], stream))
-    inlet = LSLInlet(DecoderConfig())
-    np.testing.assert_array_equal(inlet.window(), stream[44:300])  # 3 chunks pulled, the newest 256 kept
-    w = inlet.window()
-    np.testing.assert_array_equal(w, stream[344:600])  # only samples after the last window
-    assert CCADecoder().decide(w).move == "-x"  # mostly target 1 (9 Hz)
-    with pytest.raises(TimeoutError, match=r"168 of 256 samples after 0.2 s"):
-        inlet.window(timeout_s=0.2)  # the stream ran dry
+    name = f"collab-test-eeg-{os.getpid()}"
+    out = _outlet(name, 8, 128.0)
+    inlet = LSLInlet(DecoderConfig(), name=name, timeout_s=5.0)
+    inlet.inlet.open_stream(timeout=5.0)
+    x, _ = _trials(2, SNR_DB, seed=4)  # targets 0 and 1: 2 x 256 samples
+    for trial in x:
+        out.push_chunk(trial.astype(np.float32).tolist())
+    first = inlet.window(timeout_s=10.0)
+    assert first.shape == (256, 8)
+    # Float32 on the wire: the window is the pushed samples, rounded.
+    np.testing.assert_allclose(first, x[0].astype(np.float32), rtol=0, atol=0)
+    assert CCADecoder().decide(first).move == "+x"  # target 0 (8 Hz)
+    second = inlet.window(timeout_s=10.0)
+    assert CCADecoder().decide(second).move == "-x"  # target 1 (9 Hz): only samples after the first window
+    with pytest.raises(TimeoutError, match=r"0 of 256 samples after 0.2 s"):
+        inlet.window(timeout_s=0.2)  # nothing more was pushed
+    inlet.close()

@@ -2,7 +2,8 @@
 
 Minimal so far: it finds an EEG stream, refuses one whose channel count or nominal rate
 differs from the decoder's (`StreamMismatch`, naming both), and assembles decision windows
-``(n_samples, channels)`` from pulled chunks. It has not yet run against a headset.
+``(n_samples, channels)`` from pulled chunks. Tested against real LSL outlets on loopback;
+not yet against a headset.
 """
 
 from __future__ import annotations

@@ -116,16 +116,7 @@ async fn metrics(State(s): State<Shared>) -> impl IntoResponse {
 
 async fn datasets(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {
     blocking(move || {
-        let mut names = Vec::new();
-        if let Ok(rd) = std::fs::read_dir(s.config.datasets_dir()) {
-            for e in rd.flatten() {
-                let n = e.file_name().to_string_lossy().into_owned();
-                if !n.ends_with(".collab") && !n.starts_with('.') {
-                    names.push(n);
-                }
-            }
-        }
-        names.sort();
+        let names = s.dataset_names();
         Ok(Json(json!(names)))
     })
     .await

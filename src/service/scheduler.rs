@@ -437,7 +437,7 @@ fn ensure_job(
         let mut rec = reg
             .job(id)?
             .ok_or_else(|| anyhow!("job {id} runs but has no record"))?;
-        rec.state = state_name(status.state);
+        rec.state = serde_name(status.state);
         rec.status = Some(serde_json::to_value(&status)?);
         rec.updated_at = now();
         reg.save_job(&rec)?;
@@ -446,7 +446,7 @@ fn ensure_job(
         }
         app.scheduler.lock_jobs().remove(id);
         let kind = format!("{:?}", status.kind).to_lowercase();
-        let outcome = state_name(status.state);
+        let outcome = serde_name(status.state);
         app.metrics
             .job_seconds
             .with_label_values(&[&kind, &outcome])
@@ -493,10 +493,6 @@ pub fn serde_name(v: impl serde::Serialize) -> String {
         .ok()
         .and_then(|v| v.as_str().map(String::from))
         .unwrap_or_default()
-}
-
-fn state_name(s: JobState) -> String {
-    serde_name(s)
 }
 
 fn training(

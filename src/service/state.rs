@@ -37,6 +37,19 @@ impl AppState {
         self.config.datasets_dir().join(name)
     }
 
+    /// The datasets under `datasets/`, by name (their stores `NAME.collab` and dot-files left out).
+    pub fn dataset_names(&self) -> Vec<String> {
+        let mut names: Vec<String> = std::fs::read_dir(self.config.datasets_dir())
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| !n.ends_with(".collab") && !n.starts_with('.'))
+            .collect();
+        names.sort();
+        names
+    }
+
     pub fn dataset_lock(&self, name: &str) -> Arc<Mutex<()>> {
         let mut m = self.dataset_locks.lock().unwrap_or_else(|p| p.into_inner());
         m.entry(name.into()).or_default().clone()

@@ -56,15 +56,8 @@ pub async fn page(
 }
 
 fn view(s: &Shared) -> Result<StatusView, ApiError> {
-    let mut names: Vec<String> = std::fs::read_dir(s.config.datasets_dir())
-        .into_iter()
-        .flatten()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| !n.ends_with(".collab") && !n.starts_with('.'))
-        .collect();
-    names.sort();
-    let datasets = names
+    let datasets = s
+        .dataset_names()
         .iter()
         .filter_map(|n| {
             DatasetReader::open(s.dataset_path(n))

@@ -1,12 +1,20 @@
 """Versioned datasets: a benchmark and a crash soak.
 
-    .venv/bin/python bench/versions_bench.py bench [--commits 1000]      # figures
+    .venv/bin/python bench/versions_bench.py bench [--commits 1000] [--compact-every 100]   # figures
+    .venv/bin/python bench/versions_bench.py many [--commits 2000]       # the issue's many-commits check
     .venv/bin/python bench/versions_bench.py soak [--trials 100] [--writers 2]
 
 bench: runs curate's `versions_bench` example (in-process appends of 2 episodes x 20 steps,
        32x32 PNG camera): commit latency (stage / put-if-absent / publish + meta refresh),
        ingest throughput, and the time to resolve HEAD and open the dataset at 1, 10, 100 and
        1000 commits, next to what replaying the log from version 0 costs (no checkpoints).
+       With --compact-every N a compaction (`Dataset::compact`) runs after every N appends;
+       the table then also shows the log's size (commits, checkpoints) and the snapshot and
+       reader open times at each mark.
+many:  curate's `many_commits_with_compactions_every_version_checks_out` test at --commits
+       (2000 by default): appends with compactions in between, every version opened and
+       compared with what it held as HEAD, sampled versions checked out and validated,
+       `verify` passing.
 soak:  `collab-data ingest` (the real binary) killed again and again: SIGKILL at a random
        moment or abort at a random named kill point (COLLAB_FAULT), one or several writers at
        once, each trial a new recording plus a re-sent old one. After every trial `verify`
@@ -41,15 +49,31 @@ POINTS = ["stage", "before-commit", "after-commit", "mid-publish", "after-publis
 def bench(args) -> None:
     out = ROOT / "bench" / "out"
     out.mkdir(parents=True, exist_ok=True)
+    name = f"versions-{args.commits}-c{args.compact_every}{'-gc' if args.gc else ''}.json"
     cmd = ["cargo", "run", "--quiet", "--release", "-p", "collab-curate", "--example", "versions_bench", "--",
-           "--commits", str(args.commits), "--json", str(out / "versions.json")]
+           "--commits", str(args.commits), "--compact-every", str(args.compact_every), "--json", str(out / name)]
+    if args.gc:
+        cmd.append("--gc")
     subprocess.run(cmd, cwd=ROOT, check=True)
-    rows = json.loads((out / "versions.json").read_text())
+    rows = json.loads((out / name).read_text())
     first, last = rows[0], rows[-1]
     print(f"\nfrom {first['commits']} to {last['commits']} commits: resolve HEAD "
           f"{first['resolve_head_ms']:.3f} -> {last['resolve_head_ms']:.3f} ms, writer open "
           f"{first['open_ms']:.2f} -> {last['open_ms']:.2f} ms (with checkpoints), replaying from "
           f"version 0 {first['replay_from_0_ms']:.2f} -> {last['replay_from_0_ms']:.2f} ms (without)")
+    print("reader open (DatasetReader::open of HEAD) and log size: "
+          + ", ".join(f"{r['commits']}: {r['reader_open_ms']:.2f} ms, "
+                      f"{r['log_commits_mb'] + r['log_checkpoints_mb']:.2f} MB" for r in rows))
+
+
+def many(args) -> None:
+    env = dict(os.environ, COLLAB_MANY_COMMITS=str(args.commits))
+    cmd = ["cargo", "test", "--release", "-p", "collab-curate", "--test", "versions_compact",
+           "many_commits_with_compactions_every_version_checks_out", "--", "--nocapture"]
+    t0 = time.monotonic()
+    subprocess.run(cmd, cwd=ROOT, check=True, env=env)
+    print(f"many: {args.commits} commits with compactions, every version checked: "
+          f"{time.monotonic() - t0:.0f}s")
 
 
 def record(path: Path, rng, n_episodes: int, uid: str) -> list[str]:
@@ -183,11 +207,17 @@ def main() -> None:
     sub = ap.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("bench")
     b.add_argument("--commits", type=int, default=1000)
+    b.add_argument("--compact-every", type=int, default=0, help="compact after every N appends (0: never)")
+    b.add_argument("--gc", action="store_true", help="gc (no grace) before each mark: the retained log size")
+    m = sub.add_parser("many")
+    m.add_argument("--commits", type=int, default=2000)
     s = sub.add_parser("soak")
     s.add_argument("--trials", type=int, default=100, help="kills to land (per writer)")
     s.add_argument("--writers", type=int, default=1)
     s.add_argument("--seed", type=int, default=4)
     args = ap.parse_args()
+    if args.cmd == "many":
+        return many(args)
     if not BIN.exists():
         raise SystemExit(f"{BIN} is missing: cargo build --release -p collab")
     bench(args) if args.cmd == "bench" else soak(args)

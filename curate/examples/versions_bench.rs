@@ -49,9 +49,16 @@ struct Args {
     /// Compact (merge small files into a new version) after every this many commits (0: never).
     #[arg(long, default_value_t = 0)]
     compact_every: usize,
+    /// Run gc (no grace period) before each mark's measurement: replaced files and
+    /// checkpoints but the newest removed (the log's retained size).
+    #[arg(long)]
+    gc: bool,
     /// Also write the figures to this JSON file.
     #[arg(long)]
     json: Option<String>,
+    /// Build the dataset here (kept afterwards) instead of in a temporary folder.
+    #[arg(long)]
+    keep: Option<std::path::PathBuf>,
 }
 
 /// Bytes of commits and of checkpoints in the log folder.
@@ -77,7 +84,9 @@ fn main() {
         steps,
         size,
         compact_every,
+        gc,
         json: json_out,
+        keep,
     } = Args::parse();
     let marks: Vec<usize> = [1, 10, 100, 1000, 2000, 10_000]
         .into_iter()
@@ -85,7 +94,7 @@ fn main() {
         .collect();
 
     let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("ds");
+    let root = keep.unwrap_or_else(|| dir.path().join("ds"));
     let mut seed = 0u64;
     let mut batch = || {
         let b: Vec<_> = (0..per)
@@ -155,6 +164,9 @@ fn main() {
             median(tail(&refresh_s)),
         );
         let fps = frames as f64 / stage_s.iter().chain(&put_s).chain(&refresh_s).sum::<f64>();
+        if gc {
+            collab_curate::gc(&root, std::time::Duration::ZERO, false).unwrap();
+        }
         let log = versions::open_log(&root).unwrap();
         let head_s = time(20, || log.head().unwrap());
         let open_s = time(5, || Dataset::open(&root).unwrap());

@@ -154,6 +154,21 @@ impl FeatureStats {
 pub struct Stats(pub Vec<(String, FeatureStats)>);
 
 impl Stats {
+    /// These stats as a stats.json (or the log) holds them: the in-memory `float32` flags of
+    /// a fresh episode's stats cleared. What is folded onto stats read back from anywhere.
+    pub fn into_stored(mut self) -> Stats {
+        for (_, f) in self.0.iter_mut() {
+            f.float32 = false;
+        }
+        self
+    }
+
+    /// Whether some feature's stats carry the in-memory `float32` flag (a fresh episode's
+    /// own stats, which folding treats differently from the same numbers read back).
+    pub fn has_float32_flags(&self) -> bool {
+        self.0.iter().any(|(_, f)| f.float32)
+    }
+
     pub fn get(&self, feature: &str) -> Option<&FeatureStats> {
         self.0.iter().find(|(k, _)| k == feature).map(|(_, s)| s)
     }

@@ -28,7 +28,7 @@ use crate::stage::{self, SkippedEpisode, StagedAppend, StatsCache};
 use crate::stats::Stats;
 use crate::tasks;
 use crate::versions::adopt;
-use crate::versions::commit::{Commit, Operation};
+use crate::versions::commit::{Commit, Operation, StatsFold};
 use crate::versions::compact::{self, CompactOptions, CompactReport};
 use crate::versions::consistency;
 use crate::versions::fault;
@@ -655,15 +655,50 @@ impl Dataset {
         c.meta.total_frames = self.snap.info.total_frames + staged.frames;
         c.meta.total_tasks = staged.tasks.len() as u64;
         c.meta.tasks_added = staged.new_tasks.clone();
-        c.meta.stats = staged.stats_after.clone();
+        match self.stats_fold(version, staged) {
+            Some(fold) => c.meta.stats_fold = Some(fold),
+            None => c.meta.stats = staged.stats_after.clone(),
+        }
         fault::point("before-commit")?;
         if self.log.try_commit(&c)? == Put::AlreadyExists {
             return Err(CurateError::VersionConflict { version });
         }
         fault::point("after-commit")?;
         self.snap.apply(&c)?;
+        // The snapshot holds what the log says (a stats_fold commit's stats are what folding
+        // its episodes gives, which is `stats_after`), without this process's float32 flags;
+        // `self.stats` keeps them, to fold the next append as LeRobot's writer would.
+        self.snap.stats = staged.stats_after.clone().map(Stats::into_stored);
         self.stats = staged.stats_after.clone();
         Ok(version)
+    }
+
+    /// Whether an append's commit may leave its stats out (`stats_fold`: readers fold its
+    /// episodes' stats into the version before's, getting exactly `stats_after`): not at a
+    /// checkpoint (which keeps the whole stats.json once), nor without checkpoints, nor
+    /// when the stats before are a fresh episode's own (float32 arrays in memory, which the
+    /// log cannot say), nor when its episodes disagree on which stats are float32.
+    fn stats_fold(&self, version: u64, staged: &StagedAppend) -> Option<StatsFold> {
+        let base = self.stats.as_ref()?;
+        if self.log.checkpoint_interval() == 0 || self.log.due(version) {
+            return None;
+        }
+        if base.has_float32_flags() {
+            return None;
+        }
+        let flags = |s: &Stats| -> Vec<String> {
+            s.0.iter()
+                .filter(|(_, f)| f.float32)
+                .map(|(k, _)| k.clone())
+                .collect()
+        };
+        let first = flags(staged.episode_stats.first()?);
+        if staged.episode_stats.iter().any(|s| flags(s) != first)
+            || staged.episode_stats.len() != staged.entries.len()
+        {
+            return None;
+        }
+        Some(StatsFold { float32: first })
     }
 
     /// Merges the small data and episodes files at the end of the dataset into larger ones,
@@ -712,6 +747,9 @@ impl Dataset {
             c.meta.total_episodes = self.snap.info.total_episodes;
             c.meta.total_frames = self.snap.info.total_frames;
             c.meta.total_tasks = self.snap.tasks.len() as u64;
+            // The whole stats.json: replaying a later version then never needs the episodes
+            // files this compaction replaces (gc may remove them).
+            c.meta.stats = self.stats.clone();
             let discard = |root: &Path| {
                 let _ = std::fs::remove_dir_all(root.join(&st.staging));
             };

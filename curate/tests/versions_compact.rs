@@ -366,3 +366,113 @@ fn many_commits_with_compactions_every_version_checks_out() {
     assert!(v.ok(), "{v:#?}");
     assert!(files_of(&root, FileKind::Data) < 40);
 }
+
+/// Stats without their in-memory float32 flags (what a stats.json holds).
+fn plain(s: Option<&collab_curate::Stats>) -> Option<collab_curate::Stats> {
+    s.cloned().map(|mut s| {
+        for (_, f) in s.0.iter_mut() {
+            f.float32 = false;
+        }
+        s
+    })
+}
+
+/// Appends between checkpoints leave their stats out (folded back from the episodes files
+/// at read time, exactly what the writer computed); a log written before that, with the
+/// whole stats.json in every commit, still opens, reads and grows.
+#[test]
+fn stats_once_per_checkpoint_and_old_logs_with_stats_in_every_commit_still_open() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    let mut ds = create(&root, 10);
+    let mut writer_stats = Vec::new();
+    for i in 0..23u64 {
+        let eps: Vec<Episode> = (0..1 + i % 3)
+            .map(|j| {
+                ep(
+                    &format!("s{i}-{j}"),
+                    i * 7 + j,
+                    2 + (i as usize + j as usize) % 4,
+                )
+            })
+            .collect();
+        ds.append(&eps).unwrap();
+        writer_stats.push(plain(ds.stats()));
+    }
+    let log = versions::open_log(&root).unwrap();
+    let carried: Vec<u64> = (1..=23)
+        .filter(|v| log.get(*v).unwrap().meta.stats.is_some())
+        .collect();
+    // The first append, the next (its base is one fresh episode's stats, float32 arrays in
+    // LeRobot's memory, which a stats.json cannot say), then one per checkpoint.
+    assert_eq!(carried, vec![1, 2, 10, 20], "versions carrying stats.json");
+    for v in 1..=23u64 {
+        let s = log.snapshot(v).unwrap();
+        assert_eq!(
+            s.stats,
+            writer_stats[v as usize - 1],
+            "stats of version {v}"
+        );
+        let r = DatasetReader::open_version(&root, v).unwrap();
+        assert_eq!(r.stats().unwrap(), writer_stats[v as usize - 1], "{v}");
+    }
+    let v = collab_curate::verify(&root).unwrap();
+    assert!(v.ok(), "{v:#?}");
+    let before = all_versions(&root, true);
+
+    // The same log as the code before stats_fold wrote it: every commit carries its whole
+    // stats.json (in feature order), and no checkpoint.
+    let store = ds.store().to_path_buf();
+    drop(ds);
+    for v in 1..=23u64 {
+        let path = store.join(versions::log::commit_path(v));
+        let text = std::fs::read_to_string(&path).unwrap();
+        let Some(at) = text.find(",\"stats_fold\":{") else {
+            continue;
+        };
+        let end = at + text[at..].find("]}").unwrap() + 2;
+        let stats = serde_json::to_string(&log.snapshot(v).unwrap().stats).unwrap();
+        let old = format!("{}{}", &text[..at], &text[end..])
+            .replace("\"stats\":null", &format!("\"stats\":{stats}"));
+        assert!(!old.contains("stats_fold"));
+        std::fs::write(&path, old).unwrap();
+    }
+    for e in std::fs::read_dir(store.join("_collab/log"))
+        .unwrap()
+        .flatten()
+    {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.contains("checkpoint") {
+            std::fs::remove_file(e.path()).unwrap();
+        }
+    }
+    let log = versions::open_log(&root).unwrap();
+    assert!((1..=23).all(|v| log.get(v).unwrap().meta.stats.is_some()));
+    assert_eq!(all_versions(&root, true), before);
+    for v in 1..=23u64 {
+        assert_eq!(log.snapshot(v).unwrap().stats, writer_stats[v as usize - 1]);
+    }
+    assert!(collab_curate::verify(&root).unwrap().ok());
+    // It grows as any log: appends (folding onto the old commits' stats), a compaction.
+    let mut w = Dataset::open_with(
+        &root,
+        &StoreOptions {
+            checkpoint_interval: 10,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    w.append(&[ep("new-1", 301, 3)]).unwrap();
+    w.append(&[ep("new-2", 302, 2)]).unwrap();
+    let want = plain(w.stats());
+    w.compact(&CompactOptions::default()).unwrap();
+    let log = versions::open_log(&root).unwrap();
+    assert!(log.get(25).unwrap().meta.stats_fold.is_some());
+    assert_eq!(log.snapshot(26).unwrap().stats, want);
+    let v = collab_curate::verify(&root).unwrap();
+    assert!(v.ok(), "{v:#?}");
+    let after = all_versions(&root, true);
+    for (v, c) in &before {
+        assert_eq!(&after[v], c, "version {v}");
+    }
+}

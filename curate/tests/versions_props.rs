@@ -278,29 +278,67 @@ fn check_rolled_forward(root: &Path, committed: &[String]) {
     }
 }
 
+/// Runs `ops` on a new dataset, checking the invariants after each; at the end verify
+/// passes, gc clears what was left, verify passes with no notes.
+fn run(ops: &[Op]) -> std::result::Result<(), TestCaseError> {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    let first =
+        Dataset::create(&root, "local/p", &DatasetSpec::for_episode(&ep(0)).unwrap()).unwrap();
+    let mut world = World {
+        root: &root,
+        writers: [Some(first), None],
+        staged: [None, None],
+        committed: Vec::new(),
+    };
+    for op in ops {
+        world.apply(op);
+        if versions::has_log(&root) {
+            world.check();
+        }
+    }
+    // Whatever was left staged or half-done: verify passes, gc clears it, verify passes.
+    let mut w = Dataset::open(&root).unwrap();
+    let _ = w.refresh_meta();
+    let v = collab_curate::verify(&root).unwrap();
+    prop_assert!(v.ok(), "{:#?}", v.problems);
+    collab_curate::gc(&root, std::time::Duration::ZERO, false).unwrap();
+    world.check();
+    let v = collab_curate::verify(&root).unwrap();
+    prop_assert!(v.ok() && v.notes.is_empty(), "{:#?}", v);
+    Ok(())
+}
+
+/// Cases: `PROPTEST_CASES` (40 by default; CI's fresh-clone run sets more).
+fn cases() -> u32 {
+    std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(40)
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 40, max_shrink_iters: 200, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(), max_shrink_iters: 200, failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
     fn any_interleaving_of_appends_and_crashes_replays_to_a_valid_state(ops in prop::collection::vec(op(), 1..10)) {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().join("ds");
-        let first = Dataset::create(&root, "local/p", &DatasetSpec::for_episode(&ep(0)).unwrap()).unwrap();
-        let mut world = World { root: &root, writers: [Some(first), None], staged: [None, None], committed: Vec::new() };
-        for op in &ops {
-            world.apply(op);
-            if versions::has_log(&root) {
-                world.check();
-            }
-        }
-        // Whatever was left staged or half-done: verify passes, gc clears it, verify passes.
-        let mut w = Dataset::open(&root).unwrap();
-        let _ = w.refresh_meta();
-        let v = collab_curate::verify(&root).unwrap();
-        prop_assert!(v.ok(), "{:#?}", v.problems);
-        collab_curate::gc(&root, std::time::Duration::ZERO, false).unwrap();
-        world.check();
-        let v = collab_curate::verify(&root).unwrap();
-        prop_assert!(v.ok() && v.notes.is_empty(), "{:#?}", v);
+        run(&ops)?;
     }
+}
+
+/// The case the property test found against the first "stats once per checkpoint" (d3ab5d4):
+/// writer 1's first append leaves one fresh episode's stats in its memory (float32 arrays,
+/// as in LeRobot's writer); writer 0 then appends on what the log says, its commit carrying
+/// `stats_fold`; writer 1 catches up by folding that commit onto its own flagged copy (std
+/// squared in float32, not float64) and so computes other stats for version 2 than a reader
+/// does, commits version 3 folded on them, and publishes a meta/stats.json that `verify`
+/// finds differs from version 3's.
+#[test]
+fn regression_fold_onto_another_writers_fresh_stats() {
+    run(&[
+        Op::Append(1, vec![0]),
+        Op::Append(0, vec![2]),
+        Op::Append(1, vec![1]),
+    ])
+    .unwrap();
 }

@@ -52,6 +52,7 @@ pub(crate) fn header(version: u64, operation: Operation, txn: String) -> Commit 
             total_tasks: 0,
             tasks_added: Vec::new(),
             stats: None,
+            stats_fold: None,
             repo_id: None,
             info: None,
         },
@@ -140,6 +141,7 @@ pub(crate) fn first_commit(
         total_tasks: tasks.len() as u64,
         tasks_added: tasks.to_vec(),
         stats,
+        stats_fold: None,
         repo_id: Some(repo_id.to_string()),
         info: Some(info.clone()),
     };

@@ -109,11 +109,26 @@ pub struct MetaState<S = Stats> {
     /// meta/stats.json after this commit (None while the dataset has no episodes).
     #[serde(default = "none")]
     pub stats: Option<S>,
+    /// Set instead of `stats` (then absent), in appends between checkpoints: this
+    /// version's stats.json is the version before's with this commit's episodes folded in,
+    /// in order, from their per-episode stats (the `stats/*` columns of its episodes file),
+    /// as LeRobot's writer folds them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stats_fold: Option<StatsFold>,
     /// Version 0 only: the dataset's repo id and its info.json (features, fps, sizes).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub repo_id: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub info: Option<DatasetInfo>,
+}
+
+/// How a commit's episodes fold into the stats before it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StatsFold {
+    /// Features whose per-episode stats fold as float32 arrays (a fresh episode's stats of
+    /// float32, bool or image data are, in LeRobot's memory: their `std` is squared in
+    /// float32).
+    pub float32: Vec<String>,
 }
 
 fn none<S>() -> Option<S> {
@@ -187,6 +202,7 @@ impl LightCommit {
                 total_tasks: m.total_tasks,
                 tasks_added: m.tasks_added,
                 stats: None,
+                stats_fold: m.stats_fold,
                 repo_id: m.repo_id,
                 info: m.info,
             },

@@ -8,11 +8,12 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::commit::{Commit, LightCommit, LOG_FORMAT};
+use super::commit::{Commit, FileKind, LightCommit, LOG_FORMAT};
 use super::snapshot::Snapshot;
 use super::store::{Put, Store};
 use crate::error::{CurateError, Result};
 use crate::options::StoreOptions;
+use crate::stats::Stats;
 
 pub const LOG_DIR: &str = "_collab/log";
 pub const LAST_CHECKPOINT: &str = "_collab/log/_last_checkpoint";
@@ -218,9 +219,11 @@ impl Log {
 
     /// Applies the commits after `snap` up to `to`. Their stats are not parsed: only the
     /// newest commit that carries stats is read in full (a commit's stats replace the ones
-    /// before, so the others are never needed).
+    /// before), and the appends after it that carry none (`stats_fold`) are folded in from
+    /// their episodes files.
     pub fn advance(&self, snap: &mut Snapshot, to: u64) -> Result<()> {
         let mut newest_stats = None;
+        let mut folds: Vec<Commit> = Vec::new();
         while snap.version < to {
             let v = snap.version + 1;
             let (c, had_stats) = self
@@ -229,12 +232,75 @@ impl Log {
             snap.apply(&c)?;
             if had_stats {
                 newest_stats = Some(v);
+                folds.clear();
+            } else if c.meta.stats_fold.is_some() {
+                folds.push(c);
             }
         }
         if let Some(v) = newest_stats {
             snap.stats = self.get(v)?.meta.stats;
         }
+        for c in &folds {
+            snap.stats = self.fold_stats(snap.stats.take(), c)?;
+        }
         Ok(())
+    }
+
+    /// `base` (the stats of the version before `c`) with `c`'s episodes folded in, when `c`
+    /// carries no stats of its own (`stats_fold`); else `base`.
+    pub(crate) fn fold_stats(&self, base: Option<Stats>, c: &Commit) -> Result<Option<Stats>> {
+        let Some(fold) = &c.meta.stats_fold else {
+            return Ok(base);
+        };
+        let here = commit_path(c.version);
+        let f = c
+            .files_added
+            .iter()
+            .find(|f| f.kind == FileKind::Episodes)
+            .ok_or_else(|| CurateError::log(&here, "stats_fold without an episodes file"))?;
+        let root = self.store.root();
+        // In place, or (committed, not yet moved) in its staging.
+        let rows = match crate::episodes::load_episode_stats(root, &f.path) {
+            Ok(rows) => rows,
+            Err(e) => match &c.staging {
+                Some(st) if root.join(st).join(&f.path).exists() => {
+                    crate::episodes::load_episode_stats(&root.join(st), &f.path)?
+                }
+                _ => {
+                    return Err(CurateError::log(
+                        &f.path,
+                        format!(
+                            "version {}'s stats are folded from this file's per-episode stats, and it cannot be read ({e}); restore it from a backup (`collab-data verify` lists every damaged file)",
+                            c.version
+                        ),
+                    ))
+                }
+            },
+        };
+        let mut by_index: std::collections::HashMap<i64, Stats> = rows.into_iter().collect();
+        // The version before's stats as the log holds them: a writer's in-memory float32
+        // flags (its own fresh episode) must not change what folding gives, or a writer
+        // replaying another's commit would compute other stats than a reader does.
+        let mut out = base.map(Stats::into_stored);
+        for e in &c.episodes_added {
+            let mut ep = by_index.remove(&e.episode_index).ok_or_else(|| {
+                CurateError::log(
+                    &f.path,
+                    format!(
+                        "no stats row for episode {} (version {})",
+                        e.episode_index, c.version
+                    ),
+                )
+            })?;
+            for (k, fs) in ep.0.iter_mut() {
+                fs.float32 = fold.float32.iter().any(|x| x == k);
+            }
+            out = Some(match out {
+                None => ep,
+                Some(prev) => crate::stats::aggregate(&[&prev, &ep]),
+            });
+        }
+        Ok(out)
     }
 
     /// Whether `version` is due a checkpoint.

@@ -31,7 +31,7 @@ use crate::layout::Layout;
 use crate::options::StoreOptions;
 
 pub use checkout::{checkout, checkout_ref, with_version_root, CheckoutReport};
-pub use commit::{Commit, EpisodeEntry, FileEntry, FileKind, MetaState, Operation};
+pub use commit::{Commit, EpisodeEntry, FileEntry, FileKind, MetaState, Operation, StatsFold};
 pub use compact::{CompactOptions, CompactReport};
 pub use consistency::{repair, Fix, Problem, ProblemKind, RepairReport};
 pub use diff::{diff, VersionDiff};

@@ -31,7 +31,10 @@ pub struct Snapshot {
     pub info: DatasetInfo,
     /// meta/tasks.parquet: `tasks[i]` has task_index `i`.
     pub tasks: Vec<String>,
-    /// meta/stats.json (None while there are no episodes).
+    /// meta/stats.json (None while there are no episodes), as the log holds it: never with
+    /// the in-memory `float32` flags of a writer's fresh episode stats, so replaying the log
+    /// from here gives the same stats in every process (a writer keeps its flagged copy
+    /// apart, `Dataset::stats`).
     pub stats: Option<Stats>,
     /// Every file, in the order committed.
     pub files: Vec<FileEntry>,
@@ -71,7 +74,7 @@ impl Snapshot {
             repo_id: repo_id.clone(),
             info: info.clone(),
             tasks: c.meta.tasks_added.clone(),
-            stats: c.meta.stats.clone(),
+            stats: c.meta.stats.clone().map(Stats::into_stored),
             files: c.files_added.clone(),
             episodes: c.episodes_added.clone(),
             added_in: vec![0; c.episodes_added.len()],
@@ -158,8 +161,8 @@ impl Snapshot {
         }
         self.files.extend(c.files_added.iter().cloned());
         self.tasks.extend(c.meta.tasks_added.iter().cloned());
-        if c.meta.stats.is_some() {
-            self.stats = c.meta.stats.clone();
+        if let Some(st) = &c.meta.stats {
+            self.stats = Some(st.clone().into_stored());
         }
         self.version = c.version;
         self.timestamp = c.timestamp.clone();
@@ -227,8 +230,8 @@ impl Snapshot {
         // them, and the list stays as short as the retention window.
         self.retired
             .retain(|r| !c.files_forgotten.contains(&r.path));
-        if c.meta.stats.is_some() {
-            self.stats = c.meta.stats.clone();
+        if let Some(st) = &c.meta.stats {
+            self.stats = Some(st.clone().into_stored());
         }
         self.version = c.version;
         self.timestamp = c.timestamp.clone();

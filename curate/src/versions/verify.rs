@@ -173,7 +173,7 @@ fn check_commit(r: &mut VerifyReport, before: Option<&Snapshot>, c: &Commit) {
                 );
             }
         }
-    } else if frames > 0 && c.operation != Operation::Compact {
+    } else if frames > 0 && c.operation != Operation::Compact && c.meta.stats_fold.is_none() {
         r.bad(&here, "meta.stats", "missing, but the version has frames");
     }
     if c.operation == Operation::Compact {
@@ -216,6 +216,20 @@ fn check_compaction(r: &mut VerifyReport, before: Option<&Snapshot>, c: &Commit)
     {
         r.bad(&here, "meta", "a compaction changed the totals");
     }
+}
+
+/// Whether `c`'s episodes file is gone from the store and its staging (gc removes files a
+/// compaction replaced).
+fn retired_gone(root: &Path, c: &Commit) -> bool {
+    c.files_added
+        .iter()
+        .filter(|f| f.kind == FileKind::Episodes)
+        .all(|f| {
+            !root.join(&f.path).exists()
+                && c.staging
+                    .as_ref()
+                    .is_none_or(|st| !root.join(st).join(&f.path).exists())
+        })
 }
 
 /// Size and BLAKE3 of every file, on a few threads.
@@ -489,6 +503,9 @@ pub fn verify(path: impl AsRef<Path>) -> crate::error::Result<VerifyReport> {
     let head = log.head()?.unwrap_or(0);
     r.head = Some(head);
     let mut snap: Option<Snapshot> = None;
+    // The first version whose stats could not be folded back (its episodes file was
+    // replaced by a compaction and removed by gc), until a commit carries stats again.
+    let mut stats_lost: Option<u64> = None;
     for v in 0..=head {
         let c = match log.get(v) {
             Ok(c) => c,
@@ -500,7 +517,36 @@ pub fn verify(path: impl AsRef<Path>) -> crate::error::Result<VerifyReport> {
         check_commit(&mut r, snap.as_ref(), &c);
         let next = match snap.take() {
             None => Snapshot::from_first(&c),
-            Some(mut s) => s.apply(&c).map(|_| s),
+            Some(mut s) => s.apply(&c).and_then(|_| {
+                // An append without stats of its own: its episodes folded in.
+                if c.meta.stats.is_some() {
+                    if let Some(from) = stats_lost.take() {
+                        r.notes.push(format!(
+                            "the stats of versions {from}..{} were not folded back: the episodes files of those versions were replaced by a compaction and removed by gc (those versions can no longer be checked out)",
+                            v - 1
+                        ));
+                    }
+                }
+                if c.meta.stats_fold.is_some() && stats_lost.is_none() {
+                    match log.fold_stats(s.stats.take(), &c) {
+                        Ok(st) => s.stats = st,
+                        Err(_) if retired_gone(root, &c) => {
+                            stats_lost = Some(v);
+                            return Ok(s);
+                        }
+                        Err(e) => return Err(e),
+                    }
+                    let n = s.stats.as_ref().and_then(|st| st.get(features::INDEX));
+                    if n.is_none_or(|st| st.count != s.info.total_frames) {
+                        r.bad(
+                            commit_path(v),
+                            "meta.stats_fold",
+                            "folding its episodes' stats does not count the version's frames",
+                        );
+                    }
+                }
+                Ok(s)
+            }),
         };
         match next {
             Ok(s) => snap = Some(s),

@@ -6,15 +6,20 @@
 
 bench: runs curate's `versions_bench` example (in-process appends of 2 episodes x 20 steps,
        32x32 PNG camera): commit latency (stage / put-if-absent / publish + meta refresh),
-       ingest throughput, and the time to resolve HEAD and open the dataset at 1, 10, 100 and
-       1000 commits, next to what replaying the log from version 0 costs (no checkpoints).
-       With --compact-every N a compaction (`Dataset::compact`) runs after every N appends;
-       the table then also shows the log's size (commits, checkpoints) and the snapshot and
-       reader open times at each mark.
+       ingest throughput, and at 1, 10, 100, 1000, 2000 and 10,000 commits (up to --commits)
+       the time to resolve HEAD, a writer's open, the log part of a reader's open (the light
+       snapshot: checkpoint meta + a few commits), a reader's whole open (with its episode
+       rows) and with its stats, next to what replaying the log from version 0 costs, and the
+       log's size (commits, checkpoints, segments) and file count. With --compact-every N a
+       compaction (`Dataset::compact`) runs after every N appends; with --gc each mark runs
+       gc first (no grace period, packing the log into a segment): the retained log.
+       Issue target (Flywheel 7/10 item 4): at 10,000 commits open <= 10 ms, log <= 10 MB:
+           .venv/bin/python bench/versions_bench.py bench --commits 10000 --compact-every 100 --gc
 many:  curate's `many_commits_with_compactions_every_version_checks_out` test at --commits
        (2000 by default): appends with compactions in between, every version opened and
        compared with what it held as HEAD, sampled versions checked out and validated,
-       `verify` passing.
+       `verify` passing. (tests/test_compaction.py runs the same at 2,000 through the CLI with
+       LeRobot loading a sample of versions.)
 soak:  `collab-data ingest` (the real binary) killed again and again: SIGKILL at a random
        moment or abort at a random named kill point (COLLAB_FAULT), one or several writers at
        once, each trial a new recording plus a re-sent old one. After every trial `verify`
@@ -61,9 +66,18 @@ def bench(args) -> None:
           f"{first['resolve_head_ms']:.3f} -> {last['resolve_head_ms']:.3f} ms, writer open "
           f"{first['open_ms']:.2f} -> {last['open_ms']:.2f} ms (with checkpoints), replaying from "
           f"version 0 {first['replay_from_0_ms']:.2f} -> {last['replay_from_0_ms']:.2f} ms (without)")
-    print("reader open (DatasetReader::open of HEAD) and log size: "
-          + ", ".join(f"{r['commits']}: {r['reader_open_ms']:.2f} ms, "
-                      f"{r['log_commits_mb'] + r['log_checkpoints_mb']:.2f} MB" for r in rows))
+    def log_mb(r):
+        return r.get("log_mb", r["log_commits_mb"] + r["log_checkpoints_mb"])
+
+    print("log part of a reader's open (light snapshot), whole reader open (with episode rows), log size: "
+          + ", ".join(f"{r['commits']}: {r.get('snapshot_light_ms', float('nan')):.2f} / {r['reader_open_ms']:.2f} ms, "
+                      f"{log_mb(r):.2f} MB" for r in rows))
+    if last["commits"] >= 10_000:
+        ok_open = last.get("snapshot_light_ms", last["reader_open_ms"]) <= 10
+        print(f"target at {last['commits']} commits: log {log_mb(last):.2f} MB (<= 10: {log_mb(last) <= 10}), "
+              f"log part of the open {last.get('snapshot_light_ms', float('nan')):.2f} ms (<= 10: {ok_open}), "
+              f"whole reader open {last['reader_open_ms']:.2f} ms over {last.get('episodes', '?')} episodes "
+              f"(<= 10: {last['reader_open_ms'] <= 10})")
 
 
 def many(args) -> None:

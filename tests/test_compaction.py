@@ -9,10 +9,11 @@ import os
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from conftest import COLLAB_DATA, collab_data, collab_data_json
-from test_versions import POINTS, assert_holds, ingest, record
+from test_versions import POINTS, assert_holds, ingest, lerobot, record
 
 
 def compact(root: Path, env=None, check=True) -> subprocess.CompletedProcess:
@@ -90,3 +91,82 @@ def test_a_kill_during_compaction_leaves_every_version_loadable(point, tmp_path,
         out = tmp_path / f"at-{v}"
         collab_data("checkout", f"{root}@{v}", "--out", out)
         assert_holds(out, by_version[v])
+
+
+MANY = int(os.environ.get("COLLAB_MANY_COMMITS", "2000"))
+COMPACT_EVERY = 250
+
+
+def assert_loads(root: Path, episodes, rng) -> None:
+    """LeRobot loads `root` and sees exactly `episodes` (uids, counts, every row of every data
+    file), with a dozen frames compared value by value: the first, the last, ten at random."""
+    ds = lerobot(root)
+    assert ds.meta.total_episodes == len(episodes)
+    assert list(ds.meta.episodes["collab/episode_uid"]) == [uid for uid, _, _ in episodes]
+    frames = [(e, k) for e, (_, states, _) in enumerate(episodes) for k in range(len(states))]
+    assert len(ds) == ds.hf_dataset.num_rows == len(frames)
+    picks = {0, len(frames) - 1} | set(rng.integers(0, len(frames), 10).tolist())
+    for i in sorted(picks):
+        e, k = frames[i]
+        item = ds[i]
+        assert (int(item["episode_index"]), int(item["frame_index"]), int(item["index"])) == (e, k, i)
+        np.testing.assert_array_equal(item["observation.state"].numpy(), episodes[e][1][k])
+        np.testing.assert_array_equal(item["action"].numpy(), episodes[e][2][k])
+
+
+@pytest.mark.slow
+def test_2000_commits_with_compactions_every_version_checks_out_and_loads_with_lerobot(tmp_path, rng):
+    """The issue's must-show, sized for CI's two cores: 2,000 commits (one `collab-data ingest`
+    each) with a `collab-data compact` after every 250, then `verify` passes (it replays and
+    checks every version), every version checks out (`collab-data checkout DIR@v`, through
+    the log) holding as many episodes as it held as HEAD and ending with its newest one, and
+    LeRobot loads a sample: the first and the last version, both sides of every compaction
+    and 20 more at random (uids, counts, every row, a dozen frames value by value; the last
+    one frame by frame). LeRobot on all 2,008 versions (about 3 s a load here) would take
+    well over an hour on two cores."""
+    import json
+    import random
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "ds"
+    episodes = []  # every episode ingested, in order: (uid, states, actions)
+    count = {}  # version -> episodes it holds
+    boundaries = []  # (the version before a compaction, the compaction)
+    version = 0
+    rec = tmp_path / "r.mcap"
+    for i in range(MANY):
+        episodes += record(rec, rng, [2 + i % 2], f"rec-{i}")
+        ingest(root, rec)
+        version += 1
+        count[version] = len(episodes)
+        if i % COMPACT_EVERY == COMPACT_EVERY - 1:
+            r = json.loads(compact(root).stdout)
+            version += 1
+            assert r["version"] == version, r
+            count[version] = len(episodes)
+            boundaries.append((version - 1, version))
+    assert len(boundaries) == MANY // COMPACT_EVERY
+    log = collab_data_json("log", root, "--limit", "1")
+    assert log[0]["version"] == version
+    assert collab_data_json("verify", root)["problems"] == []
+    # The live root holds few files, not one per commit.
+    assert len(data_files(root)) < 10
+
+    uids = [u for u, _, _ in episodes]
+    out = tmp_path / "at"
+    for v in range(1, version + 1):
+        shutil.rmtree(out, ignore_errors=True)
+        report = collab_data_json("checkout", f"{root}@{v}", "--out", out)
+        assert (report["version"], report["episodes"]) == (v, count[v]), report
+        newest = max((out / "meta" / "episodes").glob("*/*.parquet"))
+        last = pq.read_table(newest, columns=["collab/episode_uid"]).column(0).to_pylist()[-1]
+        assert last == uids[count[v] - 1], f"version {v}"
+    sample = {1, version} | {v for b in boundaries for v in b}
+    sample |= set(random.Random(7).sample(range(1, version + 1), 20))
+    for v in sorted(sample):
+        shutil.rmtree(out, ignore_errors=True)
+        collab_data("checkout", f"{root}@{v}", "--out", out)
+        assert_loads(out, episodes[: count[v]], rng)
+    assert_holds(root, episodes)

@@ -1,9 +1,13 @@
-//! Versions while they accumulate: commit latency and ingest throughput at 1, 100 and 1000
-//! commits, and the time to open a dataset / resolve HEAD (flat thanks to checkpoints; the
-//! same snapshot replayed from version 0, what opening would cost without them, for contrast).
+//! Versions while they accumulate: commit latency and ingest throughput at 1, 10, 100, 1000,
+//! 2000 and 10,000 commits, the time to resolve HEAD and open the dataset (a writer's
+//! `Dataset::open`, the log part of a reader's open `Log::snapshot_light`, a reader's whole
+//! `DatasetReader::open` with its episode rows, and that plus its stats), what replaying
+//! from version 0 would cost (no checkpoints), and the log's size (commits, checkpoints,
+//! segments) and file count. With `--gc` each mark runs gc first (no grace period): replaced
+//! files and old checkpoints removed, commits packed into a segment: the retained log.
 //!
 //! ```text
-//! cargo run --release -p collab-curate --example versions_bench -- [--commits 1000] [--episodes 2] [--steps 20] [--size 32] [--json OUT]
+//! cargo run --release -p collab-curate --example versions_bench -- [--commits 1000] [--episodes 2] [--steps 20] [--size 32] [--compact-every 100] [--gc] [--json OUT] [--keep DIR]
 //! ```
 
 use clap::Parser;
@@ -49,8 +53,9 @@ struct Args {
     /// Compact (merge small files into a new version) after every this many commits (0: never).
     #[arg(long, default_value_t = 0)]
     compact_every: usize,
-    /// Run gc (no grace period) before each mark's measurement: replaced files and
-    /// checkpoints but the newest removed (the log's retained size).
+    /// Run gc (no grace period, packing the log) before each mark's measurement: replaced
+    /// files and checkpoints but the newest two removed, commits up to the newest
+    /// checkpoint packed into a segment (the log's retained size).
     #[arg(long)]
     gc: bool,
     /// Also write the figures to this JSON file.
@@ -61,20 +66,22 @@ struct Args {
     keep: Option<std::path::PathBuf>,
 }
 
-/// Bytes of commits and of checkpoints in the log folder.
-fn log_bytes(dir: &std::path::Path) -> (u64, u64, usize) {
-    let (mut commits, mut cps, mut n) = (0, 0, 0);
+/// Bytes of commits, checkpoints and segments in the log folder, and its file count.
+fn log_bytes(dir: &std::path::Path) -> (u64, u64, u64, usize) {
+    let (mut commits, mut cps, mut segs, mut n) = (0, 0, 0, 0);
     for e in std::fs::read_dir(dir).unwrap().flatten() {
         let len = e.metadata().unwrap().len();
         let name = e.file_name().to_string_lossy().into_owned();
         n += 1;
         if name.contains("checkpoint") {
             cps += len;
+        } else if name.contains("segment") {
+            segs += len;
         } else {
             commits += len;
         }
     }
-    (commits, cps, n)
+    (commits, cps, segs, n)
 }
 
 fn main() {
@@ -116,7 +123,7 @@ fn main() {
         "appending {commits} commits of {per} episodes x {steps} steps ({size}x{size} PNG camera, 39-d state)"
     );
     println!(
-        "{:>8} {:>11} {:>9} {:>9} {:>10} {:>9} {:>10} {:>11} {:>11} {:>9} {:>11} {:>12} {:>9} {:>9}",
+        "{:>8} {:>10} {:>9} {:>8} {:>10} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9} {:>10} {:>10} {:>11} {:>8} {:>8} {:>8} {:>8} {:>7}",
         "commits",
         "commit ms",
         "stage ms",
@@ -127,10 +134,15 @@ fn main() {
         "HEAD ms",
         "open ms",
         "snap ms",
+        "light ms",
         "reader ms",
+        "r+stats ms",
         "replay-0 ms",
         "log MB",
-        "cp MB"
+        "cmt MB",
+        "cp MB",
+        "seg MB",
+        "files"
     );
     let mut rows = Vec::new();
     let mut pending = Some(first);
@@ -165,27 +177,41 @@ fn main() {
         );
         let fps = frames as f64 / stage_s.iter().chain(&put_s).chain(&refresh_s).sum::<f64>();
         if gc {
-            collab_curate::gc(&root, std::time::Duration::ZERO, false).unwrap();
+            collab_curate::gc_with(
+                &root,
+                &collab_curate::GcOptions {
+                    grace_period: std::time::Duration::ZERO,
+                    dry_run: false,
+                    pack_log: true,
+                },
+            )
+            .unwrap();
         }
         let log = versions::open_log(&root).unwrap();
         let head_s = time(20, || log.head().unwrap());
         let open_s = time(5, || Dataset::open(&root).unwrap());
         let head = log.head().unwrap().unwrap();
         let snap_s = time(5, || log.snapshot(head).unwrap());
+        let light_s = time(5, || log.snapshot_light(head).unwrap());
         let reader_s = time(5, || DatasetReader::open(&root).unwrap());
-        let (commit_b, cp_b, _) = log_bytes(&ds.store().join("_collab/log"));
+        let reader_stats_s = time(5, || {
+            let r = DatasetReader::open(&root).unwrap();
+            r.stats().unwrap()
+        });
+        let (commit_b, cp_b, seg_b, log_files) = log_bytes(&ds.store().join("_collab/log"));
         // The check every append runs first (stats every file, lists the store and the tree).
         let check_s = time(5, || {
             let p = versions::consistency::check(ds.layout(), ds.log(), ds.snapshot()).unwrap();
             assert!(p.is_empty(), "{p:?}");
         });
-        let replay_s = time(3, || {
+        let replay_s = time(1, || {
             let mut s = Snapshot::from_first(&log.get(0).unwrap()).unwrap();
             log.advance(&mut s, head).unwrap();
             s
         });
+        let log_mb = (commit_b + cp_b + seg_b) as f64 / 1e6;
         println!(
-            "{n:>8} {:>11.2} {:>9.2} {:>9.2} {:>10.2} {:>9.2} {:>10.0} {:>11.3} {:>11.2} {:>9.2} {:>11.2} {:>12.2} {:>9.2} {:>9.2}",
+            "{n:>8} {:>10.2} {:>9.2} {:>8.2} {:>10.2} {:>9.2} {:>9.0} {:>8.3} {:>9.2} {:>9.2} {:>9.2} {:>10.2} {:>10.2} {:>11.1} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>7}",
             (st + pt + rt) * 1e3,
             st * 1e3,
             pt * 1e3,
@@ -195,29 +221,38 @@ fn main() {
             head_s * 1e3,
             open_s * 1e3,
             snap_s * 1e3,
+            light_s * 1e3,
             reader_s * 1e3,
+            reader_stats_s * 1e3,
             replay_s * 1e3,
+            log_mb,
             commit_b as f64 / 1e6,
-            cp_b as f64 / 1e6
+            cp_b as f64 / 1e6,
+            seg_b as f64 / 1e6,
+            log_files
         );
         rows.push(serde_json::json!({
             "commits": n, "commit_ms": (st + pt + rt) * 1e3, "stage_ms": st * 1e3, "put_ms": pt * 1e3,
             "refresh_ms": rt * 1e3, "check_ms": check_s * 1e3, "frames_per_s": fps, "resolve_head_ms": head_s * 1e3,
-            "open_ms": open_s * 1e3, "snapshot_ms": snap_s * 1e3, "reader_open_ms": reader_s * 1e3,
-            "replay_from_0_ms": replay_s * 1e3, "log_commits_mb": commit_b as f64 / 1e6,
-            "log_checkpoints_mb": cp_b as f64 / 1e6, "head": head, "compact_every": compact_every,
+            "open_ms": open_s * 1e3, "snapshot_ms": snap_s * 1e3, "snapshot_light_ms": light_s * 1e3,
+            "reader_open_ms": reader_s * 1e3, "reader_open_stats_ms": reader_stats_s * 1e3,
+            "replay_from_0_ms": replay_s * 1e3, "log_mb": log_mb, "log_commits_mb": commit_b as f64 / 1e6,
+            "log_checkpoints_mb": cp_b as f64 / 1e6, "log_segments_mb": seg_b as f64 / 1e6,
+            "log_files": log_files, "episodes": ds.info().total_episodes, "head": head,
+            "compact_every": compact_every, "gc": gc,
         }));
         frames = 0;
         stage_s.clear();
         put_s.clear();
         refresh_s.clear();
     }
-    let (c, cp, files) = log_bytes(&ds.store().join("_collab/log"));
+    let (c, cp, seg, files) = log_bytes(&ds.store().join("_collab/log"));
     println!(
-        "log: {files} files, {:.1} MB ({:.1} MB commits, {:.1} MB checkpoints); frames/s is over the commits since the previous mark",
-        (c + cp) as f64 / 1e6,
+        "log: {files} files, {:.1} MB ({:.1} MB commits, {:.1} MB checkpoints, {:.1} MB segments); frames/s is over the commits since the previous mark",
+        (c + cp + seg) as f64 / 1e6,
         c as f64 / 1e6,
-        cp as f64 / 1e6
+        cp as f64 / 1e6,
+        seg as f64 / 1e6
     );
     if let Some(p) = json_out {
         std::fs::write(p, serde_json::to_vec_pretty(&rows).unwrap()).unwrap();

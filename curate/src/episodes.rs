@@ -438,16 +438,27 @@ fn strings_at(col: &dyn Array, i: usize) -> Option<Vec<String>> {
 }
 
 fn batch_records(batch: &RecordBatch, rel: &str, out: &mut Vec<EpisodeRecord>) -> Result<()> {
-    let req = |name: &str| -> Result<&ArrayRef> {
-        batch
-            .column_by_name(name)
-            .ok_or_else(|| CurateError::format(rel, name, "column missing"))
-    };
-    let int = |name: &str, i: usize| -> Result<i64> {
-        int_at(req(name)?.as_ref(), i).ok_or_else(|| {
+    // Every column looked up once per batch, not once per row (a lookup scans the schema).
+    let col = |name: &str| batch.column_by_name(name).map(|c| c.as_ref());
+    let required = [
+        "episode_index",
+        "length",
+        "data/chunk_index",
+        "data/file_index",
+        "dataset_from_index",
+        "dataset_to_index",
+        "meta/episodes/chunk_index",
+        "meta/episodes/file_index",
+    ];
+    let ints: Vec<(&str, Option<&dyn Array>)> = required.iter().map(|n| (*n, col(n))).collect();
+    let int = |k: usize, i: usize| -> Result<i64> {
+        let (name, c) = ints[k];
+        let c = c.ok_or_else(|| CurateError::format(rel, name, "column missing"))?;
+        int_at(c, i).ok_or_else(|| {
             CurateError::format(rel, name, format!("row {i}: null or not an integer"))
         })
     };
+    let tasks_col = col("tasks");
     let schema = batch.schema();
     let video_keys: Vec<String> = schema
         .fields()
@@ -459,63 +470,65 @@ fn batch_records(batch: &RecordBatch, rel: &str, out: &mut Vec<EpisodeRecord>) -
                 .map(str::to_string)
         })
         .collect();
-    let has_collab = batch.column_by_name("collab/episode_uid").is_some();
+    let video_cols: Vec<[Option<&dyn Array>; 4]> = video_keys
+        .iter()
+        .map(|k| {
+            [
+                "chunk_index",
+                "file_index",
+                "from_timestamp",
+                "to_timestamp",
+            ]
+            .map(|s| col(&format!("videos/{k}/{s}")))
+        })
+        .collect();
+    let has_collab = col("collab/episode_uid").is_some();
+    let collab_strings: Vec<(&str, &dyn Array)> = COLLAB_STRING_COLUMNS
+        .iter()
+        .filter_map(|n| col(n).map(|c| (*n, c)))
+        .collect();
+    let success = col("collab/success").and_then(|c| c.as_any().downcast_ref::<BooleanArray>());
+    let expert_steps = col("collab/expert_steps");
     for i in 0..batch.num_rows() {
-        let tasks = strings_at(req("tasks")?.as_ref(), i).ok_or_else(|| {
-            CurateError::format(rel, "tasks", format!("row {i}: not a list of strings"))
-        })?;
-        let mut videos = Vec::new();
-        for k in &video_keys {
-            let f = |s: &str| batch.column_by_name(&format!("videos/{k}/{s}"));
-            videos.push(VideoSpan {
+        let tasks = tasks_col
+            .ok_or_else(|| CurateError::format(rel, "tasks", "column missing"))
+            .and_then(|c| {
+                strings_at(c, i).ok_or_else(|| {
+                    CurateError::format(rel, "tasks", format!("row {i}: not a list of strings"))
+                })
+            })?;
+        let videos = video_keys
+            .iter()
+            .zip(&video_cols)
+            .map(|(k, [chunk, file, from, to])| VideoSpan {
                 key: k.clone(),
-                chunk_index: f("chunk_index")
-                    .and_then(|c| int_at(c.as_ref(), i))
-                    .unwrap_or(-1),
-                file_index: f("file_index")
-                    .and_then(|c| int_at(c.as_ref(), i))
-                    .unwrap_or(-1),
-                from_timestamp: f("from_timestamp")
-                    .and_then(|c| f64_at(c.as_ref(), i))
-                    .unwrap_or(f64::NAN),
-                to_timestamp: f("to_timestamp")
-                    .and_then(|c| f64_at(c.as_ref(), i))
-                    .unwrap_or(f64::NAN),
-            });
-        }
+                chunk_index: chunk.and_then(|c| int_at(c, i)).unwrap_or(-1),
+                file_index: file.and_then(|c| int_at(c, i)).unwrap_or(-1),
+                from_timestamp: from.and_then(|c| f64_at(c, i)).unwrap_or(f64::NAN),
+                to_timestamp: to.and_then(|c| f64_at(c, i)).unwrap_or(f64::NAN),
+            })
+            .collect();
         let collab = if has_collab {
             let mut c = CollabEpisode::default();
-            for name in COLLAB_STRING_COLUMNS {
-                if let Some(col) = batch.column_by_name(name) {
-                    set_collab_string(&mut c, name, str_at(col.as_ref(), i).unwrap_or_default());
-                }
+            for (name, column) in &collab_strings {
+                set_collab_string(&mut c, name, str_at(*column, i).unwrap_or_default());
             }
-            c.success = batch
-                .column_by_name("collab/success")
-                .and_then(|c| {
-                    c.as_any()
-                        .downcast_ref::<BooleanArray>()
-                        .map(|b| !b.is_null(i) && b.value(i))
-                })
-                .unwrap_or(false);
-            c.expert_steps = batch
-                .column_by_name("collab/expert_steps")
-                .and_then(|c| int_at(c.as_ref(), i))
-                .unwrap_or(-1);
+            c.success = success.is_some_and(|b| !b.is_null(i) && b.value(i));
+            c.expert_steps = expert_steps.and_then(|c| int_at(c, i)).unwrap_or(-1);
             Some(c)
         } else {
             None
         };
         out.push(EpisodeRecord {
-            episode_index: int("episode_index", i)?,
+            episode_index: int(0, i)?,
             tasks,
-            length: int("length", i)?,
-            data_chunk_index: int("data/chunk_index", i)?,
-            data_file_index: int("data/file_index", i)?,
-            dataset_from_index: int("dataset_from_index", i)?,
-            dataset_to_index: int("dataset_to_index", i)?,
-            meta_chunk_index: int("meta/episodes/chunk_index", i)?,
-            meta_file_index: int("meta/episodes/file_index", i)?,
+            length: int(1, i)?,
+            data_chunk_index: int(2, i)?,
+            data_file_index: int(3, i)?,
+            dataset_from_index: int(4, i)?,
+            dataset_to_index: int(5, i)?,
+            meta_chunk_index: int(6, i)?,
+            meta_file_index: int(7, i)?,
             videos,
             collab,
             file: rel.to_string(),

@@ -47,7 +47,7 @@ pub use stage::{SkippedEpisode, StagedAppend};
 pub use stats::{FeatureStats, Stats};
 pub use validate::{validate, Violation};
 pub use versions::{
-    checkout, checkout_ref, diff, gc, repair, verify, Commit, Log, Problem, ProblemKind,
-    RepairReport, Snapshot, VerifyReport, VersionDiff,
+    checkout, checkout_ref, diff, gc, gc_with, repair, verify, Commit, GcOptions, Log, Problem,
+    ProblemKind, RepairReport, Snapshot, VerifyReport, VersionDiff,
 };
 pub use writer::{AppendReport, AppendedEpisode, Dataset, DatasetSpec};

@@ -234,7 +234,7 @@ impl Loader {
                     .any(|e| !reader.root().join(data_file_of(&reader, e)).exists()) =>
             {
                 let log = versions::open_log(reader.root())?;
-                let snap = log.snapshot(v)?;
+                let snap = log.snapshot_light(v)?;
                 versions::staged_files(&log, reader.root(), &snap)?
             }
             _ => Default::default(),

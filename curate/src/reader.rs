@@ -106,6 +106,42 @@ pub fn sniff_format(bytes: &[u8]) -> Option<ImageFormat> {
     }
 }
 
+/// A version's stats as the log gives them: the newest stats it carries, and the appends
+/// after it whose episodes are still to be folded in (`stats_fold`), folded when first asked
+/// for (so opening a reader reads no episodes file's stats).
+#[derive(Debug, Clone)]
+struct LoggedStats {
+    base: Option<Stats>,
+    folds: Vec<versions::Commit>,
+    /// The store the folds read their episodes files from.
+    store: PathBuf,
+    folded: std::sync::OnceLock<Option<Stats>>,
+}
+
+impl LoggedStats {
+    fn done(stats: Option<Stats>, store: PathBuf) -> Self {
+        let folded = std::sync::OnceLock::new();
+        let _ = folded.set(stats.clone());
+        LoggedStats {
+            base: stats,
+            folds: Vec::new(),
+            store,
+            folded,
+        }
+    }
+
+    fn get(&self) -> Result<Option<Stats>> {
+        if let Some(s) = self.folded.get() {
+            return Ok(s.clone());
+        }
+        let mut s = self.base.clone();
+        for c in &self.folds {
+            s = versions::log::fold_commit_stats(&self.store, s, c)?;
+        }
+        Ok(self.folded.get_or_init(|| s).clone())
+    }
+}
+
 /// A batch read from a data file and the rows of it that belong to one episode.
 type RowsOf = (RecordBatch, Vec<usize>);
 
@@ -119,7 +155,7 @@ pub struct DatasetReader {
     /// The version read (None: a root without a log, read from its meta/ as it is).
     version: Option<u64>,
     /// stats.json of that version, from the log (None: read meta/stats.json).
-    logged_stats: Option<Option<Stats>>,
+    logged_stats: Option<LoggedStats>,
     /// Committed files not yet in place: path -> the staging folder holding them.
     staged: HashMap<String, PathBuf>,
 }
@@ -268,8 +304,17 @@ impl DatasetReader {
         }
         let log = versions::open_log(&layout.store)?;
         let v = r.version().resolve(&log)?;
-        let snap = log.snapshot(v)?;
-        Self::from_log(&log, layout.store, &snap)
+        // No episode list (the rows come from the episodes files) and no stats folded yet:
+        // opening costs a checkpoint's meta and a few small commits, however long the log.
+        let (snap, folds) = log.resolve(v, versions::log::Want::Light, true)?;
+        let mut reader = Self::from_log(&log, layout.store.clone(), &snap)?;
+        reader.logged_stats = Some(LoggedStats {
+            base: snap.stats,
+            folds,
+            store: layout.store,
+            folded: std::sync::OnceLock::new(),
+        });
+        Ok(reader)
     }
 
     fn open_at(path: impl AsRef<Path>, version: Option<u64>) -> Result<Self> {
@@ -303,19 +348,62 @@ impl DatasetReader {
     /// its episodes files (from staging where a crashed writer left them there).
     fn from_log(log: &versions::Log, root: PathBuf, snap: &Snapshot) -> Result<Self> {
         let staged = versions::staged_files(log, &root, snap)?;
+        let logged_stats = Some(LoggedStats::done(snap.stats.clone(), root.clone()));
         let mut r = DatasetReader {
             root,
             info: snap.info.clone(),
             tasks: snap.tasks.clone(),
-            episodes: Vec::with_capacity(snap.episodes.len()),
+            episodes: Vec::with_capacity(snap.info.total_episodes as usize),
             version: Some(snap.version),
-            logged_stats: Some(snap.stats.clone()),
+            logged_stats,
             staged,
         };
-        for f in snap.files_of(FileKind::Episodes) {
-            let eps = episodes::load_episodes_file(r.file_root(&f.path), &f.path)?;
-            r.episodes.extend(eps);
+        let files: Vec<(&Path, &str)> = snap
+            .files_of(FileKind::Episodes)
+            .map(|f| (r.file_root(&f.path), f.path.as_str()))
+            .collect();
+        // Large files (compactions merge the rows of thousands of episodes into a few)
+        // decode on a few threads, in order.
+        let bytes: u64 = snap.files_of(FileKind::Episodes).map(|f| f.size).sum();
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .min(files.len())
+            .min(8);
+        let loaded: Vec<Result<Vec<EpisodeRecord>>> = if threads < 2 || bytes < 4 << 20 {
+            files
+                .iter()
+                .map(|(root, rel)| episodes::load_episodes_file(root, rel))
+                .collect()
+        } else {
+            let mut out: Vec<Option<Result<Vec<EpisodeRecord>>>> =
+                (0..files.len()).map(|_| None).collect();
+            std::thread::scope(|s| {
+                let jobs: Vec<_> = (0..threads)
+                    .map(|w| {
+                        let files = &files;
+                        s.spawn(move || {
+                            (w..files.len())
+                                .step_by(threads)
+                                .map(|i| (i, episodes::load_episodes_file(files[i].0, files[i].1)))
+                                .collect::<Vec<_>>()
+                        })
+                    })
+                    .collect();
+                for j in jobs {
+                    for (i, res) in j.join().expect("episodes thread panicked") {
+                        out[i] = Some(res);
+                    }
+                }
+            });
+            out.into_iter()
+                .map(|r| r.expect("every file loaded"))
+                .collect()
+        };
+        let mut episodes = Vec::with_capacity(snap.info.total_episodes as usize);
+        for eps in loaded {
+            episodes.extend(eps?);
         }
+        r.episodes = episodes;
         Ok(r)
     }
 
@@ -372,7 +460,7 @@ impl DatasetReader {
     /// meta/stats.json (of the version read), if present.
     pub fn stats(&self) -> Result<Option<Stats>> {
         if let Some(s) = &self.logged_stats {
-            return Ok(s.clone());
+            return s.get();
         }
         Stats::load(&self.root)
     }

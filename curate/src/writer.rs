@@ -655,8 +655,11 @@ impl Dataset {
         c.meta.total_frames = self.snap.info.total_frames + staged.frames;
         c.meta.total_tasks = staged.tasks.len() as u64;
         c.meta.tasks_added = staged.new_tasks.clone();
-        match self.stats_fold(version, staged) {
-            Some(fold) => c.meta.stats_fold = Some(fold),
+        match self.stats_fold(staged) {
+            Some(fold) => {
+                c.format = crate::versions::commit::LOG_FORMAT_V2.into();
+                c.meta.stats_fold = Some(fold);
+            }
             None => c.meta.stats = staged.stats_after.clone(),
         }
         fault::point("before-commit")?;
@@ -674,13 +677,14 @@ impl Dataset {
     }
 
     /// Whether an append's commit may leave its stats out (`stats_fold`: readers fold its
-    /// episodes' stats into the version before's, getting exactly `stats_after`): not at a
-    /// checkpoint (which keeps the whole stats.json once), nor without checkpoints, nor
-    /// when the stats before are a fresh episode's own (float32 arrays in memory, which the
-    /// log cannot say), nor when its episodes disagree on which stats are float32.
-    fn stats_fold(&self, version: u64, staged: &StagedAppend) -> Option<StatsFold> {
+    /// episodes' stats into the version before's, getting exactly `stats_after`; the whole
+    /// stats.json is kept once per checkpoint, and in compactions): not without checkpoints
+    /// (folds would pile up), nor when the stats before are a fresh episode's own (float32
+    /// arrays in memory, which the log cannot say), nor when its episodes disagree on which
+    /// stats are float32.
+    fn stats_fold(&self, staged: &StagedAppend) -> Option<StatsFold> {
         let base = self.stats.as_ref()?;
-        if self.log.checkpoint_interval() == 0 || self.log.due(version) {
+        if self.log.checkpoint_interval() == 0 {
             return None;
         }
         if base.has_float32_flags() {

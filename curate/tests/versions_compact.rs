@@ -377,11 +377,13 @@ fn plain(s: Option<&collab_curate::Stats>) -> Option<collab_curate::Stats> {
     })
 }
 
-/// Appends between checkpoints leave their stats out (folded back from the episodes files
-/// at read time, exactly what the writer computed); a log written before that, with the
-/// whole stats.json in every commit, still opens, reads and grows.
+/// Appends leave their stats out (folded back from the episodes files at read time, exactly
+/// what the writer computed): the whole stats.json is in checkpoints (and compactions)
+/// only. A log the code before this wrote — the whole stats.json in every commit and
+/// `collab.checkpoint.v1` checkpoints — still opens and reads the same, verifies, and grows
+/// (appends, a compaction, gc packing its commits into a segment).
 #[test]
-fn stats_once_per_checkpoint_and_old_logs_with_stats_in_every_commit_still_open() {
+fn stats_only_in_checkpoints_and_logs_of_the_previous_code_still_open() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
     let mut ds = create(&root, 10);
@@ -403,9 +405,16 @@ fn stats_once_per_checkpoint_and_old_logs_with_stats_in_every_commit_still_open(
     let carried: Vec<u64> = (1..=23)
         .filter(|v| log.get(*v).unwrap().meta.stats.is_some())
         .collect();
-    // The first append, the next (its base is one fresh episode's stats, float32 arrays in
-    // LeRobot's memory, which a stats.json cannot say), then one per checkpoint.
-    assert_eq!(carried, vec![1, 2, 10, 20], "versions carrying stats.json");
+    // The first append, and the next (its base is one fresh episode's stats, float32 arrays
+    // in LeRobot's memory, which a stats.json cannot say); then only the checkpoints.
+    assert_eq!(carried, vec![1, 2], "versions carrying stats.json");
+    // Those that leave it out say so in their format (code before them refuses the log).
+    assert_eq!(log.get(2).unwrap().format, "collab.log.v1");
+    assert_eq!(log.get(3).unwrap().format, "collab.log.v2");
+    for cp in [10, 20] {
+        let c = log.checkpoint(cp).unwrap().expect("checkpoint");
+        assert_eq!(c.stats, writer_stats[cp as usize - 1], "checkpoint {cp}");
+    }
     for v in 1..=23u64 {
         let s = log.snapshot(v).unwrap();
         assert_eq!(
@@ -420,40 +429,26 @@ fn stats_once_per_checkpoint_and_old_logs_with_stats_in_every_commit_still_open(
     assert!(v.ok(), "{v:#?}");
     let before = all_versions(&root, true);
 
-    // The same log as the code before stats_fold wrote it: every commit carries its whole
-    // stats.json (in feature order), and no checkpoint.
+    // The same log as the code before wrote it: every commit carries its whole stats.json
+    // (in feature order), checkpoints are `collab.checkpoint.v1` (the whole snapshot in one
+    // JSON), at 10 and 20.
     let store = ds.store().to_path_buf();
     drop(ds);
-    for v in 1..=23u64 {
-        let path = store.join(versions::log::commit_path(v));
-        let text = std::fs::read_to_string(&path).unwrap();
-        let Some(at) = text.find(",\"stats_fold\":{") else {
-            continue;
-        };
-        let end = at + text[at..].find("]}").unwrap() + 2;
-        let stats = serde_json::to_string(&log.snapshot(v).unwrap().stats).unwrap();
-        let old = format!("{}{}", &text[..at], &text[end..])
-            .replace("\"stats\":null", &format!("\"stats\":{stats}"));
-        assert!(!old.contains("stats_fold"));
-        std::fs::write(&path, old).unwrap();
-    }
-    for e in std::fs::read_dir(store.join("_collab/log"))
-        .unwrap()
-        .flatten()
-    {
-        let name = e.file_name().to_string_lossy().into_owned();
-        if name.contains("checkpoint") {
-            std::fs::remove_file(e.path()).unwrap();
-        }
-    }
+    let snaps: Vec<_> = (0..=23).map(|v| log.snapshot(v).unwrap()).collect();
+    write_as_previous_code(&store, &snaps);
     let log = versions::open_log(&root).unwrap();
     assert!((1..=23).all(|v| log.get(v).unwrap().meta.stats.is_some()));
+    assert!(store.join(versions::log::checkpoint_path(20)).is_file());
+    assert!(!store.join(versions::log::checkpoint2_path(20)).exists());
     assert_eq!(all_versions(&root, true), before);
     for v in 1..=23u64 {
         assert_eq!(log.snapshot(v).unwrap().stats, writer_stats[v as usize - 1]);
+        assert_eq!(log.snapshot(v).unwrap(), snaps[v as usize], "{v}");
     }
-    assert!(collab_curate::verify(&root).unwrap().ok());
-    // It grows as any log: appends (folding onto the old commits' stats), a compaction.
+    let v = collab_curate::verify(&root).unwrap();
+    assert!(v.ok() && v.checkpoints_checked == 2, "{v:#?}");
+    // It grows as any log: appends (folding onto the old commits' stats), a compaction,
+    // more appends past a checkpoint, gc.
     let mut w = Dataset::open_with(
         &root,
         &StoreOptions {
@@ -466,13 +461,68 @@ fn stats_once_per_checkpoint_and_old_logs_with_stats_in_every_commit_still_open(
     w.append(&[ep("new-2", 302, 2)]).unwrap();
     let want = plain(w.stats());
     w.compact(&CompactOptions::default()).unwrap();
+    for i in 0..6 {
+        w.append(&[ep(&format!("new-{}", 3 + i), 303 + i, 2)])
+            .unwrap();
+    }
     let log = versions::open_log(&root).unwrap();
     assert!(log.get(25).unwrap().meta.stats_fold.is_some());
     assert_eq!(log.snapshot(26).unwrap().stats, want);
+    assert!(store.join(versions::log::checkpoint2_path(30)).is_file());
+    let v = collab_curate::verify(&root).unwrap();
+    assert!(v.ok(), "{v:#?}");
+    let g = collab_curate::gc_with(
+        &root,
+        &collab_curate::GcOptions {
+            grace_period: Duration::from_secs(3600),
+            dry_run: false,
+            pack_log: true,
+        },
+    )
+    .unwrap();
+    let packed = g.log_packed.expect("packed");
+    assert_eq!((packed.first, packed.last), (1, 30), "{packed:?}");
+    assert!(!store.join(versions::log::checkpoint_path(10)).exists());
     let v = collab_curate::verify(&root).unwrap();
     assert!(v.ok(), "{v:#?}");
     let after = all_versions(&root, true);
     for (v, c) in &before {
         assert_eq!(&after[v], c, "version {v}");
+    }
+}
+
+/// Rewrites the log at `store` as the code before `stats_fold` and `collab.checkpoint.v2`
+/// wrote it: `collab.log.v1` commits with the whole stats.json in every one, v1 checkpoints
+/// at the multiples of 10.
+fn write_as_previous_code(store: &Path, snaps: &[versions::Snapshot]) {
+    for (v, snap) in snaps.iter().enumerate().skip(1) {
+        let path = store.join(versions::log::commit_path(v as u64));
+        let text = std::fs::read_to_string(&path).unwrap();
+        let Some(at) = text.find(",\"stats_fold\":{") else {
+            continue;
+        };
+        let end = at + text[at..].find("]}").unwrap() + 2;
+        let stats = serde_json::to_string(&snap.stats).unwrap();
+        let old = format!("{}{}", &text[..at], &text[end..])
+            .replace("\"stats\":null", &format!("\"stats\":{stats}"))
+            .replace("\"collab.log.v2\"", "\"collab.log.v1\"");
+        assert!(!old.contains("stats_fold"));
+        std::fs::write(&path, old).unwrap();
+    }
+    for e in std::fs::read_dir(store.join("_collab/log"))
+        .unwrap()
+        .flatten()
+    {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.contains("checkpoint2") {
+            std::fs::remove_file(e.path()).unwrap();
+        }
+    }
+    let log = versions::open_log(store).unwrap();
+    for snap in snaps
+        .iter()
+        .filter(|s| s.version > 0 && s.version % 10 == 0)
+    {
+        log.write_checkpoint_v1(snap).unwrap();
     }
 }

@@ -174,8 +174,10 @@ fn checkpoints_keep_resolving_head_and_opening_flat() {
     assert_eq!(l.head().unwrap(), Some(25));
     assert_eq!(l.last_checkpoint().unwrap(), Some(20));
     for v in [10, 20] {
+        let store = common::store(&root);
         assert!(
-            common::store(&root).join(log::checkpoint_path(v)).is_file(),
+            store.join(log::checkpoint2_path(v)).is_file()
+                && store.join(log::checkpoint2_episodes_path(v)).is_file(),
             "checkpoint {v}"
         );
     }

@@ -1,6 +1,6 @@
 //! Property test of the log: any interleaving of appends, staged-but-uncommitted work,
-//! racing commits and crashes at any kill point, by two writers on one dataset, replays to a
-//! valid state: every version opens and extends the one before, HEAD holds exactly the
+//! racing commits, crashes at any kill point and gc (checkpoints pruned, commits packed into
+//! a log segment), by two writers on one dataset, replays to a valid state: every version opens and extends the one before, HEAD holds exactly the
 //! episodes that were committed (each once), `meta/` shows HEAD, LeRobot would load exactly
 //! HEAD's files, and `verify` passes.
 
@@ -51,6 +51,19 @@ enum Op {
     Commit(usize),
     /// `w` is reopened.
     Reopen(usize),
+    /// `gc` with no grace period (prunes checkpoints, packs the log into a segment); only
+    /// while nothing is staged (it would remove the staging of an append not committed yet).
+    Gc,
+}
+
+/// Checkpoints every 2 versions, so a few operations write, prune and pack some.
+const INTERVAL: u64 = 2;
+
+fn store_opts() -> collab_curate::StoreOptions {
+    collab_curate::StoreOptions {
+        checkpoint_interval: INTERVAL,
+        ..Default::default()
+    }
 }
 
 fn ids() -> impl Strategy<Value = Vec<u8>> {
@@ -64,6 +77,7 @@ fn op() -> impl Strategy<Value = Op> {
         2 => (0..2usize, ids()).prop_map(|(w, e)| Op::Stage(w, e)),
         2 => (0..2usize).prop_map(Op::Commit),
         1 => (0..2usize).prop_map(Op::Reopen),
+        2 => Just(Op::Gc),
     ]
 }
 
@@ -78,7 +92,7 @@ struct World<'a> {
 impl World<'_> {
     fn writer(&mut self, w: usize) -> &mut Dataset {
         if self.writers[w].is_none() {
-            self.writers[w] = Some(Dataset::open(self.root).unwrap());
+            self.writers[w] = Some(Dataset::open_with(self.root, &store_opts()).unwrap());
             self.staged[w] = None;
         }
         self.writers[w].as_mut().unwrap()
@@ -173,6 +187,20 @@ impl World<'_> {
                 self.writers[*w] = None;
                 self.staged[*w] = None;
                 self.writer(*w);
+            }
+            Op::Gc => {
+                if self.staged.iter().any(Option::is_some) || !versions::has_log(self.root) {
+                    return;
+                }
+                collab_curate::gc_with(
+                    self.root,
+                    &collab_curate::GcOptions {
+                        grace_period: std::time::Duration::ZERO,
+                        dry_run: false,
+                        pack_log: true,
+                    },
+                )
+                .unwrap();
             }
         }
     }
@@ -283,8 +311,13 @@ fn check_rolled_forward(root: &Path, committed: &[String]) {
 fn run(ops: &[Op]) -> std::result::Result<(), TestCaseError> {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
-    let first =
-        Dataset::create(&root, "local/p", &DatasetSpec::for_episode(&ep(0)).unwrap()).unwrap();
+    let first = Dataset::create_with(
+        &root,
+        "local/p",
+        &DatasetSpec::for_episode(&ep(0)).unwrap(),
+        &store_opts(),
+    )
+    .unwrap();
     let mut world = World {
         root: &root,
         writers: [Some(first), None],
@@ -298,7 +331,7 @@ fn run(ops: &[Op]) -> std::result::Result<(), TestCaseError> {
         }
     }
     // Whatever was left staged or half-done: verify passes, gc clears it, verify passes.
-    let mut w = Dataset::open(&root).unwrap();
+    let mut w = Dataset::open_with(&root, &store_opts()).unwrap();
     let _ = w.refresh_meta();
     let v = collab_curate::verify(&root).unwrap();
     prop_assert!(v.ok(), "{:#?}", v.problems);
@@ -321,7 +354,7 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: cases(), max_shrink_iters: 200, failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
-    fn any_interleaving_of_appends_and_crashes_replays_to_a_valid_state(ops in prop::collection::vec(op(), 1..10)) {
+    fn any_interleaving_of_appends_and_crashes_replays_to_a_valid_state(ops in prop::collection::vec(op(), 1..16)) {
         run(&ops)?;
     }
 }

@@ -64,7 +64,8 @@ pub fn checkout_ref(r: &DatasetRef, out: impl AsRef<Path>) -> Result<CheckoutRep
     let out = out.as_ref().to_path_buf();
     let log = super::open_log(root)?;
     let version = r.resolve(&log)?;
-    let snap: Snapshot = log.snapshot(version)?;
+    // Files, meta/ and totals: no episode list needed.
+    let snap: Snapshot = log.snapshot_light(version)?;
     if snap.info.total_episodes == 0 {
         return Err(CurateError::not_found(
             r.path(),

@@ -10,6 +10,10 @@ use crate::info::DatasetInfo;
 use crate::stats::Stats;
 
 pub const LOG_FORMAT: &str = "collab.log.v1";
+/// A commit that leaves its stats out (`meta.stats_fold`): readers must fold them from its
+/// episodes file. Its own format, so code that predates it refuses the log instead of
+/// silently taking an older version's stats.json for this one.
+pub const LOG_FORMAT_V2: &str = "collab.log.v2";
 
 /// What a commit did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -14,6 +14,9 @@ use crate::error::{CurateError, Result};
 use crate::layout::{Layout, LayoutKind, TREES_DIR};
 use crate::stage::STAGING_DIR;
 
+/// Checkpoints `gc` keeps (the newest; one more in case the newest is being read).
+const KEEP_CHECKPOINTS: usize = 2;
+
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct GcItem {
     /// Relative to the dataset root (a folder for staging).
@@ -32,6 +35,9 @@ pub struct GcReport {
     /// Unnamed but younger than the grace period: kept.
     pub kept: Vec<GcItem>,
     pub bytes_freed: u64,
+    /// The commits up to the newest checkpoint packed into one log segment (their files
+    /// emptied; every version still reads from the segment). None: no checkpoint yet.
+    pub log_packed: Option<super::segment::PackReport>,
 }
 
 /// Bytes and newest modification time under `p` (a file or a folder).
@@ -59,6 +65,34 @@ fn size_and_mtime(p: &Path) -> (u64, SystemTime) {
 /// in `data/`, `meta/episodes/` or `videos/` that no commit names are never deleted here:
 /// `collab-data repair` moves them to `_collab/lost+found/`.
 pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcReport> {
+    gc_with(
+        path,
+        &GcOptions {
+            grace_period: grace,
+            dry_run,
+            pack_log: false,
+        },
+    )
+}
+
+/// What [`gc_with`] does.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct GcOptions {
+    /// Unnamed files younger than this are kept (an append may still be writing them).
+    pub grace_period: Duration,
+    /// Only say what would be removed (and packed).
+    pub dry_run: bool,
+    /// Also pack the commits up to the newest checkpoint into a log segment, emptying their
+    /// files (`versions::segment`): the log then stays a few MB however many versions it
+    /// has. Off in [`gc`]: whoever reads a commit file's bytes directly (a lineage record's
+    /// hash of it) must read them through [`Log::commit_bytes`](super::Log::commit_bytes)
+    /// first, which gives the same bytes from the segment.
+    pub pack_log: bool,
+}
+
+/// [`gc`] with options (log packing).
+pub fn gc_with(path: impl AsRef<Path>, o: &GcOptions) -> Result<GcReport> {
+    let (grace, dry_run) = (o.grace_period, o.dry_run);
     let mut layout = Layout::resolve(path.as_ref())?;
     if !layout.versioned() {
         return Err(CurateError::log(
@@ -109,7 +143,6 @@ pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
     }
     let now = SystemTime::now();
     let mut candidates: Vec<(String, &'static str, bool)> = Vec::new();
-    let mut retired: Vec<String> = Vec::new();
 
     if let Ok(rd) = std::fs::read_dir(root.join(STAGING_DIR)) {
         for e in rd.flatten() {
@@ -146,7 +179,6 @@ pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
         if root.join(&r.path).exists() {
             let age_ms = super::adopt::now_ms().saturating_sub(r.timestamp_ms);
             if age_ms >= grace.as_millis() as u64 {
-                retired.push(r.path.clone());
                 candidates.push((
                     r.path.clone(),
                     "replaced by a compaction older than the grace period (the versions before it can no longer be checked out)",
@@ -155,27 +187,52 @@ pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
             }
         }
     }
-    // Checkpoints but the newest: older versions are then replayed from further back.
-    let newest_cp = log.last_checkpoint()?;
-    let mut cps: Vec<(u64, String)> = Vec::new();
+    // Checkpoints but the newest two, whatever their age (they are derived: any version can
+    // be replayed without them, from an older one or from version 0): older versions are
+    // then replayed from further back. An episodes part whose checkpoint is gone goes too
+    // (one younger than the grace period may be a checkpoint being written).
+    let mut heads: Vec<(u64, String)> = Vec::new();
+    let mut parts: Vec<(u64, String)> = Vec::new();
     if let Ok(rd) = std::fs::read_dir(root.join(super::log::LOG_DIR)) {
         for e in rd.flatten() {
             let name = e.file_name().to_string_lossy().into_owned();
-            if let Some(v) = name
-                .strip_suffix(".checkpoint.json")
-                .and_then(|n| n.parse::<u64>().ok())
-            {
-                cps.push((v, format!("{}/{name}", super::log::LOG_DIR)));
+            if let Some((v, head)) = super::log::parse_checkpoint_name(&name) {
+                let rel = format!("{}/{name}", super::log::LOG_DIR);
+                if head {
+                    heads.push((v, rel));
+                } else {
+                    parts.push((v, rel));
+                }
             }
         }
     }
-    cps.sort();
-    let keep = newest_cp.or(cps.last().map(|c| c.0));
-    for (v, rel) in cps {
-        if Some(v) < keep {
-            candidates.push((rel, "checkpoint older than the newest", false));
+    heads.sort();
+    let mut versions: Vec<u64> = heads.iter().map(|(v, _)| *v).collect();
+    versions.dedup();
+    let kept_cps: Vec<u64> = versions
+        .iter()
+        .rev()
+        .take(KEEP_CHECKPOINTS)
+        .copied()
+        .collect();
+    for (v, rel) in &heads {
+        if !kept_cps.contains(v) {
+            candidates.push((rel.clone(), "checkpoint older than the newest two", true));
         }
     }
+    for (v, rel) in parts {
+        if !kept_cps.contains(&v) {
+            // A part whose checkpoint is pruned above goes now; one without any checkpoint
+            // waits for the grace period.
+            let pruned = heads.iter().any(|(h, _)| *h == v);
+            candidates.push((
+                rel,
+                "episodes part of a checkpoint older than the newest two",
+                pruned,
+            ));
+        }
+    }
+    let packable = kept_cps.first().copied().unwrap_or(0);
 
     if let Ok(rd) = std::fs::read_dir(root.join(TREES_DIR)) {
         let live = layout.live_tree();
@@ -204,6 +261,7 @@ pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
         removed: Vec::new(),
         kept: Vec::new(),
         bytes_freed: 0,
+        log_packed: None,
     };
     for (rel, why, always) in candidates {
         let p = root.join(&rel);
@@ -215,7 +273,6 @@ pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
             age_s: age.as_secs(),
             why,
         };
-        let is_retired = retired.contains(&item.path);
         if !always && age < grace {
             report.kept.push(item);
             continue;
@@ -228,11 +285,22 @@ pub fn gc(path: impl AsRef<Path>, grace: Duration, dry_run: bool) -> Result<GcRe
             };
             res.map_err(|e| CurateError::io(&p, "remove", e))?;
         }
-        if (!always || is_retired) && !item.path.starts_with(TREES_DIR) {
-            // (Staging of a commit in place, and trees, only held extra links.)
+        // Staging of a commit in place, and trees, only held extra links.
+        let extra_links =
+            item.path.starts_with(TREES_DIR) || (always && item.path.starts_with(STAGING_DIR));
+        if !extra_links {
             report.bytes_freed += bytes;
         }
         report.removed.push(item);
+    }
+    // Commits up to the newest checkpoint into the log segment (HEAD never reads them).
+    if o.pack_log && packable > 1 {
+        let _lock = super::meta::MetaLock::acquire_at(
+            root,
+            super::segment::PACK_LOCK,
+            log.options().lock_timeout,
+        )?;
+        report.log_packed = Some(super::segment::pack(&log, packable, dry_run)?);
     }
     Ok(report)
 }

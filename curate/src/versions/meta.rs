@@ -157,7 +157,12 @@ impl MetaLock {
     /// Waits at most `timeout` for the lock: a writer stalled inside publish must not hold
     /// the others forever.
     pub(crate) fn acquire(root: &Path, timeout: Duration) -> Result<MetaLock> {
-        let path = root.join(META_LOCK);
+        Self::acquire_at(root, META_LOCK, timeout)
+    }
+
+    /// The same lock on another file (`rel` under `root`).
+    pub(crate) fn acquire_at(root: &Path, rel: &str, timeout: Duration) -> Result<MetaLock> {
+        let path = root.join(rel);
         fsio::create_parent(&path)?;
         let file = std::fs::OpenOptions::new()
             .create(true)
@@ -174,7 +179,7 @@ impl MetaLock {
                 }
                 Err(TryLockError::WouldBlock) => {
                     return Err(CurateError::LockTimeout {
-                        path: META_LOCK.into(),
+                        path: rel.into(),
                         waited_s: start.elapsed().as_secs_f64(),
                     })
                 }

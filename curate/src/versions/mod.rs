@@ -7,6 +7,7 @@
 //! - [`snapshot`]: a dataset at one version.
 //! - [`repair`]: rolling the root forward to HEAD (also after a crash).
 //! - [`checkout`], [`diff`], [`verify`], [`gc`]: what the CLI offers on top.
+//! - [`segment`]: old commits packed into one zstd segment (`gc_with`, `pack_log`).
 //! - [`fault`]: named kill points for crash tests.
 
 pub(crate) mod adopt;
@@ -20,6 +21,7 @@ pub mod gc;
 pub mod log;
 pub(crate) mod meta;
 pub mod repair;
+pub mod segment;
 pub mod snapshot;
 pub(crate) mod store;
 pub mod verify;
@@ -35,9 +37,10 @@ pub use commit::{Commit, EpisodeEntry, FileEntry, FileKind, MetaState, Operation
 pub use compact::{CompactOptions, CompactReport};
 pub use consistency::{repair, Fix, Problem, ProblemKind, RepairReport};
 pub use diff::{diff, VersionDiff};
-pub use gc::{gc, GcItem, GcReport};
+pub use gc::{gc, gc_with, GcItem, GcOptions, GcReport};
 pub use log::Log;
 pub use repair::RollForward;
+pub use segment::PackReport;
 pub use snapshot::{RetiredFile, Snapshot};
 pub use verify::{verify, VerifyReport};
 

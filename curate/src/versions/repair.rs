@@ -11,7 +11,7 @@ use std::path::Path;
 
 use super::commit::Commit;
 use super::fault;
-use super::log::{checkpoint_path, Log};
+use super::log::Log;
 use super::meta::{self, MetaLock};
 use super::snapshot::Snapshot;
 use super::store::Put;
@@ -166,11 +166,11 @@ pub(crate) fn ensure_checkpoint(log: &Log, head: &Snapshot) -> Result<()> {
         return Ok(());
     }
     let due = head.version - head.version % k;
-    if log.store().exists(&checkpoint_path(due))? {
+    if log.has_checkpoint(due)? {
         return Ok(());
     }
     fault::point("before-checkpoint")?;
-    if due == head.version {
+    if due == head.version && !head.is_light() {
         log.write_checkpoint(head)
     } else {
         log.write_checkpoint(&log.snapshot(due)?)

@@ -20,6 +20,13 @@ pub struct RetiredFile {
     pub timestamp_ms: u64,
 }
 
+/// What a light snapshot leaves out: the episodes of the checkpoint it starts from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub(crate) struct Omitted {
+    pub episodes: u64,
+    pub frames: u64,
+}
+
 /// A dataset at one version: its meta/ (info, tasks, stats), every file and every episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Snapshot {
@@ -38,9 +45,12 @@ pub struct Snapshot {
     pub stats: Option<Stats>,
     /// Every file, in the order committed.
     pub files: Vec<FileEntry>,
-    /// Every episode, in episode_index order.
+    /// Every episode, in episode_index order (in a light snapshot, only those after the
+    /// checkpoint it starts from).
+    #[serde(default)]
     pub episodes: Vec<EpisodeEntry>,
     /// The version that added each episode (parallel to `episodes`).
+    #[serde(default)]
     pub added_in: Vec<u64>,
     /// Files earlier versions name and this one does not (replaced by a compaction), with
     /// the version that replaced them: they stay in the store for those versions until `gc`
@@ -50,6 +60,10 @@ pub struct Snapshot {
     /// Identity key -> position in `episodes` (rebuilt on load, not stored).
     #[serde(skip)]
     keys: HashMap<String, usize>,
+    /// Set in a light snapshot (readers': `Log::snapshot_light`): the episodes and frames
+    /// of the checkpoint it starts from, which `episodes` leaves out.
+    #[serde(skip)]
+    pub(crate) omitted: Option<Omitted>,
 }
 
 impl Snapshot {
@@ -80,6 +94,7 @@ impl Snapshot {
             added_in: vec![0; c.episodes_added.len()],
             retired: Vec::new(),
             keys: HashMap::new(),
+            omitted: None,
         };
         s.rebuild_keys();
         // An adopted dataset keeps its splits as they were.
@@ -97,10 +112,38 @@ impl Snapshot {
             .collect();
     }
 
+    /// Whether this snapshot leaves the episodes of its checkpoint out (a reader's: it has
+    /// every file, meta/ and the totals, but `episodes`, `added_in`, the identity index and
+    /// `retired` hold only what the commits after the checkpoint added).
+    pub fn is_light(&self) -> bool {
+        self.omitted.is_some()
+    }
+
+    /// A copy without the episode list and the retired files (what a v2 checkpoint stores
+    /// beside its episodes part, which holds those).
+    pub(crate) fn without_episodes(&self) -> Snapshot {
+        Snapshot {
+            version: self.version,
+            timestamp: self.timestamp.clone(),
+            repo_id: self.repo_id.clone(),
+            info: self.info.clone(),
+            tasks: self.tasks.clone(),
+            stats: self.stats.clone(),
+            files: self.files.clone(),
+            episodes: Vec::new(),
+            added_in: Vec::new(),
+            retired: Vec::new(),
+            keys: HashMap::new(),
+            omitted: None,
+        }
+    }
+
     fn set_totals(&mut self, c: &Commit, set_splits: bool) -> Result<()> {
         let here = super::log::commit_path(c.version);
-        let frames: u64 = self.episodes.iter().map(|e| e.length as u64).sum();
-        if c.meta.total_episodes != self.episodes.len() as u64
+        let base = self.omitted.unwrap_or_default();
+        let frames: u64 = base.frames + self.episodes.iter().map(|e| e.length as u64).sum::<u64>();
+        let episodes = base.episodes + self.episodes.len() as u64;
+        if c.meta.total_episodes != episodes
             || c.meta.total_frames != frames
             || c.meta.total_tasks != self.tasks.len() as u64
         {
@@ -111,7 +154,7 @@ impl Snapshot {
                     c.meta.total_episodes,
                     c.meta.total_frames,
                     c.meta.total_tasks,
-                    self.episodes.len(),
+                    episodes,
                     frames,
                     self.tasks.len()
                 ),

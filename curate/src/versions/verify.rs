@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use super::commit::{Commit, FileKind, Operation};
 use super::consistency::{Fix, ProblemKind};
-use super::log::{checkpoint_path, commit_path};
+use super::log::{checkpoint2_path, checkpoint_path, commit_path};
 use super::snapshot::Snapshot;
 use crate::episodes;
 use crate::error::CurateError;
@@ -230,6 +230,53 @@ fn retired_gone(root: &Path, c: &Commit) -> bool {
                     .as_ref()
                     .is_none_or(|st| !root.join(st).join(&f.path).exists())
         })
+}
+
+/// Every log segment holds exactly the commits its name says, and a commit file that still
+/// has its bytes (a gc was interrupted) holds the same commit as the segment.
+fn check_segments(r: &mut VerifyReport, log: &super::Log, head: u64) {
+    for (first, last, rel) in super::segment::list(log.store().root()) {
+        let seg = match super::segment::Segment::load(log.store(), &rel) {
+            Ok(Some(s)) => s,
+            Ok(None) => continue,
+            Err(e) => {
+                r.bad(&rel, "<file>", e.to_string());
+                continue;
+            }
+        };
+        if last > head {
+            r.bad(
+                &rel,
+                "<name>",
+                format!("holds versions up to {last}, HEAD is {head}"),
+            );
+        }
+        for v in first..=last.min(head) {
+            let line = seg.get(v).unwrap_or_default();
+            let parsed: Option<Commit<serde::de::IgnoredAny>> = serde_json::from_slice(&line).ok();
+            if parsed.is_none_or(|c| c.version != v) {
+                r.bad(
+                    &rel,
+                    format!("line {}", v - first + 1),
+                    format!("is not commit {v}"),
+                );
+                continue;
+            }
+            match log.store().get(&commit_path(v)) {
+                Ok(Some(b)) if !b.is_empty() && b != line => r.bad(
+                    commit_path(v),
+                    "<file>",
+                    format!("differs from the commit {rel} holds for version {v}"),
+                ),
+                Ok(None) => r.bad(
+                    commit_path(v),
+                    "<file>",
+                    "missing (a packed commit keeps an empty file, so its version stays taken)",
+                ),
+                _ => {}
+            }
+        }
+    }
 }
 
 /// Size and BLAKE3 of every file, on a few threads.
@@ -556,21 +603,44 @@ pub fn verify(path: impl AsRef<Path>) -> crate::error::Result<VerifyReport> {
             }
         }
         r.versions_checked += 1;
+        let cp_path = if log.store().exists(&checkpoint2_path(v)).unwrap_or(false) {
+            checkpoint2_path(v)
+        } else {
+            checkpoint_path(v)
+        };
         match log.checkpoint(v) {
             Ok(Some(cp)) => {
                 r.checkpoints_checked += 1;
+                if let (Some(from), Some(s)) = (stats_lost, snap.as_mut()) {
+                    // The stats could not be folded back (their episodes files are gone):
+                    // the checkpoint holds them; the rest must still match.
+                    s.stats = cp.stats.clone();
+                    stats_lost = None;
+                    if v > from {
+                        r.notes.push(format!(
+                            "the stats of versions {from}..{} were not folded back: the episodes files of those versions were replaced by a compaction and removed by gc (those versions can no longer be checked out)",
+                            v - 1
+                        ));
+                    }
+                }
                 if Some(&cp) != snap.as_ref() {
-                    r.bad(
-                        checkpoint_path(v),
-                        "<file>",
-                        "differs from replaying the log",
-                    );
+                    r.bad(&cp_path, "<file>", "differs from replaying the log");
                 }
             }
+            // A v2 checkpoint whose episodes part is gone (readers skip it).
+            Ok(None) if cp_path == checkpoint2_path(v) => r.bad(
+                &cp_path,
+                "episodes",
+                format!(
+                    "its episodes part {} is missing",
+                    super::log::checkpoint2_episodes_path(v)
+                ),
+            ),
             Ok(None) => {}
-            Err(e) => r.bad(checkpoint_path(v), "<file>", e.to_string()),
+            Err(e) => r.bad(&cp_path, "<file>", e.to_string()),
         }
     }
+    check_segments(&mut r, &log, head);
     let Some(snap) = snap else {
         return Ok(r);
     };

@@ -1,6 +1,6 @@
 //! Property test of the log: any interleaving of appends, staged-but-uncommitted work,
-//! racing commits and crashes at any kill point, by two writers on one dataset, replays to a
-//! valid state: every version opens and extends the one before, HEAD holds exactly the
+//! racing commits, crashes at any kill point and gc (checkpoints pruned, commits packed into
+//! a log segment), by two writers on one dataset, replays to a valid state: every version opens and extends the one before, HEAD holds exactly the
 //! episodes that were committed (each once), `meta/` shows HEAD, LeRobot would load exactly
 //! HEAD's files, and `verify` passes.
 
@@ -51,6 +51,19 @@ enum Op {
     Commit(usize),
     /// `w` is reopened.
     Reopen(usize),
+    /// `gc` with no grace period (prunes checkpoints, packs the log into a segment); only
+    /// while nothing is staged (it would remove the staging of an append not committed yet).
+    Gc,
+}
+
+/// Checkpoints every 2 versions, so a few operations write, prune and pack some.
+const INTERVAL: u64 = 2;
+
+fn store_opts() -> collab_curate::StoreOptions {
+    collab_curate::StoreOptions {
+        checkpoint_interval: INTERVAL,
+        ..Default::default()
+    }
 }
 
 fn ids() -> impl Strategy<Value = Vec<u8>> {
@@ -64,6 +77,7 @@ fn op() -> impl Strategy<Value = Op> {
         2 => (0..2usize, ids()).prop_map(|(w, e)| Op::Stage(w, e)),
         2 => (0..2usize).prop_map(Op::Commit),
         1 => (0..2usize).prop_map(Op::Reopen),
+        2 => Just(Op::Gc),
     ]
 }
 
@@ -78,7 +92,7 @@ struct World<'a> {
 impl World<'_> {
     fn writer(&mut self, w: usize) -> &mut Dataset {
         if self.writers[w].is_none() {
-            self.writers[w] = Some(Dataset::open(self.root).unwrap());
+            self.writers[w] = Some(Dataset::open_with(self.root, &store_opts()).unwrap());
             self.staged[w] = None;
         }
         self.writers[w].as_mut().unwrap()
@@ -173,6 +187,20 @@ impl World<'_> {
                 self.writers[*w] = None;
                 self.staged[*w] = None;
                 self.writer(*w);
+            }
+            Op::Gc => {
+                if self.staged.iter().any(Option::is_some) || !versions::has_log(self.root) {
+                    return;
+                }
+                collab_curate::gc_with(
+                    self.root,
+                    &collab_curate::GcOptions {
+                        grace_period: std::time::Duration::ZERO,
+                        dry_run: false,
+                        pack_log: true,
+                    },
+                )
+                .unwrap();
             }
         }
     }
@@ -278,29 +306,72 @@ fn check_rolled_forward(root: &Path, committed: &[String]) {
     }
 }
 
+/// Runs `ops` on a new dataset, checking the invariants after each; at the end verify
+/// passes, gc clears what was left, verify passes with no notes.
+fn run(ops: &[Op]) -> std::result::Result<(), TestCaseError> {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    let first = Dataset::create_with(
+        &root,
+        "local/p",
+        &DatasetSpec::for_episode(&ep(0)).unwrap(),
+        &store_opts(),
+    )
+    .unwrap();
+    let mut world = World {
+        root: &root,
+        writers: [Some(first), None],
+        staged: [None, None],
+        committed: Vec::new(),
+    };
+    for op in ops {
+        world.apply(op);
+        if versions::has_log(&root) {
+            world.check();
+        }
+    }
+    // Whatever was left staged or half-done: verify passes, gc clears it, verify passes.
+    let mut w = Dataset::open_with(&root, &store_opts()).unwrap();
+    let _ = w.refresh_meta();
+    let v = collab_curate::verify(&root).unwrap();
+    prop_assert!(v.ok(), "{:#?}", v.problems);
+    collab_curate::gc(&root, std::time::Duration::ZERO, false).unwrap();
+    world.check();
+    let v = collab_curate::verify(&root).unwrap();
+    prop_assert!(v.ok() && v.notes.is_empty(), "{:#?}", v);
+    Ok(())
+}
+
+/// Cases: `PROPTEST_CASES` (40 by default; CI's fresh-clone run sets more).
+fn cases() -> u32 {
+    std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(40)
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 40, max_shrink_iters: 200, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(), max_shrink_iters: 200, failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
-    fn any_interleaving_of_appends_and_crashes_replays_to_a_valid_state(ops in prop::collection::vec(op(), 1..10)) {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().join("ds");
-        let first = Dataset::create(&root, "local/p", &DatasetSpec::for_episode(&ep(0)).unwrap()).unwrap();
-        let mut world = World { root: &root, writers: [Some(first), None], staged: [None, None], committed: Vec::new() };
-        for op in &ops {
-            world.apply(op);
-            if versions::has_log(&root) {
-                world.check();
-            }
-        }
-        // Whatever was left staged or half-done: verify passes, gc clears it, verify passes.
-        let mut w = Dataset::open(&root).unwrap();
-        let _ = w.refresh_meta();
-        let v = collab_curate::verify(&root).unwrap();
-        prop_assert!(v.ok(), "{:#?}", v.problems);
-        collab_curate::gc(&root, std::time::Duration::ZERO, false).unwrap();
-        world.check();
-        let v = collab_curate::verify(&root).unwrap();
-        prop_assert!(v.ok() && v.notes.is_empty(), "{:#?}", v);
+    fn any_interleaving_of_appends_and_crashes_replays_to_a_valid_state(ops in prop::collection::vec(op(), 1..16)) {
+        run(&ops)?;
     }
+}
+
+/// The case the property test found against the first "stats once per checkpoint" (d3ab5d4):
+/// writer 1's first append leaves one fresh episode's stats in its memory (float32 arrays,
+/// as in LeRobot's writer); writer 0 then appends on what the log says, its commit carrying
+/// `stats_fold`; writer 1 catches up by folding that commit onto its own flagged copy (std
+/// squared in float32, not float64) and so computes other stats for version 2 than a reader
+/// does, commits version 3 folded on them, and publishes a meta/stats.json that `verify`
+/// finds differs from version 3's.
+#[test]
+fn regression_fold_onto_another_writers_fresh_stats() {
+    run(&[
+        Op::Append(1, vec![0]),
+        Op::Append(0, vec![2]),
+        Op::Append(1, vec![1]),
+    ])
+    .unwrap();
 }

@@ -10,6 +10,10 @@ use crate::info::DatasetInfo;
 use crate::stats::Stats;
 
 pub const LOG_FORMAT: &str = "collab.log.v1";
+/// A commit that leaves its stats out (`meta.stats_fold`): readers must fold them from its
+/// episodes file. Its own format, so code that predates it refuses the log instead of
+/// silently taking an older version's stats.json for this one.
+pub const LOG_FORMAT_V2: &str = "collab.log.v2";
 
 /// What a commit did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -109,11 +113,26 @@ pub struct MetaState<S = Stats> {
     /// meta/stats.json after this commit (None while the dataset has no episodes).
     #[serde(default = "none")]
     pub stats: Option<S>,
+    /// Set instead of `stats` (then absent), in appends between checkpoints: this
+    /// version's stats.json is the version before's with this commit's episodes folded in,
+    /// in order, from their per-episode stats (the `stats/*` columns of its episodes file),
+    /// as LeRobot's writer folds them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stats_fold: Option<StatsFold>,
     /// Version 0 only: the dataset's repo id and its info.json (features, fps, sizes).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub repo_id: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub info: Option<DatasetInfo>,
+}
+
+/// How a commit's episodes fold into the stats before it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StatsFold {
+    /// Features whose per-episode stats fold as float32 arrays (a fresh episode's stats of
+    /// float32, bool or image data are, in LeRobot's memory: their `std` is squared in
+    /// float32).
+    pub float32: Vec<String>,
 }
 
 fn none<S>() -> Option<S> {
@@ -187,6 +206,7 @@ impl LightCommit {
                 total_tasks: m.total_tasks,
                 tasks_added: m.tasks_added,
                 stats: None,
+                stats_fold: m.stats_fold,
                 repo_id: m.repo_id,
                 info: m.info,
             },

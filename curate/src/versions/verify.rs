@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use super::commit::{Commit, FileKind, Operation};
 use super::consistency::{Fix, ProblemKind};
-use super::log::{checkpoint_path, commit_path};
+use super::log::{checkpoint2_path, checkpoint_path, commit_path};
 use super::snapshot::Snapshot;
 use crate::episodes;
 use crate::error::CurateError;
@@ -173,7 +173,7 @@ fn check_commit(r: &mut VerifyReport, before: Option<&Snapshot>, c: &Commit) {
                 );
             }
         }
-    } else if frames > 0 && c.operation != Operation::Compact {
+    } else if frames > 0 && c.operation != Operation::Compact && c.meta.stats_fold.is_none() {
         r.bad(&here, "meta.stats", "missing, but the version has frames");
     }
     if c.operation == Operation::Compact {
@@ -215,6 +215,67 @@ fn check_compaction(r: &mut VerifyReport, before: Option<&Snapshot>, c: &Commit)
         || c.meta.total_tasks != before.info.total_tasks
     {
         r.bad(&here, "meta", "a compaction changed the totals");
+    }
+}
+
+/// Whether `c`'s episodes file is gone from the store and its staging (gc removes files a
+/// compaction replaced).
+fn retired_gone(root: &Path, c: &Commit) -> bool {
+    c.files_added
+        .iter()
+        .filter(|f| f.kind == FileKind::Episodes)
+        .all(|f| {
+            !root.join(&f.path).exists()
+                && c.staging
+                    .as_ref()
+                    .is_none_or(|st| !root.join(st).join(&f.path).exists())
+        })
+}
+
+/// Every log segment holds exactly the commits its name says, and a commit file that still
+/// has its bytes (a gc was interrupted) holds the same commit as the segment.
+fn check_segments(r: &mut VerifyReport, log: &super::Log, head: u64) {
+    for (first, last, rel) in super::segment::list(log.store().root()) {
+        let seg = match super::segment::Segment::load(log.store(), &rel) {
+            Ok(Some(s)) => s,
+            Ok(None) => continue,
+            Err(e) => {
+                r.bad(&rel, "<file>", e.to_string());
+                continue;
+            }
+        };
+        if last > head {
+            r.bad(
+                &rel,
+                "<name>",
+                format!("holds versions up to {last}, HEAD is {head}"),
+            );
+        }
+        for v in first..=last.min(head) {
+            let line = seg.get(v).unwrap_or_default();
+            let parsed: Option<Commit<serde::de::IgnoredAny>> = serde_json::from_slice(&line).ok();
+            if parsed.is_none_or(|c| c.version != v) {
+                r.bad(
+                    &rel,
+                    format!("line {}", v - first + 1),
+                    format!("is not commit {v}"),
+                );
+                continue;
+            }
+            match log.store().get(&commit_path(v)) {
+                Ok(Some(b)) if !b.is_empty() && b != line => r.bad(
+                    commit_path(v),
+                    "<file>",
+                    format!("differs from the commit {rel} holds for version {v}"),
+                ),
+                Ok(None) => r.bad(
+                    commit_path(v),
+                    "<file>",
+                    "missing (a packed commit keeps an empty file, so its version stays taken)",
+                ),
+                _ => {}
+            }
+        }
     }
 }
 
@@ -489,6 +550,9 @@ pub fn verify(path: impl AsRef<Path>) -> crate::error::Result<VerifyReport> {
     let head = log.head()?.unwrap_or(0);
     r.head = Some(head);
     let mut snap: Option<Snapshot> = None;
+    // The first version whose stats could not be folded back (its episodes file was
+    // replaced by a compaction and removed by gc), until a commit carries stats again.
+    let mut stats_lost: Option<u64> = None;
     for v in 0..=head {
         let c = match log.get(v) {
             Ok(c) => c,
@@ -500,7 +564,36 @@ pub fn verify(path: impl AsRef<Path>) -> crate::error::Result<VerifyReport> {
         check_commit(&mut r, snap.as_ref(), &c);
         let next = match snap.take() {
             None => Snapshot::from_first(&c),
-            Some(mut s) => s.apply(&c).map(|_| s),
+            Some(mut s) => s.apply(&c).and_then(|_| {
+                // An append without stats of its own: its episodes folded in.
+                if c.meta.stats.is_some() {
+                    if let Some(from) = stats_lost.take() {
+                        r.notes.push(format!(
+                            "the stats of versions {from}..{} were not folded back: the episodes files of those versions were replaced by a compaction and removed by gc (those versions can no longer be checked out)",
+                            v - 1
+                        ));
+                    }
+                }
+                if c.meta.stats_fold.is_some() && stats_lost.is_none() {
+                    match log.fold_stats(s.stats.take(), &c) {
+                        Ok(st) => s.stats = st,
+                        Err(_) if retired_gone(root, &c) => {
+                            stats_lost = Some(v);
+                            return Ok(s);
+                        }
+                        Err(e) => return Err(e),
+                    }
+                    let n = s.stats.as_ref().and_then(|st| st.get(features::INDEX));
+                    if n.is_none_or(|st| st.count != s.info.total_frames) {
+                        r.bad(
+                            commit_path(v),
+                            "meta.stats_fold",
+                            "folding its episodes' stats does not count the version's frames",
+                        );
+                    }
+                }
+                Ok(s)
+            }),
         };
         match next {
             Ok(s) => snap = Some(s),
@@ -510,21 +603,44 @@ pub fn verify(path: impl AsRef<Path>) -> crate::error::Result<VerifyReport> {
             }
         }
         r.versions_checked += 1;
+        let cp_path = if log.store().exists(&checkpoint2_path(v)).unwrap_or(false) {
+            checkpoint2_path(v)
+        } else {
+            checkpoint_path(v)
+        };
         match log.checkpoint(v) {
             Ok(Some(cp)) => {
                 r.checkpoints_checked += 1;
+                if let (Some(from), Some(s)) = (stats_lost, snap.as_mut()) {
+                    // The stats could not be folded back (their episodes files are gone):
+                    // the checkpoint holds them; the rest must still match.
+                    s.stats = cp.stats.clone();
+                    stats_lost = None;
+                    if v > from {
+                        r.notes.push(format!(
+                            "the stats of versions {from}..{} were not folded back: the episodes files of those versions were replaced by a compaction and removed by gc (those versions can no longer be checked out)",
+                            v - 1
+                        ));
+                    }
+                }
                 if Some(&cp) != snap.as_ref() {
-                    r.bad(
-                        checkpoint_path(v),
-                        "<file>",
-                        "differs from replaying the log",
-                    );
+                    r.bad(&cp_path, "<file>", "differs from replaying the log");
                 }
             }
+            // A v2 checkpoint whose episodes part is gone (readers skip it).
+            Ok(None) if cp_path == checkpoint2_path(v) => r.bad(
+                &cp_path,
+                "episodes",
+                format!(
+                    "its episodes part {} is missing",
+                    super::log::checkpoint2_episodes_path(v)
+                ),
+            ),
             Ok(None) => {}
-            Err(e) => r.bad(checkpoint_path(v), "<file>", e.to_string()),
+            Err(e) => r.bad(&cp_path, "<file>", e.to_string()),
         }
     }
+    check_segments(&mut r, &log, head);
     let Some(snap) = snap else {
         return Ok(r);
     };

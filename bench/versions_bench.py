@@ -69,15 +69,16 @@ def bench(args) -> None:
     def log_mb(r):
         return r.get("log_mb", r["log_commits_mb"] + r["log_checkpoints_mb"])
 
-    print("log part of a reader's open (light snapshot), whole reader open (with episode rows), log size: "
+    print("log part of a reader's open (light snapshot), DatasetReader::open, log size: "
           + ", ".join(f"{r['commits']}: {r.get('snapshot_light_ms', float('nan')):.2f} / {r['reader_open_ms']:.2f} ms, "
                       f"{log_mb(r):.2f} MB" for r in rows))
     if last["commits"] >= 10_000:
         ok_open = last.get("snapshot_light_ms", last["reader_open_ms"]) <= 10
         print(f"target at {last['commits']} commits: log {log_mb(last):.2f} MB (<= 10: {log_mb(last) <= 10}), "
               f"log part of the open {last.get('snapshot_light_ms', float('nan')):.2f} ms (<= 10: {ok_open}), "
-              f"whole reader open {last['reader_open_ms']:.2f} ms over {last.get('episodes', '?')} episodes "
-              f"(<= 10: {last['reader_open_ms'] <= 10})")
+              f"DatasetReader::open {last['reader_open_ms']:.2f} ms (<= 10: {last['reader_open_ms'] <= 10}), "
+              f"with its {last.get('episodes', '?')} episode rows decoded "
+              f"{last.get('reader_open_episodes_ms', float('nan')):.2f} ms")
 
 
 def many(args) -> None:

@@ -693,3 +693,104 @@ fn the_inbox_ingests_dropped_recordings_and_quarantines_bad_ones() {
     let text = m.as_str().unwrap();
     assert!(text.contains("collab_ingested_episodes_total 2"), "{text}");
 }
+
+#[test]
+fn the_maintenance_pass_compacts_and_packs_what_uploads_leave_and_every_episode_stays() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = start(tmp.path(), |t| {
+        t.replace("poll_s = 2.0", "poll_s = 0.05")
+            .replace("compact_every = 100", "compact_every = 4")
+            .replace("gc_grace_s = 3600", "gc_grace_s = 0")
+    });
+    let uploads: Vec<Vec<u8>> = (0..14)
+        .map(|i| recording(tmp.path(), &format!("m{i}"), 1))
+        .collect();
+    let dataset = s.dir.join("datasets/demo");
+    let log_dir = s.dir.join("datasets/demo.collab/_collab/log");
+    let compactions = || {
+        let (_, m) = s.get("/metrics", Some("read"));
+        m.as_str()
+            .unwrap()
+            .lines()
+            .find(|l| l.starts_with("collab_compactions_total{dataset=\"demo\"}"))
+            .and_then(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
+            .unwrap_or(0)
+    };
+    let segment = || {
+        std::fs::read_dir(&log_dir).unwrap().flatten().any(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .ends_with(".segment.jsonl.zst")
+        })
+    };
+    let wait_for = |what: &str, done: &dyn Fn() -> bool| {
+        let t0 = std::time::Instant::now();
+        while !done() {
+            assert!(t0.elapsed() < std::time::Duration::from_secs(60), "{what}");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    };
+    // Four commits since the last compaction make the next pass compact: after each four
+    // uploads, wait for it (versions 1-4 appends, 5 compact, 6-9, 10 compact = a checkpoint,
+    // which the gc after it packs the log up to, 11-14, 15 compact).
+    for (i, body) in uploads.iter().enumerate() {
+        let (code, v) = s.post("/v1/datasets/demo/recordings", Some("ingest"), body);
+        assert_eq!(code, 200, "{v}");
+        if i % 4 == 3 {
+            let want = (i as u64 + 1) / 4;
+            wait_for(&format!("compaction {want}"), &|| compactions() >= want);
+        }
+    }
+    wait_for("a packed log", &segment);
+    // A re-send after the compactions is still answered with its first result.
+    let (code, again) = s.post("/v1/datasets/demo/recordings", Some("ingest"), &uploads[0]);
+    assert_eq!(
+        (code, again["replayed"].as_bool()),
+        (200, Some(true)),
+        "{again}"
+    );
+    let (episodes, verified) = episodes_and_verify(&dataset);
+    assert_eq!((episodes, verified), (14, true));
+    // The live folder holds merged files, not one per upload; the log reads through the
+    // segment (`collab-data log` names every version, compactions among them).
+    let data_files = walk_parquet(&dataset.join("data"));
+    assert!(data_files < 8, "{data_files} data files after compaction");
+    let out = Command::new(COLLAB_DATA)
+        .args(["log", "--json"])
+        .arg(&dataset)
+        .output()
+        .unwrap();
+    let log: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let ops: Vec<&str> = log
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["operation"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        ops.iter().filter(|o| **o == "append").count(),
+        14,
+        "{ops:?}"
+    );
+    assert!(
+        ops.iter().filter(|o| **o == "compact").count() >= 3,
+        "{ops:?}"
+    );
+}
+
+fn walk_parquet(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| {
+                    let p = e.path();
+                    if p.is_dir() {
+                        walk_parquet(&p)
+                    } else {
+                        usize::from(p.extension().is_some_and(|x| x == "parquet"))
+                    }
+                })
+                .sum()
+        })
+        .unwrap_or(0)
+}

@@ -153,6 +153,13 @@ def test_2000_commits_with_compactions_every_version_checks_out_and_loads_with_l
     assert collab_data_json("verify", root)["problems"] == []
     # The live root holds few files, not one per commit.
     assert len(data_files(root)) < 10
+    # What collabd's maintenance does: pack the log (the replaced files stay, younger than
+    # the grace period). Every check below then reads the packed commits from the segment.
+    gc = collab_data_json("gc", root, "--pack-log")
+    packed = gc["log_packed"]
+    assert packed["segment"] and packed["commits_packed"] >= version - 10, gc
+    assert packed["segment_bytes"] < packed["commit_bytes"] / 3, packed
+    assert collab_data_json("verify", root)["problems"] == []
 
     uids = [u for u, _, _ in episodes]
     out = tmp_path / "at"
@@ -170,3 +177,23 @@ def test_2000_commits_with_compactions_every_version_checks_out_and_loads_with_l
         collab_data("checkout", f"{root}@{v}", "--out", out)
         assert_loads(out, episodes[: count[v]], rng)
     assert_holds(root, episodes)
+
+
+def test_a_packed_log_keeps_every_commit_hash_lineage_records_name(tmp_path, rng):
+    """`gc --pack-log` empties the commit files it packs; the hash `collab train` records
+    for a version (collab.train.lineage.commit_record) stays that of the bytes committed."""
+    from collab.train.lineage import commit_record
+
+    root = tmp_path / "ds"
+    for i in range(12):
+        record(tmp_path / f"r{i}.mcap", rng, [2], f"rec-{i}")
+        ingest(root, tmp_path / f"r{i}.mcap")
+    before = {v: commit_record(root, v) for v in range(1, 13)}
+    gc = collab_data_json("gc", root, "--pack-log")
+    assert gc["log_packed"]["commits_packed"] == 10, gc  # 1..=10, the newest checkpoint
+    entry = Path(before[3]["log_entry"])
+    assert entry.is_file() and entry.stat().st_size == 0
+    after = {v: commit_record(root, v) for v in range(1, 13)}
+    assert after == before
+    assert all(r["txn"] and r["operation"] == "append" for r in after.values())
+    assert collab_data_json("verify", root)["problems"] == []

@@ -1,7 +1,8 @@
 //! Versions while they accumulate: commit latency and ingest throughput at 1, 10, 100, 1000,
 //! 2000 and 10,000 commits, the time to resolve HEAD and open the dataset (a writer's
 //! `Dataset::open`, the log part of a reader's open `Log::snapshot_light`, a reader's whole
-//! `DatasetReader::open` with its episode rows, and that plus its stats), what replaying
+//! `DatasetReader::open` (episode rows decoded on first use), that plus its episode rows, and
+//! that plus its stats), what replaying
 //! from version 0 would cost (no checkpoints), and the log's size (commits, checkpoints,
 //! segments) and file count. With `--gc` each mark runs gc first (no grace period): replaced
 //! files and old checkpoints removed, commits packed into a segment: the retained log.
@@ -123,7 +124,7 @@ fn main() {
         "appending {commits} commits of {per} episodes x {steps} steps ({size}x{size} PNG camera, 39-d state)"
     );
     println!(
-        "{:>8} {:>10} {:>9} {:>8} {:>10} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9} {:>10} {:>10} {:>11} {:>8} {:>8} {:>8} {:>8} {:>7}",
+        "{:>8} {:>10} {:>9} {:>8} {:>10} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>11} {:>8} {:>8} {:>8} {:>8} {:>7}",
         "commits",
         "commit ms",
         "stage ms",
@@ -136,6 +137,7 @@ fn main() {
         "snap ms",
         "light ms",
         "reader ms",
+        "r+eps ms",
         "r+stats ms",
         "replay-0 ms",
         "log MB",
@@ -194,6 +196,10 @@ fn main() {
         let snap_s = time(5, || log.snapshot(head).unwrap());
         let light_s = time(5, || log.snapshot_light(head).unwrap());
         let reader_s = time(5, || DatasetReader::open(&root).unwrap());
+        let reader_eps_s = time(5, || {
+            let r = DatasetReader::open(&root).unwrap();
+            r.episodes().unwrap().len()
+        });
         let reader_stats_s = time(5, || {
             let r = DatasetReader::open(&root).unwrap();
             r.stats().unwrap()
@@ -211,7 +217,7 @@ fn main() {
         });
         let log_mb = (commit_b + cp_b + seg_b) as f64 / 1e6;
         println!(
-            "{n:>8} {:>10.2} {:>9.2} {:>8.2} {:>10.2} {:>9.2} {:>9.0} {:>8.3} {:>9.2} {:>9.2} {:>9.2} {:>10.2} {:>10.2} {:>11.1} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>7}",
+            "{n:>8} {:>10.2} {:>9.2} {:>8.2} {:>10.2} {:>9.2} {:>9.0} {:>8.3} {:>9.2} {:>9.2} {:>9.2} {:>10.2} {:>10.2} {:>10.2} {:>11.1} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>7}",
             (st + pt + rt) * 1e3,
             st * 1e3,
             pt * 1e3,
@@ -223,6 +229,7 @@ fn main() {
             snap_s * 1e3,
             light_s * 1e3,
             reader_s * 1e3,
+            reader_eps_s * 1e3,
             reader_stats_s * 1e3,
             replay_s * 1e3,
             log_mb,
@@ -235,7 +242,7 @@ fn main() {
             "commits": n, "commit_ms": (st + pt + rt) * 1e3, "stage_ms": st * 1e3, "put_ms": pt * 1e3,
             "refresh_ms": rt * 1e3, "check_ms": check_s * 1e3, "frames_per_s": fps, "resolve_head_ms": head_s * 1e3,
             "open_ms": open_s * 1e3, "snapshot_ms": snap_s * 1e3, "snapshot_light_ms": light_s * 1e3,
-            "reader_open_ms": reader_s * 1e3, "reader_open_stats_ms": reader_stats_s * 1e3,
+            "reader_open_ms": reader_s * 1e3, "reader_open_episodes_ms": reader_eps_s * 1e3, "reader_open_stats_ms": reader_stats_s * 1e3,
             "replay_from_0_ms": replay_s * 1e3, "log_mb": log_mb, "log_commits_mb": commit_b as f64 / 1e6,
             "log_checkpoints_mb": cp_b as f64 / 1e6, "log_segments_mb": seg_b as f64 / 1e6,
             "log_files": log_files, "episodes": ds.info().total_episodes, "head": head,

@@ -229,7 +229,7 @@ impl Loader {
         let staged = match reader.version() {
             Some(v)
                 if reader
-                    .episodes()
+                    .episodes()?
                     .iter()
                     .any(|e| !reader.root().join(data_file_of(&reader, e)).exists()) =>
             {
@@ -240,7 +240,7 @@ impl Loader {
             _ => Default::default(),
         };
         let episodes: Vec<EpisodeCache> = reader
-            .episodes()
+            .episodes()?
             .iter()
             .map(|rec| EpisodeCache {
                 rec: rec.clone(),

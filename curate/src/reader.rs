@@ -142,6 +142,15 @@ impl LoggedStats {
     }
 }
 
+/// Where a reader's episode rows come from.
+#[derive(Debug, Clone)]
+enum EpisodesFrom {
+    /// `meta/episodes/` of a root without a log, as it is.
+    Plain,
+    /// The episodes files a snapshot names, in order, with their total size.
+    Files(Vec<String>, u64),
+}
+
 /// A batch read from a data file and the rows of it that belong to one episode.
 type RowsOf = (RecordBatch, Vec<usize>);
 
@@ -151,7 +160,10 @@ pub struct DatasetReader {
     root: PathBuf,
     info: DatasetInfo,
     tasks: Vec<String>,
-    episodes: Vec<EpisodeRecord>,
+    /// Where the episode rows are, decoded on first use (opening a version of 20,000
+    /// episodes then costs its meta, not the rows: what the service's info reads need).
+    episodes_from: EpisodesFrom,
+    episodes: std::sync::OnceLock<Vec<EpisodeRecord>>,
     /// The version read (None: a root without a log, read from its meta/ as it is).
     version: Option<u64>,
     /// stats.json of that version, from the log (None: read meta/stats.json).
@@ -332,12 +344,12 @@ impl DatasetReader {
         } else {
             Vec::new()
         };
-        let episodes = episodes::load_episodes(&root)?;
         Ok(DatasetReader {
             root,
             info,
             tasks,
-            episodes,
+            episodes_from: EpisodesFrom::Plain,
+            episodes: std::sync::OnceLock::new(),
             version: None,
             logged_stats: None,
             staged: HashMap::new(),
@@ -345,26 +357,40 @@ impl DatasetReader {
     }
 
     /// The reader of a snapshot in the store at `root`: meta from the log, episode rows from
-    /// its episodes files (from staging where a crashed writer left them there).
+    /// its episodes files (from staging where a crashed writer left them there) when first
+    /// asked for.
     fn from_log(log: &versions::Log, root: PathBuf, snap: &Snapshot) -> Result<Self> {
         let staged = versions::staged_files(log, &root, snap)?;
         let logged_stats = Some(LoggedStats::done(snap.stats.clone(), root.clone()));
-        let mut r = DatasetReader {
+        let files = snap
+            .files_of(FileKind::Episodes)
+            .map(|f| f.path.clone())
+            .collect();
+        let bytes = snap.files_of(FileKind::Episodes).map(|f| f.size).sum();
+        Ok(DatasetReader {
             root,
             info: snap.info.clone(),
             tasks: snap.tasks.clone(),
-            episodes: Vec::with_capacity(snap.info.total_episodes as usize),
+            episodes_from: EpisodesFrom::Files(files, bytes),
+            episodes: std::sync::OnceLock::new(),
             version: Some(snap.version),
             logged_stats,
             staged,
+        })
+    }
+
+    /// Decodes the episode rows (see [`episodes`](Self::episodes)).
+    fn load_episodes(&self) -> Result<Vec<EpisodeRecord>> {
+        let (rels, bytes) = match &self.episodes_from {
+            EpisodesFrom::Plain => return episodes::load_episodes(&self.root),
+            EpisodesFrom::Files(rels, bytes) => (rels, *bytes),
         };
-        let files: Vec<(&Path, &str)> = snap
-            .files_of(FileKind::Episodes)
-            .map(|f| (r.file_root(&f.path), f.path.as_str()))
+        let files: Vec<(&Path, &str)> = rels
+            .iter()
+            .map(|rel| (self.file_root(rel), rel.as_str()))
             .collect();
         // Large files (compactions merge the rows of thousands of episodes into a few)
         // decode on a few threads, in order.
-        let bytes: u64 = snap.files_of(FileKind::Episodes).map(|f| f.size).sum();
         let threads = std::thread::available_parallelism()
             .map_or(1, |n| n.get())
             .min(files.len())
@@ -399,12 +425,11 @@ impl DatasetReader {
                 .map(|r| r.expect("every file loaded"))
                 .collect()
         };
-        let mut episodes = Vec::with_capacity(snap.info.total_episodes as usize);
+        let mut episodes = Vec::with_capacity(self.info.total_episodes as usize);
         for eps in loaded {
             episodes.extend(eps?);
         }
-        r.episodes = episodes;
-        Ok(r)
+        Ok(episodes)
     }
 
     /// The reader of a snapshot whose files are all under `root`.
@@ -413,9 +438,13 @@ impl DatasetReader {
         Self::from_log(&log, root, snap)
     }
 
-    /// Where `rel` is: the store, or the staging folder of a commit not yet in place.
+    /// Where `rel` is: the store, or the staging folder of a commit not yet in place (until
+    /// the next writer moves it into the store, which it may do while this reader is open).
     fn file_root(&self, rel: &str) -> &Path {
-        self.staged.get(rel).map_or(&self.root, |p| p.as_path())
+        match self.staged.get(rel) {
+            Some(p) if p.join(rel).exists() => p,
+            _ => &self.root,
+        }
     }
 
     /// The version read (None for a root without a log).
@@ -436,13 +465,19 @@ impl DatasetReader {
         &self.tasks
     }
 
-    /// Episode rows in file order (= episode_index order in a valid dataset).
-    pub fn episodes(&self) -> &[EpisodeRecord] {
-        &self.episodes
+    /// Episode rows in file order (= episode_index order in a valid dataset), decoded from
+    /// the episodes files on the first call (a damaged file is named then).
+    pub fn episodes(&self) -> Result<&[EpisodeRecord]> {
+        if let Some(e) = self.episodes.get() {
+            return Ok(e);
+        }
+        let loaded = self.load_episodes()?;
+        Ok(self.episodes.get_or_init(|| loaded))
     }
 
     pub fn episode(&self, episode_index: i64) -> Result<&EpisodeRecord> {
-        self.episodes
+        let episodes = self.episodes()?;
+        episodes
             .iter()
             .find(|e| e.episode_index == episode_index)
             .ok_or_else(|| {
@@ -451,7 +486,7 @@ impl DatasetReader {
                     "episode_index",
                     format!(
                         "no episode {episode_index} (the dataset has {})",
-                        self.episodes.len()
+                        episodes.len()
                     ),
                 )
             })

@@ -172,7 +172,11 @@ fn check_dataset(root: &Path, m: &Value) {
     let info = r.info();
     let episodes = m["episodes"].as_array().unwrap();
     assert_eq!(info.fps as u64, m["fps"].as_u64().unwrap());
-    assert_eq!(r.episodes().len(), episodes.len(), "{name}: episodes");
+    assert_eq!(
+        r.episodes().unwrap().len(),
+        episodes.len(),
+        "{name}: episodes"
+    );
     assert_eq!(info.total_episodes as usize, episodes.len());
     let frames_in: usize = episodes
         .iter()

@@ -33,6 +33,7 @@ fn ingest(ds: &Path, inputs: &[PathBuf], s: &Settings) -> Report {
 fn keys(ds: &Path) -> Vec<(String, String)> {
     let r = DatasetReader::open(ds).unwrap();
     r.episodes()
+        .unwrap()
         .iter()
         .map(|e| {
             let c = e.collab.as_ref().unwrap();

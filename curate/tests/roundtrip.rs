@@ -145,9 +145,9 @@ fn create_append_twice_reopen_read_back() {
     assert_eq!(cams[0].shape, vec![24, 32, 3]);
 
     let eps = [(&e0, 0i64, 0i64), (&e1, 12, 1), (&e2, 19, 0), (&e3, 24, 2)];
-    assert_eq!(r.episodes().len(), 4);
+    assert_eq!(r.episodes().unwrap().len(), 4);
     for (i, (ep, start, task)) in eps.iter().enumerate() {
-        let rec = &r.episodes()[i];
+        let rec = &r.episodes().unwrap()[i];
         assert_eq!(rec.episode_index, i as i64);
         assert_eq!(rec.length, ep.len() as i64);
         assert_eq!(rec.dataset_from_index, *start);

@@ -63,6 +63,7 @@ struct Content {
 fn content(r: &DatasetReader, all_frames: bool) -> Content {
     let episodes: Vec<_> = r
         .episodes()
+        .unwrap()
         .iter()
         .map(|e| {
             let c = e.collab.clone().unwrap();
@@ -346,7 +347,11 @@ fn many_commits_with_compactions_every_version_checks_out() {
     for v in 1..=head {
         let r = DatasetReader::open_version(&root, v).unwrap();
         let snap = log.snapshot(v).unwrap();
-        assert_eq!(r.episodes().len() as u64, snap.info.total_episodes, "{v}");
+        assert_eq!(
+            r.episodes().unwrap().len() as u64,
+            snap.info.total_episodes,
+            "{v}"
+        );
         if let Some(want) = at_head.get(&v) {
             assert_eq!(&content(&r, false), want, "version {v}");
         }

@@ -47,6 +47,7 @@ fn create(root: &Path) -> Dataset {
 
 fn keys(r: &DatasetReader) -> Vec<String> {
     r.episodes()
+        .unwrap()
         .iter()
         .map(|e| e.collab.as_ref().unwrap().episode_uid.clone())
         .collect()
@@ -193,7 +194,7 @@ fn checkpoints_keep_resolving_head_and_opening_flat() {
     }
     let r = DatasetReader::open(&root).unwrap();
     assert_eq!(r.version(), Some(25));
-    assert_eq!(r.episodes().len(), 25);
+    assert_eq!(r.episodes().unwrap().len(), 25);
     let mut ds = Dataset::open(&root).unwrap();
     assert_eq!(ds.append(&[ep("late", 99, 2)]).unwrap().version, Some(26));
 }
@@ -431,7 +432,11 @@ fn a_crash_between_commit_and_meta_is_finished_by_the_next_reader() {
         "mid-meta",
         "after-meta",
     ] {
-        let n = DatasetReader::open(&root).unwrap().episodes().len();
+        let n = DatasetReader::open(&root)
+            .unwrap()
+            .episodes()
+            .unwrap()
+            .len();
         let mut w = Dataset::open(&root).unwrap();
         fault::inject(Some(point));
         let err = w
@@ -443,7 +448,7 @@ fn a_crash_between_commit_and_meta_is_finished_by_the_next_reader() {
         // The commit exists, meta/ is behind it.
         assert!(collab_curate::versions::has_log(&root));
         let r = DatasetReader::open(&root).unwrap();
-        assert_eq!(r.episodes().len(), n + 1, "{point}");
+        assert_eq!(r.episodes().unwrap().len(), n + 1, "{point}");
         assert!(
             validate(&root).is_empty(),
             "{point}: {:#?}",

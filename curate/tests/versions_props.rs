@@ -268,6 +268,7 @@ fn check_rolled_forward(root: &Path, committed: &[String]) {
             let r = DatasetReader::open_version(root, version).unwrap();
             let uids: Vec<String> = r
                 .episodes()
+                .unwrap()
                 .iter()
                 .map(|e| e.collab.as_ref().unwrap().episode_uid.clone())
                 .collect();
@@ -277,7 +278,7 @@ fn check_rolled_forward(root: &Path, committed: &[String]) {
                 "version {version} does not extend the one before"
             );
             let mut frames = 0;
-            for (i, e) in r.episodes().iter().enumerate() {
+            for (i, e) in r.episodes().unwrap().iter().enumerate() {
                 assert_eq!(e.episode_index, i as i64);
                 let f = r.frames(e.episode_index).unwrap();
                 assert_eq!(f.len() as i64, e.length, "partial episode");

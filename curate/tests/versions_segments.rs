@@ -63,6 +63,7 @@ fn reads(root: &Path, v: u64) -> (Snapshot, Vec<String>, Option<collab_curate::S
     let r = DatasetReader::open_version(root, v).unwrap();
     let uids = r
         .episodes()
+        .unwrap()
         .iter()
         .map(|e| e.collab.as_ref().unwrap().episode_uid.clone())
         .collect();
@@ -159,7 +160,7 @@ fn gc_packs_commits_into_a_segment_and_every_version_still_reads() {
         assert!(validate(&out).is_empty(), "{v}");
         let r = DatasetReader::open(&out).unwrap();
         assert_eq!(
-            r.episodes().len() as u64,
+            r.episodes().unwrap().len() as u64,
             before[v as usize].0.info.total_episodes
         );
     }
@@ -273,7 +274,10 @@ fn a_reader_opens_head_without_the_checkpoints_episodes_part() {
     std::fs::write(&part, b).unwrap();
     let r = DatasetReader::open(&root).unwrap();
     assert_eq!(r.version(), Some(13));
-    assert_eq!(r.episodes().len() as u64, want.0.info.total_episodes);
+    assert_eq!(
+        r.episodes().unwrap().len() as u64,
+        want.0.info.total_episodes
+    );
     assert_eq!(r.stats().unwrap(), writer_stats);
     let out = dir.path().join("out");
     collab_curate::checkout(&root, 13, &out).unwrap();

@@ -123,6 +123,10 @@ def dataset_info(dataset: str | PathLike[str], version: int | None = None) -> di
 def validate_dataset(root: str | PathLike[str]) -> list[str]:
     """Invariant violations as 'file: `field`: reason' strings; empty when valid."""
 
+def commit_bytes(dataset: str | PathLike[str], version: int) -> bytes | None:
+    """Version ``version``'s commit as committed (its log file, or the log segment gc packed
+    it into); None where the log has no such version. Raises DatasetError without a log."""
+
 def encode_png(data: bytes, width: int, height: int) -> bytes:
     """PNG file of an 8-bit RGB image given as height*width*3 row-major bytes (fast mode)."""
 

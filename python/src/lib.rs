@@ -213,6 +213,16 @@ fn dataset_info(py: Python<'_>, dataset: PathBuf, version: Option<u64>) -> PyRes
     json_to_py(py, &value)
 }
 
+/// The bytes of version `version`'s commit as committed (from its log file, or from the log
+/// segment gc packed it into), or None where the log has no such version. Raises
+/// DatasetError for a dataset without a readable log.
+#[pyfunction]
+fn commit_bytes(py: Python<'_>, dataset: PathBuf, version: u64) -> PyResult<Option<Vec<u8>>> {
+    py.detach(|| collab_curate::versions::open_log(&dataset)?.commit_bytes(version))
+        .map(|b| b.map(|b| b.to_vec()))
+        .map_err(|e| dataset_err(py, e))
+}
+
 /// The dataset's invariant violations as `file: field: reason` strings; empty when valid.
 #[pyfunction]
 fn validate_dataset(root: PathBuf) -> Vec<String> {
@@ -571,6 +581,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(read_recording, m)?)?;
     m.add_function(wrap_pyfunction!(dataset_info, m)?)?;
     m.add_function(wrap_pyfunction!(validate_dataset, m)?)?;
+    m.add_function(wrap_pyfunction!(commit_bytes, m)?)?;
     m.add_function(wrap_pyfunction!(encode_png, m)?)?;
     m.add_class::<FrameLoader>()?;
     registry::add_exceptions(m)?;

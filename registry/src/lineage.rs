@@ -4,7 +4,7 @@
 
 use crate::error::Result;
 use crate::records::{DatasetPin, Version};
-use collab_curate::{DatasetReader, EpisodeFilter, EpisodeRecord, Layout};
+use collab_curate::{DatasetReader, EpisodeFilter, EpisodeRecord};
 use serde::Serialize;
 use serde_json::Value;
 use sha2::{Digest, Sha256};
@@ -105,12 +105,13 @@ pub fn dataset_lineage(pin: &DatasetPin, lineage: &Value) -> DatasetLineage {
     };
     let reader = match pin.version {
         Some(v) => {
-            if let (Some(want), Ok(layout)) = (&pin.commit_sha256, Layout::resolve(&pin.dir)) {
-                let entry = layout
-                    .store
-                    .join(collab_curate::versions::log::commit_path(v));
-                out.commit_matches = std::fs::read(&entry)
+            if let Some(want) = &pin.commit_sha256 {
+                // Through the log, not the commit file: gc may have packed the commit into a
+                // log segment (its file then empty); commit_bytes gives the bytes as committed.
+                out.commit_matches = collab_curate::versions::open_log(&pin.dir)
+                    .and_then(|log| log.commit_bytes(v))
                     .ok()
+                    .flatten()
                     .map(|b| &format!("{:x}", Sha256::digest(&b)) == want);
             }
             DatasetReader::open_version(&pin.dir, v)
@@ -124,8 +125,15 @@ pub fn dataset_lineage(pin: &DatasetPin, lineage: &Value) -> DatasetLineage {
             return out;
         }
     };
+    let episodes = match reader.episodes() {
+        Ok(e) => e,
+        Err(e) => {
+            out.unavailable = Some(e.to_string());
+            return out;
+        }
+    };
     let (filter, only, actor) = filter_of(&selection);
-    for ep in filter.apply(reader.episodes()) {
+    for ep in filter.apply(episodes) {
         if only
             .as_ref()
             .is_some_and(|o| !o.contains(&ep.episode_index))

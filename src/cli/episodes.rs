@@ -72,7 +72,7 @@ pub fn episode_json(ep: &EpisodeRecord) -> Value {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let reader = DatasetReader::open_ref(&args.ds.dataset)?;
-    let kept: Vec<&EpisodeRecord> = args.filter().apply(reader.episodes());
+    let kept: Vec<&EpisodeRecord> = args.filter().apply(reader.episodes()?);
     if args.ds.json {
         print_json(&kept.iter().map(|e| episode_json(e)).collect::<Vec<_>>())?;
         return Ok(ExitCode::SUCCESS);
@@ -110,6 +110,6 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         ]);
     }
     outln!("{t}")?;
-    outln!("{} of {} episodes", kept.len(), reader.episodes().len())?;
+    outln!("{} of {} episodes", kept.len(), reader.episodes()?.len())?;
     Ok(ExitCode::SUCCESS)
 }

@@ -17,6 +17,11 @@ pub struct Args {
     /// Only say what would be removed.
     #[arg(long)]
     pub dry_run: bool,
+    /// Also pack the commits up to the newest checkpoint into one log segment (their files
+    /// are emptied; every version still reads, checks out and verifies): keeps the log a few
+    /// MB however many versions it has.
+    #[arg(long)]
+    pub pack_log: bool,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -42,7 +47,14 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let r = collab_curate::gc(&args.dataset, args.grace_period, args.dry_run)?;
+    let r = collab_curate::gc_with(
+        &args.dataset,
+        &collab_curate::GcOptions {
+            grace_period: args.grace_period,
+            dry_run: args.dry_run,
+            pack_log: args.pack_log,
+        },
+    )?;
     if args.json {
         print_json(&r)?;
         return Ok(ExitCode::SUCCESS);
@@ -68,5 +80,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         r.kept.len(),
         r.grace_period_s
     )?;
+    if let Some(p) = r.log_packed.as_ref().filter(|p| p.segment.is_some()) {
+        outln!(
+            "log: commits {}..={} packed ({} commit files, {} bytes -> {} byte segment)",
+            p.first,
+            p.last,
+            p.commits_packed,
+            p.commit_bytes,
+            p.segment_bytes
+        )?;
+    }
     Ok(ExitCode::SUCCESS)
 }

@@ -2,7 +2,7 @@
 
 use super::output::{fmt_share, outln, print_json, table};
 use super::DatasetArg;
-use collab_curate::DatasetReader;
+use collab_curate::{DatasetReader, EpisodeRecord};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::process::ExitCode;
@@ -15,7 +15,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let reader = DatasetReader::open_ref(&args.ds.dataset)?;
-    let mut summary = summary(&reader);
+    let mut summary = summary(&reader)?;
     // Named as the user named it (the live path), with the version read.
     summary["dataset"] = json!(args.ds.dataset.path());
     summary["version"] = json!(reader.version());
@@ -34,13 +34,13 @@ struct Collab {
     sources: BTreeMap<String, usize>,
 }
 
-fn collab_totals(reader: &DatasetReader) -> Option<Collab> {
+fn collab_totals(episodes: &[EpisodeRecord]) -> Option<Collab> {
     let mut c = Collab {
         expert_frames: 0,
         successes: 0,
         sources: BTreeMap::new(),
     };
-    for ep in reader.episodes() {
+    for ep in episodes {
         let meta = ep.collab.as_ref()?;
         c.expert_frames += meta.expert_steps;
         c.successes += usize::from(meta.success);
@@ -49,10 +49,10 @@ fn collab_totals(reader: &DatasetReader) -> Option<Collab> {
     Some(c)
 }
 
-pub(crate) fn summary(reader: &DatasetReader) -> Value {
+pub(crate) fn summary(reader: &DatasetReader) -> collab_curate::Result<Value> {
     let info = reader.info();
     let mut v = serde_json::to_value(info).unwrap_or(Value::Null);
-    if let Some(c) = collab_totals(reader) {
+    if let Some(c) = collab_totals(reader.episodes()?) {
         v["collab"] = json!({
             "expert_frames": c.expert_frames,
             "expert_share": if info.total_frames > 0 { c.expert_frames as f64 / info.total_frames as f64 } else { 0.0 },
@@ -63,7 +63,7 @@ pub(crate) fn summary(reader: &DatasetReader) -> Value {
     // Where the files are read from (the store of a versioned dataset).
     v["root"] = json!(reader.root());
     v["tasks"] = json!(reader.tasks());
-    v
+    Ok(v)
 }
 
 fn print_human(reader: &DatasetReader, summary: &Value) -> anyhow::Result<()> {

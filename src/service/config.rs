@@ -58,6 +58,9 @@ pub struct Config {
     /// Seconds between scheduler and inbox passes (an upload also wakes the scheduler).
     #[serde(default = "default_poll_s")]
     pub poll_s: f64,
+    /// Compaction and gc of the datasets the service writes.
+    #[serde(default)]
+    pub maintenance: MaintenanceConfig,
     /// Models the scheduler fine-tunes (none: the service only stores and serves).
     #[serde(default)]
     pub models: Vec<ModelConfig>,
@@ -80,6 +83,31 @@ fn default_collab() -> Vec<String> {
 }
 fn default_poll_s() -> f64 {
     2.0
+}
+
+/// Keeping a dataset the service appends to all day cheap to open: every `compact_every`
+/// commits its small files are merged (`collab-data compact`), then gc removes what
+/// compactions older than `gc_grace_s` replaced and packs the log (`collab-data gc
+/// --pack-log`). gc waits while a job runs (a job may read a version a compaction replaced).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct MaintenanceConfig {
+    /// Commits since the last compaction that trigger the next (0: never compact or gc).
+    pub compact_every: u64,
+    /// Seconds a replaced file is kept for readers of the versions before a compaction.
+    pub gc_grace_s: u64,
+    /// Pack the commits up to the newest checkpoint into a log segment at each gc.
+    pub pack_log: bool,
+}
+
+impl Default for MaintenanceConfig {
+    fn default() -> Self {
+        MaintenanceConfig {
+            compact_every: 100,
+            gc_grace_s: 3600,
+            pack_log: true,
+        }
+    }
 }
 
 /// One model the scheduler keeps fine-tuning: Algorithm 1 of the paper, run continuously.
@@ -319,6 +347,11 @@ pub fn render(listen: &str, tokens: &[TokenEntry]) -> String {
          collab = [\"collab\"]\n\
          # Seconds between scheduler and inbox passes (an upload also wakes the scheduler).\n\
          poll_s = 2.0\n\n\
+         # Compaction and gc of the datasets (see docs/collabd.md, \"Maintenance\"):\n\
+         [maintenance]\n\
+         compact_every = 100              # commits between compactions (0: never)\n\
+         gc_grace_s = 3600                # replaced files kept this long for older readers\n\
+         pack_log = true                  # pack old commits into a log segment at gc\n\n\
          # Models the scheduler keeps fine-tuning (uncomment and edit; see docs/collabd.md):\n\
          # [[models]]\n\
          # name = \"mt10\"                 # registry model\n\

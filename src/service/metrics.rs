@@ -13,6 +13,8 @@ pub struct Metrics {
     pub request_seconds: HistogramVec,
     pub buffer_expert_frames: IntGaugeVec,
     pub job_seconds: HistogramVec,
+    pub compactions: IntCounterVec,
+    pub gc_bytes_freed: IntCounter,
 }
 
 impl Metrics {
@@ -74,13 +76,29 @@ impl Metrics {
             &["kind", "outcome"],
         )
         .expect("valid metric");
+        let compactions = IntCounterVec::new(
+            Opts::new(
+                "collab_compactions_total",
+                "Compaction commits the maintenance pass made, by dataset",
+            ),
+            &["dataset"],
+        )
+        .expect("valid metric");
+        let gc_bytes_freed = IntCounter::new(
+            "collab_gc_bytes_freed_total",
+            "Bytes the maintenance pass's gc removed (replaced and stray files)",
+        )
+        .expect("valid metric");
+        registry
+            .register(Box::new(compactions.clone()))
+            .expect("unique");
         registry
             .register(Box::new(buffer_expert_frames.clone()))
             .expect("unique");
         registry
             .register(Box::new(job_seconds.clone()))
             .expect("unique");
-        for c in [&ingested_episodes, &ingested_bytes] {
+        for c in [&ingested_episodes, &ingested_bytes, &gc_bytes_freed] {
             registry.register(Box::new(c.clone())).expect("unique");
         }
         registry
@@ -101,6 +119,8 @@ impl Metrics {
             request_seconds,
             buffer_expert_frames,
             job_seconds,
+            compactions,
+            gc_bytes_freed,
         }
     }
 

@@ -6,6 +6,7 @@ mod auth;
 pub mod config;
 mod error;
 mod inbox;
+mod maintenance;
 mod metrics;
 mod routes;
 mod scheduler;

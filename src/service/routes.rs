@@ -130,7 +130,7 @@ async fn dataset(
     blocking(move || {
         let path = s.dataset_path(&name);
         let reader = DatasetReader::open(&path)?;
-        let mut v = crate::cli::info::summary(&reader);
+        let mut v = crate::cli::info::summary(&reader)?;
         v["dataset"] = json!(name);
         v["version"] = json!(reader.version());
         Ok(Json(v))

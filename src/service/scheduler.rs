@@ -141,6 +141,11 @@ impl Scheduler {
             .cloned()
     }
 
+    /// Whether a job this process started is still held (running or not yet collected).
+    pub fn has_jobs(&self) -> bool {
+        !self.lock_jobs().is_empty()
+    }
+
     fn lock_jobs(&self) -> std::sync::MutexGuard<'_, HashMap<String, Box<dyn JobHandle>>> {
         self.jobs.lock().unwrap_or_else(|p| p.into_inner())
     }
@@ -166,6 +171,7 @@ pub fn run(app: &AppState) {
                 }
             }
         }
+        super::maintenance::pass(app);
         if !app.scheduler.wait(poll) {
             return;
         }

@@ -1,6 +1,7 @@
 //! What every request handler shares.
 
 use super::config::Config;
+use super::maintenance::Maintenance;
 use super::metrics::Metrics;
 use super::scheduler::Scheduler;
 use collab_registry::Registry;
@@ -18,6 +19,8 @@ pub struct AppState {
     pub dataset_locks: Mutex<HashMap<String, Arc<Mutex<()>>>>,
     /// The flywheel's jobs and wake-up signal (its thread is started by `serve`).
     pub scheduler: Scheduler,
+    /// Where each dataset stands towards its next compaction.
+    pub maintenance: Maintenance,
 }
 
 pub type Shared = Arc<AppState>;
@@ -30,6 +33,7 @@ impl AppState {
             registry: Mutex::new(None),
             dataset_locks: Mutex::new(HashMap::new()),
             scheduler: Scheduler::default(),
+            maintenance: Maintenance::default(),
         }
     }
 

@@ -61,8 +61,8 @@ fn view(s: &Shared) -> Result<StatusView, ApiError> {
         .iter()
         .filter_map(|n| {
             DatasetReader::open(s.dataset_path(n))
+                .and_then(|r| dataset_row(n, &r))
                 .ok()
-                .map(|r| dataset_row(n, &r))
         })
         .collect();
     let models = s.with_registry(|reg| {
@@ -80,14 +80,14 @@ fn view(s: &Shared) -> Result<StatusView, ApiError> {
     })
 }
 
-fn dataset_row(name: &str, r: &DatasetReader) -> DatasetRow {
-    DatasetRow {
+fn dataset_row(name: &str, r: &DatasetReader) -> collab_curate::Result<DatasetRow> {
+    Ok(DatasetRow {
         name: name.into(),
         version: r.version(),
         episodes: r.info().total_episodes,
         frames: r.info().total_frames,
         expert_frames: r
-            .episodes()
+            .episodes()?
             .iter()
             .map(|e| {
                 e.collab
@@ -95,7 +95,7 @@ fn dataset_row(name: &str, r: &DatasetReader) -> DatasetRow {
                     .map_or(0, |c| c.expert_steps.max(0) as u64)
             })
             .sum(),
-    }
+    })
 }
 
 /// The 95% Wilson interval of `k` successes in `n`.

@@ -172,6 +172,7 @@ pub fn check(root: &Path) -> Checked {
         let r = DatasetReader::open_version(root, v).unwrap();
         let keys: Vec<String> = r
             .episodes()
+            .unwrap()
             .iter()
             .map(|e| {
                 let c = e.collab.as_ref().unwrap();
@@ -190,7 +191,7 @@ pub fn check(root: &Path) -> Checked {
             v.saturating_sub(1)
         );
         let mut frames = 0i64;
-        for (i, e) in r.episodes().iter().enumerate() {
+        for (i, e) in r.episodes().unwrap().iter().enumerate() {
             assert_eq!(
                 e.episode_index, i as i64,
                 "version {v}: episode_index is positional"
@@ -207,7 +208,7 @@ pub fn check(root: &Path) -> Checked {
         }
         assert_eq!(frames as u64, r.info().total_frames, "version {v}");
         assert_eq!(
-            r.episodes().len() as u64,
+            r.episodes().unwrap().len() as u64,
             r.info().total_episodes,
             "version {v}"
         );

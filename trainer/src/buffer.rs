@@ -27,10 +27,14 @@ pub struct BufferFill {
 pub fn expert_buffer(dataset: &Path, since_version: Option<u64>) -> Result<BufferFill> {
     let head = DatasetReader::open(dataset)?;
     let base = match since_version {
-        Some(v) => DatasetReader::open_version(dataset, v)?.episodes().len(),
+        Some(v) => {
+            DatasetReader::open_version(dataset, v)?
+                .info()
+                .total_episodes as usize
+        }
         None => 0,
     };
-    let new = head.episodes().get(base..).unwrap_or(&[]);
+    let new = head.episodes()?.get(base..).unwrap_or(&[]);
     let expert: Vec<i64> = new
         .iter()
         .map(|e| e.collab.as_ref().map_or(0, |c| c.expert_steps))

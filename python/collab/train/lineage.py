@@ -1,10 +1,12 @@
 """Where a run's data came from: the dataset reference, its resolved version and that
-version's commit hash. Importing this imports neither torch nor the native core.
+version's commit hash. Importing this imports neither torch nor the native core (a packed
+commit's bytes are read through it).
 
 The commit hash: a commit (`_collab/log/<version, 20 digits>.json`, docs/dataset-format.md)
 carries no hash of itself, and `collab._core` exposes none, so the hash recorded is the
 sha256 of that log entry's bytes (immutable once committed: put-if-absent), read from the
-store ``DIR.collab/`` (or ``DIR/_collab/log`` for a dataset from before the store layout).
+store ``DIR.collab/`` (or ``DIR/_collab/log`` for a dataset from before the store layout), or
+from the log segment gc packed it into (docs/dataset-format.md, "Log segments").
 Its ``txn`` id and timestamp are recorded too.
 """
 
@@ -49,6 +51,12 @@ def commit_record(dataset_dir: str | Path, version: int | None) -> dict[str, Any
     if not entry.is_file():
         return None
     data = entry.read_bytes()
+    if not data:
+        # Packed by gc into a log segment (the file stays, emptied): the native core reads
+        # the committed bytes from the segment. Only then is the core imported.
+        from collab import _core
+
+        data = _core.commit_bytes(str(dataset_dir), int(version)) or b""
     try:
         doc = json.loads(data)
     except json.JSONDecodeError:

@@ -1,14 +1,26 @@
 """Experts: the `Expert` interface and the built-in ones (registered in `EXPERTS`)."""
 
 from ..factory import Factories
-from .base import Expert, ExpertAnswer
+from .base import AsyncExpert, Expert, ExpertAnswer
 from .scripted import ScriptedExpert, scripted_action
+from .threaded import ThreadedExpert
 
 #: Expert name -> factory (``RunConfig.expert``, ``collab run --expert``).
 EXPERTS: Factories[Expert] = Factories("expert")
 EXPERTS.register("scripted", ScriptedExpert)
+# A simulated SSVEP BCI user, asynchronous (imported when first built).
+EXPERTS.register("bci-sim", "collab.experts.bci.expert:SimulatedBCIExpert")
 
-#: Builds a registered expert by name ("scripted") with keyword arguments.
+#: Builds a registered expert by name ("scripted", "bci-sim") with keyword arguments.
 make_expert = EXPERTS.make
 
-__all__ = ["EXPERTS", "Expert", "ExpertAnswer", "ScriptedExpert", "make_expert", "scripted_action"]
+__all__ = [
+    "EXPERTS",
+    "AsyncExpert",
+    "Expert",
+    "ExpertAnswer",
+    "ScriptedExpert",
+    "ThreadedExpert",
+    "make_expert",
+    "scripted_action",
+]

@@ -4,12 +4,13 @@
 See docs/recording-format.md for the format.
 """
 
-from .reader import RecordedEpisode, RecordedStep, Recording, read_recording
+from .reader import Diagnostic, RecordedEpisode, RecordedStep, Recording, read_recording
 from .recorder import PROFILE, CameraSpec, EpisodeSummary, Recorder, RecordingError, check_fps, check_uid
 
 __all__ = [
     "PROFILE",
     "CameraSpec",
+    "Diagnostic",
     "EpisodeSummary",
     "RecordedEpisode",
     "RecordedStep",

@@ -10,6 +10,7 @@ ingested. This one decodes what is there, for round-trip checks and inspection.
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,6 +62,15 @@ class RecordedEpisode:
 
 
 @dataclass
+class Diagnostic:
+    """One JSON message on a diagnostics channel (`Recorder.diagnostic`)."""
+
+    topic: str
+    log_time: int
+    payload: dict
+
+
+@dataclass
 class Recording:
     path: Path
     profile: str = ""
@@ -70,6 +80,7 @@ class Recording:
     truncated: bool = False
     error: str = ""  # what stopped the read early, when truncated
     other_messages: int = 0  # messages on channels this reader does not know
+    diagnostics: list[Diagnostic] = field(default_factory=list)  # JSON messages on other topics, in file order
     bad_messages: list[tuple[str, int, str]] = field(default_factory=list)  # (topic, log_time, why)
     channels: dict[int, tuple[str, str, str]] = field(default_factory=dict)  # id -> (topic, schema, encoding)
 
@@ -129,6 +140,12 @@ def read_recording(path: str | os.PathLike) -> Recording:
         elif isinstance(rec, Message):
             ch = chans.get(rec.channel_id)
             sch = schemas.get(ch.schema_id) if ch else None
+            if ch is not None and ch.message_encoding == "json" and not _collab_topic(ch.topic):
+                try:
+                    out.diagnostics.append(Diagnostic(ch.topic, rec.log_time, json.loads(rec.data)))
+                except ValueError as e:
+                    out.bad_messages.append((ch.topic, rec.log_time, f"not JSON: {e}"))
+                continue
             if ch is None or sch is None or sch.encoding != "protobuf" or ch.message_encoding != "protobuf":
                 out.other_messages += 1
                 continue
@@ -137,6 +154,10 @@ def read_recording(path: str | os.PathLike) -> Recording:
             except DecodeError as e:
                 out.bad_messages.append((ch.topic, rec.log_time, f"does not decode: {e}"))
     return out
+
+
+def _collab_topic(topic: str) -> bool:
+    return topic in (S.EPISODE_TOPIC, S.STEP_TOPIC) or topic.startswith(S.CAMERA_TOPIC_PREFIX)
 
 
 def _handle(rec, topic, name, out, by_uid, current, pending_images, image_cls):
@@ -170,4 +191,4 @@ def _handle(rec, topic, name, out, by_uid, current, pending_images, image_cls):
     return current
 
 
-__all__ = ["Recording", "RecordedEpisode", "RecordedStep", "iter_records", "read_recording"]
+__all__ = ["Diagnostic", "Recording", "RecordedEpisode", "RecordedStep", "iter_records", "read_recording"]

@@ -370,6 +370,32 @@ class Recorder:
         self._close_chunk()
         self._file.flush()
 
+    def diagnostic(self, topic: str, payload: Mapping[str, Any], *, schema_name: str = "collab.Diagnostic") -> int:
+        """Write ``payload`` as one JSON message on the diagnostics channel ``topic`` (schema
+        encoding ``jsonschema``, message encoding ``json``; Foxglove shows it as a message
+        tree) and return its log_time.
+
+        A diagnostics topic is one the collab.v1 reader ignores (not ``/collab/episode``,
+        ``/collab/step`` or ``/camera/...``): it changes neither what is ingested nor an
+        episode's content hash, and carries what the dataset has no column for (the runner's
+        asynchronous expert requests and dropped decisions, on ``/collab/expert_decision``).
+        It takes the next log_time, so it sorts with the steps around it; an episode start
+        still held back is written first."""
+        self._check_open()
+        if self.validate and (
+            topic in (S.STEP_TOPIC, S.EPISODE_TOPIC) or topic.startswith(S.CAMERA_TOPIC_PREFIX) or not topic
+        ):
+            raise RecordingError(f"{self.path}: {topic!r} is a collab.v1 topic, not a diagnostics topic")
+        data = json.dumps(dict(payload), sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+        return self.write_raw(
+            topic,
+            schema_name,
+            data,
+            schema_encoding="jsonschema",
+            message_encoding="json",
+            schema_data=b'{"type":"object"}',
+        )
+
     def flush(self) -> None:
         """Close the chunk in progress, write it out and flush the file to the OS (an episode
         start still held back until its first step stays held back)."""

@@ -64,6 +64,13 @@ class RunConfig:
     expert_kwargs: dict[str, Any] = option(default_factory=dict, cli=False)
     max_steps: int = option(MAX_PATH_LENGTH, "steps per episode at most (MetaWorld max_path_length)")
     stop_on_success: bool = option(True, "end an episode at its first success")
+    control_period_s: float = option(
+        0.0,
+        "a control step takes at least this long in wall time, as on a robot (0: as fast as the simulator "
+        "runs); wall-time comparisons with a slow (BCI) expert need it",
+        flag="control-period",
+        metavar="SECONDS",
+    )
     workers: int = option(1, "worker processes (each writes its own session file); 1: in this process")
     start_method: Literal["spawn", "forkserver"] = option("spawn", "how worker processes start")
     max_envs_per_worker: int = option(4, "environments (one per task) kept open per worker, LRU")
@@ -73,6 +80,8 @@ class RunConfig:
             raise ValueError(f"max_steps must be in [1, {MAX_PATH_LENGTH}] (MetaWorld max_path_length)")
         if self.workers < 1:
             raise ValueError("workers must be >= 1")
+        if not self.control_period_s >= 0:
+            raise ValueError("control_period_s must be >= 0")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

@@ -19,6 +19,7 @@ and each episode is flushed to disk as it ends. A worker that got no episode wri
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as _dt
 import hashlib
@@ -36,7 +37,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..envs.suites import EpisodeSpec, episodes, suite_for
-from ..schedules import EXPERT, Schedule, parse_schedule
+from ..schedules import EXPERT, POLICY, Schedule, parse_schedule
+from .async_expert import DECISION_TOPIC, AsyncExpertTurns
 from .config import RunConfig
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -62,6 +64,9 @@ class EpisodeResult:
     initial_state_sha256: str = ""
     initial_image_sha256: str = ""
     trajectory_sha256: str = ""  # over every step's state, action, actor and reward
+    expert_requests: int = 0  # decisions asked for (a synchronous expert: its steps)
+    expert_dropped: int = 0  # asynchronous: decisions still pending at the episode's end
+    expert_latency_s: float = 0.0  # sum of the applied decisions' latencies
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -371,17 +376,29 @@ class EpisodeWorker:
 
         pending: list[np.ndarray] = []
         steps = expert_steps = 0
-        expert_wait = 0.0
+        expert_wait = expert_latency = 0.0
         success = False
         reason = "max_steps"
+        # An asynchronous expert (a BCI) is asked at its slots and answers steps later; the
+        # policy acts meanwhile (runner/async_expert.py). Synchronous ones answer in the step.
+        turns = None
+        if expert is not None and getattr(expert, "asynchronous", False):
+            turns = AsyncExpertTurns(expert, blocking=policy is None, t_start=t_start)
+        period = cfg.control_period_s
         try:
             for k in range(cfg.max_steps):
+                t_step = time.perf_counter()
                 actor = sched.actor(k)
                 latency = 0.0
-                if actor == EXPERT:
+                ans = None
+                if turns is not None:  # the expert acts when a decision has arrived
+                    ans = turns.step(k, actor, obs)
+                    actor = POLICY if ans is None else EXPERT
+                elif actor == EXPERT:
                     t0 = time.perf_counter()
                     ans = expert.act(obs)
                     expert_wait += time.perf_counter() - t0
+                if ans is not None:
                     action, latency = ans.action, float(ans.latency_s)
                     pending.clear()
                 else:
@@ -404,6 +421,8 @@ class EpisodeWorker:
                 traj.update(actor.encode())
                 traj.update(np.float64(res.reward).tobytes())
                 if rec is not None:
+                    for event in turns.events if turns is not None else ():
+                        rec.diagnostic(DECISION_TOPIC, {"episode_uid": uid, **event})
                     rec.step(
                         obs.state,
                         action,
@@ -416,15 +435,30 @@ class EpisodeWorker:
                     )
                 steps += 1
                 expert_steps += actor == EXPERT
+                expert_latency += latency if actor == EXPERT else 0.0
                 obs = res.observation
                 if res.success:
                     success = True
                     if cfg.stop_on_success:
                         reason = "success"
                         break
+                if period > 0:  # a robot's control rate: a step takes at least its period
+                    time.sleep(max(0.0, t_step + period - time.perf_counter()))
             else:
                 reason = "success" if success and not cfg.stop_on_success else "max_steps"
+            if turns is not None:
+                dropped = turns.finish(reason)
+                if rec is not None:
+                    for event in dropped:
+                        rec.diagnostic(DECISION_TOPIC, {"episode_uid": uid, **event})
         except BaseException as e:
+            if turns is not None:
+                # Best effort: the original error is what the caller must see.
+                with contextlib.suppress(Exception):
+                    dropped = turns.finish(f"aborted: {type(e).__name__}")
+                    if rec is not None and rec.in_episode and rec.steps > 0:
+                        for event in dropped:
+                            rec.diagnostic(DECISION_TOPIC, {"episode_uid": uid, **event})
             if rec is not None and rec.in_episode:
                 # Ends with the recorded success (some step may have succeeded before the
                 # abort, with stop_on_success=False), or drops an episode that has no step yet
@@ -445,13 +479,16 @@ class EpisodeWorker:
             policy_steps=steps - expert_steps,
             reason=reason,
             wall_time_s=time.perf_counter() - t_start,
-            expert_wait_s=expert_wait,
+            expert_wait_s=expert_wait + (turns.wait_s if turns is not None else 0.0),
             episode_uid=uid,
             recording=str(self.recording_path) if rec is not None else "",
             worker=self.worker_id,
             initial_state_sha256=init_state_sha,
             initial_image_sha256=init_image_sha,
             trajectory_sha256=traj.hexdigest(),
+            expert_requests=turns.requests if turns is not None else expert_steps,
+            expert_dropped=turns.dropped if turns is not None else 0,
+            expert_latency_s=expert_latency,
         )
 
     def close(self) -> None:

@@ -7,13 +7,16 @@
   target a scripted expert's move maps to;
 - `metrics`: accuracy and Wolpaw's information transfer rate;
 - `evaluate`: ``collab bci evaluate``;
-- `lsl`: a Lab Streaming Layer inlet for headsets (pylsl, imported when one opens).
+- `lsl`: a Lab Streaming Layer inlet for headsets (pylsl, imported when one opens);
+- `expert`: ``bci-sim``, the simulated user and decoder as an asynchronous expert;
+- `compare`: ``collab bci compare``, pure BCI control against BCI + policy in wall time.
 
 Importing this package loads numpy only; scipy is imported when an FBCCA decoder is built.
 """
 
 from .config import BCIEvaluateConfig, DecoderConfig, SimConfig
 from .decode import CCADecoder, Decision, FBCCADecoder, canonical_correlations, make_decoder
+from .expert import SimulatedBCIExpert
 from .metrics import accuracy, itr_bits_per_min, wolpaw_bits
 from .simulate import BCIDecision, SimulatedBCI, SimulatedUser, signal_power, simulate_ssvep
 from .ssvep import MOVES, TargetSet, frequencies, references
@@ -28,6 +31,7 @@ __all__ = [
     "FBCCADecoder",
     "SimConfig",
     "SimulatedBCI",
+    "SimulatedBCIExpert",
     "SimulatedUser",
     "TargetSet",
     "accuracy",

@@ -13,6 +13,9 @@
                  --steps S --batch B [--select actor=expert ...] --out DIR [--progress-json]
     collab bci evaluate --targets 8 --window 2.0 --snr-db -10 --trials 160 [--fs 128] [--channels 8] \\
                         [--harmonics 3] [--seed 0] [--json]  # CCA and FBCCA on simulated SSVEP EEG
+    collab run --expert bci-sim --bci-window 2.0 [--bci-snr-db -10] [--bci-decoder fbcca] --n 16 ...
+    collab bci compare --tasks reach-v3 --episodes 2 --n 16 [--bci-window 2.0] [--control-hz 10] [--json]
+                        # pure BCI control vs BCI + policy: success, steps, wall time
 
 The flags of ``collect`` and ``run`` are generated from `collab.runner.RunConfig` (and its
 `EnvConfig` / `RecordConfig`) by `collab.dataclass_cli`: every config field is a flag
@@ -33,7 +36,7 @@ from typing import Any
 
 from .dataclass_cli import add_dataclass_arguments, build, given, option
 from .evaluate.config import EvalConfig
-from .experts.bci.config import BCIEvaluateConfig
+from .experts.bci.config import BCICompareConfig, BCIEvaluateConfig
 from .runner.config import RunConfig, SuiteName
 from .train.config import TrainConfig
 
@@ -52,6 +55,27 @@ class RunOptions:
     noise_std: float | None = option(None, "noisy-scripted: Gaussian action noise std")
     dropout: float | None = option(None, "noisy-scripted: probability of a zero action")
     expert_latency: float | None = option(None, "scripted expert: reported latency (s)")
+    bci_window: float = option(
+        2.0, "bci-sim: EEG window per decision (s); a decision arrives that late", metavar="SECONDS"
+    )
+    bci_snr_db: float | None = option(None, "bci-sim: simulated per-channel SNR in dB (default -10)")
+    bci_decoder: str = option("fbcca", "bci-sim: the SSVEP decoder", choices=("fbcca", "cca"))
+
+    def expert_kwargs(self, expert: Any, given: Sequence[str]) -> dict[str, Any]:
+        """The ``expert_kwargs`` of ``RunConfig``: the flags of the expert chosen; a flag of
+        another expert is a `ValueError` (it would be ignored silently)."""
+        bci = sorted(f"--{k.replace('_', '-')}" for k in given if k.startswith("bci_"))
+        if expert == "bci-sim":
+            if self.expert_latency is not None:
+                raise ValueError("--expert-latency is the scripted expert's; bci-sim measures its latency")
+            kw: dict[str, Any] = {"window_s": self.bci_window, "method": self.bci_decoder}
+            if self.bci_snr_db is not None:
+                kw["snr_db"] = self.bci_snr_db
+            return kw
+        if bci:
+            verb = "needs" if len(bci) == 1 else "need"
+            raise ValueError(f"{', '.join(bci)} {verb} --expert bci-sim (the expert is {expert!r})")
+        return {} if self.expert_latency is None else {"latency_s": self.expert_latency}
 
 
 @dataclass
@@ -130,12 +154,17 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, _Command]]:
     # `collab bci evaluate`: a command group with its own subcommands.
     help_ = "the SSVEP brain-computer-interface expert (docs/bci.md)"
     b = sub.add_parser("bci", help=help_, description=help_)
-    bsub = b.add_subparsers(dest="bci_cmd", required=True, metavar="{evaluate}")
+    bsub = b.add_subparsers(dest="bci_cmd", required=True, metavar="{evaluate,compare}")
     help_ = "CCA and FBCCA accuracy and ITR on simulated SSVEP EEG (the same trials for both)"
     be = bsub.add_parser("evaluate", help=help_, description=help_)
     cmds["bci evaluate"] = _Command(be, {})
     cmds["bci evaluate"].groups["bci"] = add_dataclass_arguments(be, BCIEvaluateConfig)
     cmds["bci evaluate"].groups["output"] = add_dataclass_arguments(be, JsonOption)
+    help_ = "pure BCI control vs BCI + policy (fixed-interval:N) on the same episodes: success, steps, wall time"
+    bc = bsub.add_parser("compare", help=help_, description=help_)
+    cmds["bci compare"] = _Command(bc, {})
+    cmds["bci compare"].groups["bci"] = add_dataclass_arguments(bc, BCICompareConfig)
+    cmds["bci compare"].groups["output"] = add_dataclass_arguments(bc, OutputOptions)
     return ap, cmds
 
 
@@ -162,7 +191,10 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
         cfg = dict(given_["config"])
         cfg.setdefault("schedule", f"fixed-interval:{opts.n}")
         pkw = {k: v for k, v in (("noise_std", opts.noise_std), ("dropout", opts.dropout)) if v is not None}
-        ekw = {} if opts.expert_latency is None else {"latency_s": opts.expert_latency}
+        try:
+            ekw = opts.expert_kwargs(cfg.get("expert", RunConfig.expert), given_["run"])
+        except ValueError as e:
+            cmd.parser.error(str(e))
         out["config"] = build(RunConfig, cfg, policy_kwargs=pkw, expert_kwargs=ekw)
         out["given"] = sorted(given_["config"])  # the env fields a checkpoint may not override
     elif ns.cmd == "seeds":
@@ -194,6 +226,12 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
         out["output"] = build(JsonOption, given_["output"])
         try:
             out["bci"] = build(BCIEvaluateConfig, given_["bci"])
+        except ValueError as e:
+            cmd.parser.error(str(e))
+    elif cmd_name == "bci compare":
+        out["output"] = build(OutputOptions, given_["output"])
+        try:
+            out["bci"] = build(BCICompareConfig, given_["bci"])
         except ValueError as e:
             cmd.parser.error(str(e))
     return cmd_name, out
@@ -302,6 +340,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .experts.bci.evaluate import run_command as bci_evaluate
 
         return bci_evaluate(a["bci"], as_json=a["output"].json)
+    if cmd == "bci compare":
+        from .experts.bci.compare import run_command as bci_compare
+
+        return bci_compare(a["bci"], as_json=a["output"].json, progress=a["output"].progress)
     return 2  # pragma: no cover - argparse allows only the commands above
 
 

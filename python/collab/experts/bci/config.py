@@ -147,4 +147,42 @@ class BCIEvaluateConfig:
         check_sampling(freqs, self.decoder.fs, self.sim.signal_harmonics, name="signal_harmonics")
 
 
-__all__ = ["BCIEvaluateConfig", "DecoderConfig", "SimConfig"]
+@dataclass
+class BCICompareConfig:
+    """``collab bci compare``: pure BCI control against BCI + policy on the same episodes.
+
+    Three arms on the same seed-set episodes: ``bci`` (the ``bci-sim`` expert alone, the
+    expert-only schedule: the robot waits for every decision), ``bci+policy`` (the policy
+    with the BCI on ``fixed-interval:N``, asynchronous: the policy acts while a decision is
+    pending) and ``policy`` (the policy alone, for reference). ``control_hz`` paces every arm
+    like a robot's control loop (a step takes at least 1/control_hz s of wall time); 0 runs
+    the simulator as fast as it goes, which flatters the arms with a policy."""
+
+    tasks: list[str] = option(default_factory=lambda: ["reach-v3"], help="MT10 tasks", metavar="TASK")
+    episodes: int = option(2, "episodes per task (the seed set's first K variants)", metavar="K")
+    seed_set: str = option("eval-v1", "named seed set (collab seeds lists them)")
+    n: int = option(16, "BCI + policy: N policy steps, then one BCI decision is due (fixed-interval:N)")
+    policy: str = option("noisy-scripted", "the policy: a registered name or ckpt:DIR")
+    noise_std: float = option(0.5, "noisy-scripted: Gaussian action noise std")
+    bci_window: float = option(2.0, "EEG window per decision (s): a decision arrives that late", metavar="SECONDS")
+    bci_snr_db: float = option(-10.0, "simulated per-channel SNR (dB)")
+    bci_decoder: str = option("fbcca", "decoder", choices=("fbcca", "cca"))
+    control_hz: float = option(10.0, "control steps per second of wall time in every arm (0: unpaced)")
+    max_steps: int = option(500, "steps per episode at most")
+    workers: int = option(1, "worker processes per arm (a BCI decision waits on the clock, not the CPU)")
+    out: str | None = option(None, "directory for the arms' recordings (default: do not record)")
+
+    def __post_init__(self) -> None:
+        if int(self.episodes) != self.episodes or self.episodes < 1:
+            raise ValueError(f"episodes={self.episodes}: need an integer >= 1")
+        if int(self.n) != self.n or self.n < 1:
+            raise ValueError(f"n={self.n}: BCI + policy needs N >= 1 policy steps per decision")
+        if not self.control_hz >= 0:
+            raise ValueError(f"control_hz={self.control_hz}: need >= 0")
+        if not self.tasks:
+            raise ValueError("tasks: name at least one task")
+        DecoderConfig(window_s=self.bci_window)  # checks the window
+        SimConfig(snr_db=self.bci_snr_db)
+
+
+__all__ = ["BCICompareConfig", "BCIEvaluateConfig", "DecoderConfig", "SimConfig"]

@@ -14,7 +14,7 @@
 Importing this package loads numpy only; scipy is imported when an FBCCA decoder is built.
 """
 
-from .config import BCIEvaluateConfig, DecoderConfig, SimConfig
+from .config import BCICompareConfig, BCIEvaluateConfig, DecoderConfig, SimConfig
 from .decode import CCADecoder, Decision, FBCCADecoder, canonical_correlations, make_decoder
 from .expert import SimulatedBCIExpert
 from .metrics import accuracy, itr_bits_per_min, wolpaw_bits
@@ -23,6 +23,7 @@ from .ssvep import MOVES, TargetSet, frequencies, references
 
 __all__ = [
     "MOVES",
+    "BCICompareConfig",
     "BCIDecision",
     "BCIEvaluateConfig",
     "CCADecoder",

@@ -67,8 +67,9 @@ class AsyncExpertTurns:
             self.due = True
         answer = self.expert.poll() if self.request is not None else None
         if answer is None and self.request is None and self.due:
-            self.request = _Request(self.requests, k, self._now())
-            self.expert.request(observation)
+            req = _Request(self.requests, k, self._now())
+            self.expert.request(observation)  # may raise (a bad observation): nothing is pending then
+            self.request = req
             self.requests += 1
             self.due = False
             self.events.append({"event": "request", "request": self.request.index, "step": k, "t_s": self.request.t_s})

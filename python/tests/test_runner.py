@@ -218,3 +218,85 @@ def test_an_abort_before_the_first_step_leaves_the_session_valid(tmp_path):
         (first.episode_uid, first.steps, first.success)
     ]
     assert [e.uid for e in read_recording(tmp_path / "crash.mcap").episodes] == [first.episode_uid]
+
+
+# ------------------------------------------------------------------ hooks for live experts
+class _HookExpert:
+    """A synchronous expert that declines its turns from ``decline_from`` on and ends the
+    episode (`EndEpisode`) at its ``end_at``-th turn."""
+
+    kind, operator_id, asynchronous = "hook", "tester", False
+
+    def __init__(self, *, decline_from: int = 10**9, end_at: int = 10**9) -> None:
+        self.turns = 0
+        self.decline_from, self.end_at = decline_from, end_at
+
+    def reset(self, **kw):
+        self.turns = 0
+
+    def act(self, observation):
+        from collab.experts import ExpertAnswer
+        from collab.runner import EndEpisode
+
+        self.turns += 1
+        if self.turns >= self.end_at:
+            raise EndEpisode("abandoned")
+        if self.turns >= self.decline_from:
+            return None
+        return ExpertAnswer(action=np.array([0.0, 0.0, 1.0, -1.0], dtype=np.float32), latency_s=0.25)
+
+    def close(self):
+        pass
+
+
+def _hook_run(tmp_path, expert, observer=None, **kw):
+    from collab.envs import suite_for
+    from collab.runner import EpisodeWorker
+
+    cfg = _cfg(tmp_path, tasks=["reach-v3"], episodes_per_task=1, expert=lambda: expert, max_steps=30,
+               stop_on_success=False, **kw)
+    (spec,) = Runner(cfg).episodes()
+    variant = suite_for(cfg.seed_set, "MT10").variant(spec.task, spec.variant)
+    w = EpisodeWorker(cfg, recording_path=str(tmp_path / "hook.mcap"))
+    try:
+        return w.run_episode(spec, variant, observer=observer)
+    finally:
+        w.close()
+
+
+def test_an_end_episode_raised_by_the_expert_keeps_the_steps_with_its_reason(tmp_path):
+    from collab import _core
+
+    r = _hook_run(tmp_path, _HookExpert(end_at=3), record=RecordConfig(out=str(tmp_path), round=2))
+    assert (r.reason, r.steps, r.expert_steps) == ("abandoned", 14, 2)  # PPPPE PPPPE PPPP, then the 3rd turn ends it
+    (ep,) = _core.read_recording(tmp_path / "hook.mcap")["episodes"]
+    assert (ep["steps"], ep["expert_steps"], ep["end_reason"]) == (14, 2, "abandoned")
+    rec = read_recording(tmp_path / "hook.mcap")
+    (e,) = rec.episodes
+    assert json.loads(e.start.extra_json)["round"] == 2 and rec.metadata["collab"]["round"] == "2"
+    assert [s.msg.expert_latency_s for s in e.steps if s.actor == "expert"] == [0.25, 0.25]
+
+
+def test_a_declined_turn_is_a_policy_step_and_an_observer_sees_every_step(tmp_path):
+    from collab.runner import EpisodeObserver
+
+    class Seen(EpisodeObserver):
+        def __init__(self):
+            self.started, self.steps, self.ending = None, [], None
+
+        def episode_started(self, spec, uid, env, obs):
+            self.started = (uid, obs.step)
+
+        def step_done(self, k, actor, action, result):
+            self.steps.append((k, actor))
+
+        def episode_ending(self, reason):
+            self.ending = reason
+
+    seen = Seen()
+    r = _hook_run(tmp_path, _HookExpert(decline_from=2), observer=seen)
+    assert (r.steps, r.expert_steps, r.reason) == (30, 1, "max_steps")  # only the first turn was taken
+    (e,) = read_recording(tmp_path / "hook.mcap").episodes
+    assert [s.actor for s in e.steps] == ["expert" if k == 4 else "policy" for k in range(30)]
+    assert seen.started == (r.episode_uid, 0) and seen.ending == "max_steps"
+    assert seen.steps == [(k, "expert" if k == 4 else "policy") for k in range(30)]

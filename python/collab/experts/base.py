@@ -35,7 +35,8 @@ class ExpertAnswer:
 class Expert(abc.ABC):
     """``act(observation) -> ExpertAnswer``. May block until the expert has decided; the
     runner measures the wall time it waited and records ``latency_s`` as the step's
-    ``expert_latency_s``.
+    ``expert_latency_s``. ``act`` may return None to decline the turn (a teleoperator handing
+    back control while a take-over turn waits): the policy acts at that step instead.
 
     ``kind`` is recorded as the expert kind ("scripted", "keyboard", "web", "bci") and
     ``operator_id`` as the operator. ``asynchronous`` is True for an `AsyncExpert`.
@@ -49,7 +50,7 @@ class Expert(abc.ABC):
         """Start of an episode."""
 
     @abc.abstractmethod
-    def act(self, observation: Observation) -> ExpertAnswer: ...
+    def act(self, observation: Observation) -> ExpertAnswer | None: ...
 
     def close(self) -> None:
         """Free resources."""

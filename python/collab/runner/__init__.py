@@ -7,6 +7,8 @@ the runner itself (`Runner`, `run`, ...) is imported on first use and needs ``co
 from .config import EnvConfig, RecordConfig, RunConfig
 
 _CORE = (
+    "EndEpisode",
+    "EpisodeObserver",
     "EpisodeResult",
     "apply_policy_env",
     "policy_factory",
@@ -31,7 +33,9 @@ def __getattr__(name: str):
 
 
 __all__ = [
+    "EndEpisode",
     "EnvConfig",
+    "EpisodeObserver",
     "apply_policy_env",
     "policy_factory",
     "EpisodeResult",

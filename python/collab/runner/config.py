@@ -32,6 +32,9 @@ class RecordConfig:
     source: str = option("sim/metaworld", "recorded episode source")
     robot_type: str = option("sawyer", "recorded robot type")
     fsync: bool = option(False, "fsync at each episode end (survives power loss, not only kills)")
+    round: int | None = option(
+        None, "the collaboration round, recorded on every episode (extra_json \"round\"; default: none)", metavar="R"
+    )
 
 
 @dataclass

@@ -270,6 +270,32 @@ def default_session_name(config: RunConfig) -> str:
     return f"{config.env.suite}-{config.seed_set}-{sched}-{ts}-{uuid.uuid4().hex[:8]}"
 
 
+class EndEpisode(Exception):
+    """Raised by an expert, a policy or an `EpisodeObserver` to end the running episode as an
+    *outcome*, not an error: the episode ends with ``reason`` (recorded as its end reason, in
+    `EpisodeResult.reason`) and keeps its steps. A teleoperator whose browser went away ends
+    the episode ``abandoned``; the recording keeps what they did."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+class EpisodeObserver:
+    """Hooks into `EpisodeWorker.run_episode`, called on the episode's thread (a live view
+    such as the teleoperation page). Each may raise `EndEpisode`; any other exception aborts
+    the episode as an error would. The default hooks do nothing."""
+
+    def episode_started(self, spec: EpisodeSpec, episode_uid: str, env: MetaWorldEnv, observation) -> None:
+        """After the reset (and the recorder's start event), before step 0."""
+
+    def step_done(self, k: int, actor: str, action: np.ndarray, result) -> None:
+        """After step ``k`` was applied (and recorded); ``result`` is the env's `StepResult`."""
+
+    def episode_ending(self, reason: str) -> None:
+        """Before the end event is written (not called when the episode aborts on an error)."""
+
+
 class EpisodeWorker:
     """Everything one process needs to run episodes: policy, expert, schedule, a small
     env cache and (lazily) its recorder. Used in-process and inside worker processes."""
@@ -325,12 +351,25 @@ class EpisodeWorker:
                     "seed_set": self.config.seed_set,
                     "schedule": self.schedule.name,
                     "worker": str(self.worker_id),
+                    **({} if r.round is None else {"round": str(r.round)}),
                 },
             )
         return self._recorder
 
+    def record_to(self, path: str | None) -> None:
+        """Close the recording in progress (if any) and write the next episodes to ``path``
+        (None: do not record). Teleoperation gives each episode its own file, so an episode's
+        recording is final (and can be uploaded) as soon as it ends."""
+        if self._recorder is not None:
+            self._recorder.close()
+            self._recorder = None
+        self.recording_path = path
+
     # one episode --------------------------------------------------------
-    def run_episode(self, spec: EpisodeSpec, variant) -> EpisodeResult:
+    def run_episode(self, spec: EpisodeSpec, variant, *, observer: EpisodeObserver | None = None) -> EpisodeResult:
+        """One episode, recorded when the worker has a recording path. ``observer`` (a live
+        view) is told of the start, each step and the end, and may end the episode early
+        (`EndEpisode`)."""
         from ..record import CameraSpec
 
         cfg = self.config
@@ -371,8 +410,12 @@ class EpisodeWorker:
                     "variant": spec.variant,
                     "episode_index": spec.index,
                     "episode_seed": spec.seed,
+                    # The collaboration round (docs/recording-format.md, "extra_json keys").
+                    **({} if cfg.record.round is None else {"round": cfg.record.round}),
                 },
             )
+        if observer is not None:
+            observer.episode_started(spec, uid, env, obs)
 
         pending: list[np.ndarray] = []
         steps = expert_steps = 0
@@ -385,6 +428,14 @@ class EpisodeWorker:
         if expert is not None and getattr(expert, "asynchronous", False):
             turns = AsyncExpertTurns(expert, blocking=policy is None, t_start=t_start)
         period = cfg.control_period_s
+
+        def finish_turns(reason: str) -> None:
+            if turns is not None:
+                dropped = turns.finish(reason)
+                if rec is not None:
+                    for event in dropped:
+                        rec.diagnostic(DECISION_TOPIC, {"episode_uid": uid, **event})
+
         try:
             for k in range(cfg.max_steps):
                 t_step = time.perf_counter()
@@ -398,6 +449,10 @@ class EpisodeWorker:
                     t0 = time.perf_counter()
                     ans = expert.act(obs)
                     expert_wait += time.perf_counter() - t0
+                    if ans is None:  # the expert declined the turn (a person handing back): the policy acts
+                        if policy is None:
+                            raise ValueError(f"the expert declined step {k} of {spec.key} and there is no policy")
+                        actor = POLICY
                 if ans is not None:
                     action, latency = ans.action, float(ans.latency_s)
                     pending.clear()
@@ -439,18 +494,19 @@ class EpisodeWorker:
                 obs = res.observation
                 if res.success:
                     success = True
-                    if cfg.stop_on_success:
-                        reason = "success"
-                        break
+                if observer is not None:
+                    observer.step_done(k, actor, action, res)
+                if res.success and cfg.stop_on_success:
+                    reason = "success"
+                    break
                 if period > 0:  # a robot's control rate: a step takes at least its period
                     time.sleep(max(0.0, t_step + period - time.perf_counter()))
             else:
                 reason = "success" if success and not cfg.stop_on_success else "max_steps"
-            if turns is not None:
-                dropped = turns.finish(reason)
-                if rec is not None:
-                    for event in dropped:
-                        rec.diagnostic(DECISION_TOPIC, {"episode_uid": uid, **event})
+            finish_turns(reason)
+        except EndEpisode as e:  # an outcome, not an error: the steps so far are kept
+            reason = e.reason
+            finish_turns(reason)
         except BaseException as e:
             if turns is not None:
                 # Best effort: the original error is what the caller must see.
@@ -465,9 +521,14 @@ class EpisodeWorker:
                 # (ingest refuses empty episodes): the session's other episodes stay valid.
                 rec.abort_episode(reason=f"aborted: {type(e).__name__}")
             raise
+        if observer is not None:
+            observer.episode_ending(reason)
         if rec is not None:
-            # `success` is "some step succeeded", the value the reader requires.
-            rec.end_episode(success=success, reason=reason)
+            if rec.steps:
+                # `success` is "some step succeeded", the value the reader requires.
+                rec.end_episode(success=success, reason=reason)
+            else:  # ended (`EndEpisode`) before its first step: nothing to keep (ingest refuses empty episodes)
+                rec.abort_episode(reason=reason)
         return EpisodeResult(
             index=spec.index,
             task=spec.task,
@@ -682,6 +743,8 @@ def run(config: RunConfig, **kwargs) -> RunReport:
 
 
 __all__ = [
+    "EndEpisode",
+    "EpisodeObserver",
     "EpisodeResult",
     "EpisodeWorker",
     "RunReport",

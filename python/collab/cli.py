@@ -16,6 +16,9 @@
     collab run --expert bci-sim --bci-window 2.0 [--bci-snr-db -10] [--bci-decoder fbcca] --n 16 ...
     collab bci compare --tasks reach-v3 --episodes 2 --n 16 [--bci-window 2.0] [--control-hz 10] [--json]
                         # pure BCI control vs BCI + policy: success, steps, wall time
+    collab teleop --suite MT10 [--tasks ...] --policy ckpt:DIR|noisy-scripted --n 4 --operator NAME [--round R] \\
+                  [--episodes K] [--port P] [--out DIR] [--upload URL --token T --dataset NAME]
+                        # a person plays the expert in the browser (docs/teleop.md)
 
 The flags of ``collect`` and ``run`` are generated from `collab.runner.RunConfig` (and its
 `EnvConfig` / `RecordConfig`) by `collab.dataclass_cli`: every config field is a flag
@@ -37,6 +40,7 @@ from typing import Any
 from .dataclass_cli import add_dataclass_arguments, build, given, option
 from .evaluate.config import EvalConfig
 from .experts.bci.config import BCICompareConfig, BCIEvaluateConfig
+from .experts.web.config import TeleopConfig
 from .runner.config import RunConfig, SuiteName
 from .train.config import TrainConfig
 
@@ -151,6 +155,10 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, _Command]]:
     t.parser.add_argument("--select", action="extend", nargs="+", default=argparse.SUPPRESS, dest="select",
                           metavar="KEY=VALUE", help=sel.metadata["help"])
 
+    p = command("teleop", "web teleoperation: a person plays the expert in the browser against the policy")
+    p.groups["teleop"] = add_dataclass_arguments(p.parser, TeleopConfig)
+    p.groups["output"] = add_dataclass_arguments(p.parser, JsonOption)
+
     # `collab bci evaluate`: a command group with its own subcommands.
     help_ = "the SSVEP brain-computer-interface expert (docs/bci.md)"
     b = sub.add_parser("bci", help=help_, description=help_)
@@ -220,6 +228,12 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
             values["select"] = ns.select
         try:
             out["train"] = build(TrainConfig, values)
+        except ValueError as e:
+            cmd.parser.error(str(e))
+    elif ns.cmd == "teleop":
+        out["output"] = build(JsonOption, given_["output"])
+        try:
+            out["teleop"] = build(TeleopConfig, given_["teleop"])
         except ValueError as e:
             cmd.parser.error(str(e))
     elif cmd_name == "bci evaluate":
@@ -336,6 +350,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .train.command import run_command as train_command
 
         return train_command(a["train"])
+    if cmd == "teleop":
+        from .experts.web.command import run_command as teleop
+
+        return teleop(a["teleop"], as_json=a["output"].json)
     if cmd == "bci evaluate":
         from .experts.bci.evaluate import run_command as bci_evaluate
 

@@ -220,7 +220,7 @@ def test_two_operators_at_once_see_only_their_own_episodes(chromium, tmp_path):
         url = server.url
         # No cookie, no session: nothing of anyone's is served.
         for path in ("api/state", "frame.png?episode=1&step=0"):
-            with pytest.raises(urllib.error.HTTPError) as e:
+            with pytest.raises(urllib.error.HTTPError, match="Unauthorized") as e:
                 urllib.request.urlopen(url + path, timeout=10)
             assert e.value.code == 401
         with browser_page(chromium, url) as a, browser_page(chromium, url) as b:

@@ -152,6 +152,64 @@ def test_bad_teleop_flags_are_refused():
                      (dict(disconnect_s=0), "disconnect"), (dict(n=-1), "--n")):
         with pytest.raises(ValueError, match=msg):
             TeleopConfig(**bad)
+    # a policy that names nothing: exit 2 before anything listens
+    assert cli.main(["teleop", "--policy", "gpt", "--port", "0", "--out", "/nonexistent/never"]) == 2
+
+
+def test_stopping_the_server_ends_a_running_episode_as_stopped_and_keeps_it(tmp_path):
+    """No browser: an HTTP client with a cookie jar polls (the heartbeat) until its turn."""
+    with serving(_config(tmp_path, operator=["gina"])) as server:
+        opener = urllib.request.build_opener(urllib.request.HTTPCookieProcessor())
+        with pytest.raises(urllib.error.HTTPError, match="Forbidden"):
+            opener.open(server.url + "?operator=mallory", timeout=10)  # not on --operator
+        opener.open(server.url, timeout=10).read()  # the one operator: logged in as gina
+        version = None
+        while True:
+            view = json.loads(opener.open(server.url + "api/state" + (f"?since={version}" if version else ""),
+                                          timeout=10).read())
+            version = view["version"]
+            if view["turn"] == "person":
+                break
+        server.close()  # what Ctrl-C / SIGTERM do
+        (session,) = server.sessions.values()
+    (r,) = session.results
+    assert session.status == "stopped" and (r["reason"], r["steps"], r["expert_steps"]) == ("stopped", 4, 0)
+    _, (row,) = ingest(tmp_path, r["recording"])
+    assert (row["operator_id"], row["end_reason"], row["length"]) == ("gina", "stopped", 4)
+
+
+def test_a_checkpoint_policy_brings_its_camera_and_state(chromium, tmp_path):
+    """--policy ckpt:DIR: an untrained 32 px proprio VLA; the session renders and records at
+    its size and state."""
+    from playwright.sync_api import expect
+
+    from browser import browser_page
+
+    pytest.importorskip("torch")
+    from collab.policies.vla import build_model, make_config, save_checkpoint
+
+    stats = {
+        "action": {"mean": [0.0] * 4, "std": [0.5] * 4, "min": [-1.0] * 4, "max": [1.0] * 4},
+        "observation.state": {"mean": [0.0, 0.6, 0.2, 0.5], "std": [0.1, 0.1, 0.05, 0.3],
+                              "min": [-0.5, 0.4, 0.05, 0.0], "max": [0.5, 0.9, 0.3, 1.0]},
+    }
+    vla = make_config("continuous", tasks=["reach the goal position"], state_dim=4, action_dim=4, image_size=32,
+                      d_model=32, encoder_widths=[8, 16], encoder_pool=2, encoder_out_dim=32, head_hidden=32,
+                      head_chunk=4)
+    ckpt = save_checkpoint(tmp_path / "ckpt", build_model(vla, stats, seed=0), vla, stats, {"test": True})
+    with serving(_config(tmp_path, operator=["hana"], policy=f"ckpt:{ckpt}", max_steps=6)) as server:
+        assert (server.run_config.env.image_size, server.run_config.env.state) == (32, "proprio")
+        with browser_page(chromium, server.url) as run:
+            assert wait_turn(run.page, 1) == "running"
+            press(run.page, "w")
+            expect(run.page.locator("body")).to_have_attribute("data-status", "done")
+            assert run.page.locator("#frame").evaluate("i => [i.naturalWidth, i.naturalHeight]") == [32, 32]
+        run.assert_no_errors()
+        (session,) = server.sessions.values()
+    (r,) = session.results
+    (ep,) = read_recording(r["recording"]).episodes
+    assert ep.start.policy.startswith("vla-continuous@") and ep.start.state_dim == 4
+    assert [s.actor for s in ep.steps] == ["policy"] * 4 + ["expert", "policy"]
 
 
 # ------------------------------------------------------------------------ in the browser

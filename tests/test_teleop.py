@@ -156,6 +156,7 @@ def test_bad_teleop_flags_are_refused():
     assert cli.main(["teleop", "--policy", "gpt", "--port", "0", "--out", "/nonexistent/never"]) == 2
 
 
+# ------------------------------------------------------------------------ in the browser (and one HTTP client)
 def test_stopping_the_server_ends_a_running_episode_as_stopped_and_keeps_it(tmp_path):
     """No browser: an HTTP client with a cookie jar polls (the heartbeat) until its turn."""
     with serving(_config(tmp_path, operator=["gina"])) as server:
@@ -197,6 +198,11 @@ def test_a_checkpoint_policy_brings_its_camera_and_state(chromium, tmp_path):
                       d_model=32, encoder_widths=[8, 16], encoder_pool=2, encoder_out_dim=32, head_hidden=32,
                       head_chunk=4)
     ckpt = save_checkpoint(tmp_path / "ckpt", build_model(vla, stats, seed=0), vla, stats, {"test": True})
+    from collab.experts.web.server import TeleopServer
+    from collab.policies import PolicySpecError
+
+    with pytest.raises(PolicySpecError, match="needs --image-size 32"):
+        TeleopServer(_config(tmp_path, policy=f"ckpt:{ckpt}", image_size=64)).start()
     with serving(_config(tmp_path, operator=["hana"], policy=f"ckpt:{ckpt}", max_steps=6)) as server:
         assert (server.run_config.env.image_size, server.run_config.env.state) == (32, "proprio")
         with browser_page(chromium, server.url) as run:
@@ -212,61 +218,71 @@ def test_a_checkpoint_policy_brings_its_camera_and_state(chromium, tmp_path):
     assert [s.actor for s in ep.steps] == ["policy"] * 4 + ["expert", "policy"]
 
 
-# ------------------------------------------------------------------------ in the browser
-def test_a_person_plays_an_episode_and_it_ingests_with_their_steps_and_latencies(chromium, tmp_path):
+def test_a_person_plays_episodes_and_they_ingest_with_their_steps_and_latencies(chromium, tmp_path):
     from playwright.sync_api import expect
 
     from browser import browser_page
 
-    keys = ["w", "space"]
-    with serving(_config(tmp_path, operator=["alice"], round=7)) as server:
+    keys = {1: ["w", "space"], 2: ["a", "q"]}  # per episode, one key per turn
+    with serving(_config(tmp_path, operator=["alice"], round=7, episodes=2)) as server:
         with browser_page(chromium, server.url) as run:  # one operator: the page opens as alice
             page = run.page
             expect(page.locator("#operator")).to_have_text("alice")
             expect(page.locator("#instruction")).to_have_text("reach the goal position")
-            shown = []
-            for turn, key in enumerate(keys, 1):
-                assert wait_turn(page, turn) == "running"
-                step = 4 if turn == 1 else 9  # N=4: PPPPE PPPPE
-                expect(page.locator("#frame")).to_have_attribute("data-step", str(step))
-                expect(page.locator("#step")).to_have_text(str(step))
-                shown.append(frame_png(page))
-                if turn == 1:
-                    time.sleep(THINK_S)  # the person thinks (not synchronisation: see the latency check)
-                press(page, key)
+            shown, turn = [], 0
+            for number, episode_keys in keys.items():
+                for i, key in enumerate(episode_keys):
+                    turn += 1  # turn ids count on across the session's episodes
+                    assert wait_turn(page, turn) == "running"
+                    step = (4, 9)[i]  # N=4: PPPPE PPPPE
+                    expect(page.locator("#frame")).to_have_attribute("data-step", str(step))
+                    expect(page.locator("#frame")).to_have_attribute("data-episode", str(number))
+                    expect(page.locator("#step")).to_have_text(str(step))
+                    expect(page.locator("#episode")).to_have_text(str(number))
+                    shown.append(frame_png(page))
+                    if turn == 1:
+                        time.sleep(THINK_S)  # the person thinks (not synchronisation: see the latency check)
+                    press(page, key)
             expect(page.locator("body")).to_have_attribute("data-status", "done")
-            expect(page.locator("#results li")).to_have_count(1)
+            expect(page.locator("#results li")).to_have_count(2)
             expect(page.locator("#expert-steps")).to_have_text("2")
         run.assert_no_errors()
         (session,) = server.sessions.values()
-        (result,) = session.results
-    assert shown[0] != shown[1]  # the image changed between the turns
+        results = session.results
+    assert len(set(shown)) == 4  # the image changed from turn to turn
+    assert [r["number"] for r in results] == [1, 2] and results[0]["variant"] != results[1]["variant"]
 
-    path = result["recording"]
-    (episode,) = read_recording(path).episodes
-    actors = [s.actor for s in episode.steps]
-    assert actors == ["expert" if k in (4, 9) else "policy" for k in range(14)] and result["reason"] == "max_steps"
-    expert = [s for s in episode.steps if s.actor == "expert"]
-    assert [s.action.tolist() for s in expert] == [
-        action_for_key("w", OPEN).tolist(),
-        # space toggles the gripper command the policy's last action held
-        action_for_key("space", CLOSED if episode.steps[8].action[3] > 0 else OPEN).tolist(),
-    ]
-    latencies = [s.msg.expert_latency_s for s in expert]
-    assert latencies == pytest.approx(result["latencies_s"], rel=1e-6)
-    assert latencies[0] >= THINK_S and 0 < latencies[1] < 30
-    assert all(s.msg.expert_latency_s == 0 for s in episode.steps if s.actor == "policy")
-    assert episode.start.expert_kind == "web" and episode.start.operator_id == "alice"
+    for r, episode_keys in zip(results, keys.values(), strict=True):
+        path = r["recording"]
+        (episode,) = read_recording(path).episodes  # one file per episode
+        actors = [s.actor for s in episode.steps]
+        assert actors == ["expert" if k in (4, 9) else "policy" for k in range(14)] and r["reason"] == "max_steps"
+        expert = [s for s in episode.steps if s.actor == "expert"]
+        # A move holds the gripper command of the step before; space toggles it.
+        held = [CLOSED if episode.steps[k - 1].action[3] > 0 else OPEN for k in (4, 9)]
+        assert [s.action.tolist() for s in expert] == [
+            action_for_key(key, g).tolist() for key, g in zip(episode_keys, held, strict=True)]
+        latencies = [s.msg.expert_latency_s for s in expert]
+        assert latencies == pytest.approx(r["latencies_s"], rel=1e-6)
+        assert all(0 < x < 30 for x in latencies)
+        assert all(s.msg.expert_latency_s == 0 for s in episode.steps if s.actor == "policy")
+        assert episode.start.expert_kind == "web" and episode.start.operator_id == "alice"
+        turns = [e for e in teleop_events(path) if e["event"] == "turn"]
+        assert [(e["step"], e["key"], e["kind"]) for e in turns] == [
+            (4, episode_keys[0], "scheduled"), (9, episode_keys[1], "scheduled")]
+    assert results[0]["latencies_s"][0] >= THINK_S
 
-    root, (row,) = ingest(tmp_path, path)
-    assert (row["operator_id"], row["expert_kind"], row["expert_steps"], row["length"]) == ("alice", "web", 2, 14)
-    assert (row["schedule"], row["end_reason"]) == ("fixed-interval:4", "max_steps")
-    assert episode_extra(root)[row["episode_uid"]]["round"] == 7
-    frames = collab_data_json("show", root, row["episode_index"])["frames"]
-    assert [f["actor"] for f in frames] == actors
-    assert [f["expert_latency_s"] for f in frames if f["actor"] == "expert"] == pytest.approx(latencies, rel=1e-6)
-    turns = [e for e in teleop_events(path) if e["event"] == "turn"]
-    assert [(e["step"], e["key"], e["kind"]) for e in turns] == [(4, "w", "scheduled"), (9, "space", "scheduled")]
+    root, rows = ingest(tmp_path, *(r["recording"] for r in results))
+    extra = episode_extra(root)
+    for r in results:
+        (row,) = [x for x in rows if x["episode_uid"] == r["episode_uid"]]
+        assert (row["operator_id"], row["expert_kind"], row["expert_steps"], row["length"]) == ("alice", "web", 2, 14)
+        assert (row["schedule"], row["end_reason"]) == ("fixed-interval:4", "max_steps")
+        assert extra[row["episode_uid"]]["round"] == 7 and extra[row["episode_uid"]]["variant"] == r["variant"]
+        frames = collab_data_json("show", root, row["episode_index"])["frames"]
+        assert [f["actor"] for f in frames] == ["expert" if k in (4, 9) else "policy" for k in range(14)]
+        assert [f["expert_latency_s"] for f in frames if f["actor"] == "expert"] == pytest.approx(
+            r["latencies_s"], rel=1e-6)
 
 
 def test_two_operators_at_once_see_only_their_own_episodes(chromium, tmp_path):

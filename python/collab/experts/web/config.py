@@ -55,7 +55,9 @@ class TeleopConfig:
         10.0, "a page silent this long (no poll) ends its running episode as abandoned", metavar="SECONDS"
     )
     key_step: float = option(1.0, "how far one key moves the hand, in action units (1.0: 1 cm per step)")
-    image_size: int = option(64, "square camera frames in pixels (recorded as they are shown)")
+    image_size: int | None = option(
+        None, "square camera frames in pixels, recorded as shown (default: the checkpoint's, else 64)"
+    )
     salt: int = option(0, "changes the policy noise seeds, not the task variants")
     exit_after: int | None = option(
         None, "exit once this many operator sessions have ended (default: serve until interrupted)", metavar="S"
@@ -76,6 +78,8 @@ class TeleopConfig:
             raise ValueError("--key-step must be in (0, 1] (actions are clipped to [-1, 1])")
         if not 0 <= self.port <= 65535:
             raise ValueError("--port must be in 0..65535")
+        if self.image_size is not None and not 8 <= self.image_size <= 1024:
+            raise ValueError("--image-size must be in 8..1024")
         if self.exit_after is not None and self.exit_after < 1:
             raise ValueError("--exit-after must be >= 1")
         for name in self.operator or ():

@@ -77,8 +77,9 @@ class TeleopServer:
         from .plan import EpisodePlan
 
         c = self.config
+        env = EnvConfig(suite=c.suite) if c.image_size is None else EnvConfig(suite=c.suite, image_size=c.image_size)
         base = RunConfig(
-            env=EnvConfig(suite=c.suite, image_size=c.image_size),
+            env=env,
             record=RecordConfig(out=c.out, round=c.round),
             seed_set=c.seed_set,
             tasks=c.tasks,
@@ -89,8 +90,9 @@ class TeleopServer:
             max_steps=c.max_steps,
             control_period_s=c.policy_step_s,  # the visible pace; an expert step waits for the person anyway
         )
-        # A checkpoint brings the camera size and state it was trained on (PolicySpecError else).
-        self.run_config = apply_policy_env(base)
+        # A checkpoint brings the camera size and state it was trained on; an --image-size that
+        # disagrees is a PolicySpecError, as in `collab run`.
+        self.run_config = apply_policy_env(base, () if c.image_size is None else ("env.image_size",))
         self.plan = EpisodePlan(c.seed_set, c.suite, c.tasks, c.salt)  # unknown tasks fail here
         self.suite = suite_for(c.seed_set, c.suite)
         Path(c.out).mkdir(parents=True, exist_ok=True)

@@ -12,23 +12,9 @@ use std::time::Duration;
 use collab_curate::versions::{self, log, Snapshot};
 use collab_curate::{validate, CurateError, Dataset, DatasetReader, DatasetSpec, StoreOptions};
 use collab_ingest::Episode;
-use common::{episode, EpisodeOpts};
 
 fn ep(uid: &str, seed: u64, steps: usize) -> Episode {
-    episode(
-        uid,
-        seed,
-        &EpisodeOpts {
-            steps,
-            instruction: if seed.is_multiple_of(2) {
-                "task a".into()
-            } else {
-                "task b".into()
-            },
-            cameras: vec![("main".into(), 8, 6)],
-            ..Default::default()
-        },
-    )
+    common::two_task_episode(uid, seed, steps, 2)
 }
 
 fn opts(interval: u64) -> StoreOptions {

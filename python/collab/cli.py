@@ -182,6 +182,13 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
     cmd = cmds[cmd_name]
     given_ = {name: given(ns, args) for name, args in cmd.groups.items()}
     out: dict[str, Any] = {}
+
+    def checked(cls, values):
+        """The dataclass, or a usage error naming what its validation refused (exit 2)."""
+        try:
+            return build(cls, values)
+        except ValueError as e:
+            cmd.parser.error(str(e))
     if ns.cmd in ("collect", "run"):
         out["output"] = build(OutputOptions, given_["output"])
     if ns.cmd == "collect":
@@ -203,37 +210,22 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
         out["inspect"] = build(InspectOptions, given_["inspect"])
     elif ns.cmd == "evaluate":
         out["output"] = build(OutputOptions, given_["output"])
-        try:
-            out["evaluate"] = build(EvalConfig, given_["evaluate"])
-        except ValueError as e:
-            cmd.parser.error(str(e))
+        out["evaluate"] = checked(EvalConfig, given_["evaluate"])
     elif ns.cmd == "flywheel":
         from .service.flywheel import FlywheelConfig
 
-        try:
-            out["flywheel"] = build(FlywheelConfig, given_["flywheel"])
-        except ValueError as e:
-            cmd.parser.error(str(e))
+        out["flywheel"] = checked(FlywheelConfig, given_["flywheel"])
     elif ns.cmd == "train":
         values = dict(given_["train"])
         if "select" in vars(ns):
             values["select"] = ns.select
-        try:
-            out["train"] = build(TrainConfig, values)
-        except ValueError as e:
-            cmd.parser.error(str(e))
+        out["train"] = checked(TrainConfig, values)
     elif cmd_name == "bci evaluate":
         out["output"] = build(JsonOption, given_["output"])
-        try:
-            out["bci"] = build(BCIEvaluateConfig, given_["bci"])
-        except ValueError as e:
-            cmd.parser.error(str(e))
+        out["bci"] = checked(BCIEvaluateConfig, given_["bci"])
     elif cmd_name == "bci compare":
         out["output"] = build(OutputOptions, given_["output"])
-        try:
-            out["bci"] = build(BCICompareConfig, given_["bci"])
-        except ValueError as e:
-            cmd.parser.error(str(e))
+        out["bci"] = checked(BCICompareConfig, given_["bci"])
     return cmd_name, out
 
 

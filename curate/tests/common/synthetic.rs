@@ -150,3 +150,22 @@ pub fn episode(uid: &str, seed: u64, o: &EpisodeOpts) -> Episode {
         cameras,
     }
 }
+
+/// A small episode with one 8x6 camera whose instruction is "task a" when `seed` is a
+/// multiple of `task_a_every`, else "task b" (two tasks interleaved).
+pub fn two_task_episode(uid: &str, seed: u64, steps: usize, task_a_every: u64) -> Episode {
+    episode(
+        uid,
+        seed,
+        &EpisodeOpts {
+            steps,
+            instruction: if seed.is_multiple_of(task_a_every) {
+                "task a".into()
+            } else {
+                "task b".into()
+            },
+            cameras: vec![("main".into(), 8, 6)],
+            ..Default::default()
+        },
+    )
+}

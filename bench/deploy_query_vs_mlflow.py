@@ -22,6 +22,9 @@ MLflow, at each rate); a server's ladder stops after --stop-after consecutive fa
 then --refine bisection steps between its highest passing and lowest failing rate. The highest
 sustained rate is the highest passing rate.
 
+At each ladder rate collabd's /healthz runs paced too (the floor: this client, the kernel and
+the machine's scheduling, no handler work), reported per rate.
+
 Also, closed loop (back to back, --seq-s seconds): the deployment query on each server,
 collabd's /healthz (no auth, no blocking pool) and /readyz (auth, the blocking pool, a registry
 read) and MLflow's /health (the floors of this client + each HTTP stack), `Registry.resolve`
@@ -594,7 +597,13 @@ def main() -> None:
                 flush=True,
             )
 
-        # 2. open loop, interleaved ladder
+        # 2. open loop, interleaved ladder; at each rate collabd's /healthz too (no auth, no
+        # registry, no handler work): the floor this machine's scheduling and this client
+        # put under every latency at that rate.
+        floor_conn = KeepAlive(c_port)
+        conns.append(floor_conn)
+        floor_raw = floors["collabd /healthz"][1]
+        floor_steps: list[dict] = []
         steps: dict[str, list[dict]] = {n: [] for n in targets}
         fails = dict.fromkeys(targets, 0)
         for rate in rates:
@@ -608,6 +617,14 @@ def main() -> None:
                 print(
                     f"{name:<8} {rate:>8.0f}/s achieved {r['achieved_rps']:>8.0f}/s  p50 {r['p50_ms']:>8.3f} ms"
                     f"  p99 {r['p99_ms']:>8.3f} ms  {'ok' if r['passed'] else 'FAIL'}",
+                    flush=True,
+                )
+            if steps["collabd"] and steps["collabd"][-1]["target_rps"] == rate:  # collabd ran at this rate
+                f = paced_step(floor_conn, floor_raw, rate, args.step_s, args.p99_limit_ms)
+                floor_steps.append(f)
+                print(
+                    f"{'/healthz':<8} {rate:>8.0f}/s achieved {f['achieved_rps']:>8.0f}/s  p50 {f['p50_ms']:>8.3f} ms"
+                    f"  p99 {f['p99_ms']:>8.3f} ms  (floor)",
                     flush=True,
                 )
             if all(f >= args.stop_after for f in fails.values()):
@@ -719,6 +736,9 @@ def main() -> None:
                 else None
             ),
             "collabd_sequential_p99_ms": sequential["collabd"]["p99_ms"],
+            "collabd_healthz_floor_by_rate": {
+                str(int(f["target_rps"])): {"p50_ms": f["p50_ms"], "p99_ms": f["p99_ms"]} for f in floor_steps
+            },
             "p99_met_up_to_10x_mlflow": bool(p99_1ms) and m_sus > 0 and max(p99_1ms) >= TARGET_RATIO * m_sus,
             "ratio": TARGET_RATIO,
             "ratio_met": ratio is not None and ratio >= TARGET_RATIO,

@@ -18,6 +18,7 @@ mod fsio;
 pub mod info;
 pub mod layout;
 pub mod loader;
+pub mod operators;
 pub mod options;
 mod parquet_io;
 pub mod pipeline;

@@ -13,6 +13,7 @@ mod output;
 mod quarantine;
 pub(crate) mod registry;
 mod repair;
+mod report;
 mod show;
 mod stats;
 mod validate;
@@ -68,6 +69,8 @@ pub enum Command {
     Repair(repair::Args),
     /// The model registry: versions, evaluations, the promotion gate, aliases, lineage.
     Registry(registry::Args),
+    /// Analytics over the episodes table: `report operators` (human effort and learning).
+    Report(report::Args),
     Compact(compact::Args),
 }
 
@@ -143,6 +146,7 @@ pub fn main() -> ExitCode {
         Command::Gc(a) => gc::run(a),
         Command::Repair(a) => repair::run(a),
         Command::Registry(a) => registry::run(a),
+        Command::Report(a) => report::run(a),
         Command::Compact(a) => compact::run(a),
     };
     match result {

@@ -15,6 +15,7 @@
                         [--harmonics 3] [--seed 0] [--json]  # CCA and FBCCA on simulated SSVEP EEG
     collab run --expert bci-sim --bci-window 2.0 [--bci-snr-db -10] [--bci-decoder fbcca] --n 16 ...
     collab bci compare --tasks reach-v3 --episodes 2 --n 16 [--bci-window 2.0] [--control-hz 10] [--json]
+    collab bci stimulus [--targets 8] [--port 0]
                         # pure BCI control vs BCI + policy: success, steps, wall time
     collab teleop --suite MT10 [--tasks ...] --policy ckpt:DIR|noisy-scripted --n 4 --operator NAME [--round R] \\
                   [--episodes K] [--port P] [--out DIR] [--upload URL --token T --dataset NAME]
@@ -40,6 +41,7 @@ from typing import Any
 from .dataclass_cli import add_dataclass_arguments, build, given, option
 from .evaluate.config import EvalConfig
 from .experts.bci.config import BCICompareConfig, BCIEvaluateConfig
+from .experts.bci.stimulus import StimulusConfig
 from .experts.web.config import TeleopConfig
 from .runner.config import RunConfig, SuiteName
 from .train.config import TrainConfig
@@ -162,7 +164,7 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, _Command]]:
     # `collab bci evaluate`: a command group with its own subcommands.
     help_ = "the SSVEP brain-computer-interface expert (docs/bci.md)"
     b = sub.add_parser("bci", help=help_, description=help_)
-    bsub = b.add_subparsers(dest="bci_cmd", required=True, metavar="{evaluate,compare}")
+    bsub = b.add_subparsers(dest="bci_cmd", required=True, metavar="{evaluate,compare,stimulus}")
     help_ = "CCA and FBCCA accuracy and ITR on simulated SSVEP EEG (the same trials for both)"
     be = bsub.add_parser("evaluate", help=help_, description=help_)
     cmds["bci evaluate"] = _Command(be, {})
@@ -173,6 +175,10 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, _Command]]:
     cmds["bci compare"] = _Command(bc, {})
     cmds["bci compare"].groups["bci"] = add_dataclass_arguments(bc, BCICompareConfig)
     cmds["bci compare"].groups["output"] = add_dataclass_arguments(bc, OutputOptions)
+    help_ = "serve the SSVEP flicker page (one box per target, at the display's refresh rate)"
+    bs = bsub.add_parser("stimulus", help=help_, description=help_)
+    cmds["bci stimulus"] = _Command(bs, {})
+    cmds["bci stimulus"].groups["bci"] = add_dataclass_arguments(bs, StimulusConfig)
     return ap, cmds
 
 
@@ -234,6 +240,8 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
     elif cmd_name == "bci evaluate":
         out["output"] = build(JsonOption, given_["output"])
         out["bci"] = checked(BCIEvaluateConfig, given_["bci"])
+    elif cmd_name == "bci stimulus":
+        out["bci"] = checked(StimulusConfig, given_["bci"])
     elif cmd_name == "bci compare":
         out["output"] = build(OutputOptions, given_["output"])
         out["bci"] = checked(BCICompareConfig, given_["bci"])
@@ -347,6 +355,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .experts.bci.evaluate import run_command as bci_evaluate
 
         return bci_evaluate(a["bci"], as_json=a["output"].json)
+    if cmd == "bci stimulus":
+        from .experts.bci.stimulus import run as bci_stimulus
+
+        return bci_stimulus(a["bci"])
     if cmd == "bci compare":
         from .experts.bci.compare import run_command as bci_compare
 

@@ -65,22 +65,32 @@ class RunOptions:
         2.0, "bci-sim: EEG window per decision (s); a decision arrives that late", metavar="SECONDS"
     )
     bci_snr_db: float | None = option(None, "bci-sim: simulated per-channel SNR in dB (default -10)")
-    bci_decoder: str = option("fbcca", "bci-sim: the SSVEP decoder", choices=("fbcca", "cca"))
+    bci_decoder: str = option("fbcca", "bci-sim, bci-lsl: the SSVEP decoder", choices=("fbcca", "cca"))
+    bci_stream: str | None = option(
+        None, "bci-lsl: the LSL stream's name (default: the first stream of type EEG)", metavar="NAME"
+    )
 
     def expert_kwargs(self, expert: Any, given: Sequence[str]) -> dict[str, Any]:
         """The ``expert_kwargs`` of ``RunConfig``: the flags of the expert chosen; a flag of
         another expert is a `ValueError` (it would be ignored silently)."""
         bci = sorted(f"--{k.replace('_', '-')}" for k in given if k.startswith("bci_"))
+        if expert in ("bci-sim", "bci-lsl") and self.expert_latency is not None:
+            raise ValueError(f"--expert-latency is the scripted expert's; {expert} measures its latency")
+        if expert == "bci-lsl":
+            sim_only = [f for f in bci if f == "--bci-snr-db"]
+            if sim_only:
+                raise ValueError(f"{sim_only[0]} is bci-sim's (a headset's SNR is what it is)")
+            return {"window_s": self.bci_window, "method": self.bci_decoder, "stream": self.bci_stream}
         if expert == "bci-sim":
-            if self.expert_latency is not None:
-                raise ValueError("--expert-latency is the scripted expert's; bci-sim measures its latency")
+            if self.bci_stream is not None:
+                raise ValueError("--bci-stream is bci-lsl's (bci-sim simulates its EEG)")
             kw: dict[str, Any] = {"window_s": self.bci_window, "method": self.bci_decoder}
             if self.bci_snr_db is not None:
                 kw["snr_db"] = self.bci_snr_db
             return kw
         if bci:
             verb = "needs" if len(bci) == 1 else "need"
-            raise ValueError(f"{', '.join(bci)} {verb} --expert bci-sim (the expert is {expert!r})")
+            raise ValueError(f"{', '.join(bci)} {verb} --expert bci-sim or bci-lsl (the expert is {expert!r})")
         return {} if self.expert_latency is None else {"latency_s": self.expert_latency}
 
 

@@ -84,14 +84,14 @@ def test_one_registry_builds_policies_and_experts_by_name():
         "ckpt", "lerobot-act", "lerobot-diffusion", "noisy-scripted", "random", "scripted",
         "vla-continuous", "vla-discrete", "vla-flow",
     ]
-    assert POLICIES.names() == names and list(EXPERTS) == ["bci-sim", "scripted"]
+    assert POLICIES.names() == names and list(EXPERTS) == ["bci-lsl", "bci-sim", "scripted"]
     assert make_policy.__self__ is POLICIES and make_expert.__self__ is EXPERTS
     p = POLICIES.make("random", action_dim=3, seed=1)
     assert type(p) is RandomPolicy and p.action_dim == 3
     known = r"\[" + ", ".join(f"'{n}'" for n in names) + r"\]"
     with pytest.raises(KeyError, match=rf"unknown policy 'gpt' \(known: {known}\)"):
         make_policy("gpt")
-    with pytest.raises(KeyError, match=r"unknown expert 'human' \(known: \['bci-sim', 'scripted'\]\)"):
+    with pytest.raises(KeyError, match=r"unknown expert 'human' \(known: \['bci-lsl', 'bci-sim', 'scripted'\]\)"):
         make_expert("human")
 
 

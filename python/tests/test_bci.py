@@ -349,3 +349,64 @@ def test_the_lsl_inlet_assembles_decodable_windows():
     with pytest.raises(TimeoutError, match=r"0 of 256 samples after 0.2 s"):
         inlet.window(timeout_s=0.2)  # nothing more was pushed
     inlet.close()
+
+
+def test_the_lsl_expert_decides_from_the_samples_after_its_request():
+    """`bci-lsl` against a real outlet streaming in real time: samples from before a request
+    are flushed; the window pulled after it is decoded into that target's move; a cancel
+    ends a pending decision; flags build it from the CLI, and bci-sim-only flags are refused."""
+    import threading
+    import time
+
+    from collab import cli
+    from collab.experts import make_expert
+    from collab.experts.bci.ssvep import TargetSet
+    from collab.types import Observation
+
+    name = f"collab-test-lsl-expert-{os.getpid()}"
+    out = _outlet(name, 8, 128.0)
+    attended = {"target": 6}  # "open" first: the samples the expert must not see
+    x, _ = _trials(8, SNR_DB, seed=9)  # one 2 s window per target
+    stop = threading.Event()
+
+    def stream() -> None:
+        # Real time, in 1/8 s chunks: 16 samples of the attended target's trial, cycling.
+        k = 0
+        while not stop.is_set():
+            trial = x[attended["target"]]
+            i = (k * 16) % trial.shape[0]
+            out.push_chunk(trial[i : i + 16].astype(np.float32).tolist())
+            k += 1
+            time.sleep(16 / 128.0)
+
+    expert = make_expert("bci-lsl", window_s=2.0, stream=name, method="cca", timeout_s=5.0)
+    assert expert.kind == "bci" and expert.asynchronous
+    pusher = threading.Thread(target=stream, daemon=True)
+    pusher.start()
+    try:
+        expert.inlet.inlet.open_stream(timeout=5.0)
+        t0 = time.monotonic()
+        while expert.inlet.inlet.samples_available() < 48:  # "open" samples queue up first
+            assert time.monotonic() - t0 < 10, "no samples from the outlet"
+            time.sleep(0.02)
+        attended["target"] = 2  # then the user attends +y
+        obs = Observation(state=np.zeros(4, np.float32), images={}, task="reach-v3", instruction="", sim_state=None)
+        expert.request(obs)
+        answer = expert.wait(timeout=15.0)
+        assert answer is not None and answer.info["decoded"] == "+y", answer
+        np.testing.assert_array_equal(answer.action, TargetSet.default().action(2))
+        assert answer.latency_s >= 1.9  # a 2 s window pulled after the request
+        expert.request(obs)
+        assert expert.pending and expert.cancel() and not expert.pending
+    finally:
+        stop.set()
+        pusher.join()
+        expert.close()
+    _, a = cli.parse(["run", "--expert", "bci-lsl", "--bci-stream", "cap-1", "--bci-window", "1.5"])
+    assert a["config"].expert_kwargs == {"window_s": 1.5, "method": "fbcca", "stream": "cap-1"}
+    for bad in (
+        ["run", "--expert", "bci-lsl", "--bci-snr-db", "-5"],
+        ["run", "--expert", "bci-sim", "--bci-stream", "x"],
+    ):
+        with pytest.raises(SystemExit, match="2"):
+            cli.parse(bad)

@@ -8,10 +8,11 @@ from .threaded import ThreadedExpert
 #: Expert name -> factory (``RunConfig.expert``, ``collab run --expert``).
 EXPERTS: Factories[Expert] = Factories("expert")
 EXPERTS.register("scripted", ScriptedExpert)
-# A simulated SSVEP BCI user, asynchronous (imported when first built).
+# SSVEP BCI users, asynchronous (imported when first built): simulated, and a headset on LSL.
 EXPERTS.register("bci-sim", "collab.experts.bci.expert:SimulatedBCIExpert")
+EXPERTS.register("bci-lsl", "collab.experts.bci.lsl:LSLBCIExpert")
 
-#: Builds a registered expert by name ("scripted", "bci-sim") with keyword arguments.
+#: Builds a registered expert by name ("scripted", "bci-sim", "bci-lsl") with keyword arguments.
 make_expert = EXPERTS.make
 
 __all__ = [

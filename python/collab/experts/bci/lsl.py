@@ -1,18 +1,23 @@
 """A Lab Streaming Layer inlet for real headsets (``pylsl``, imported when an inlet opens).
 
-Minimal so far: it finds an EEG stream, refuses one whose channel count or nominal rate
-differs from the decoder's (`StreamMismatch`, naming both), and assembles decision windows
-``(n_samples, channels)`` from pulled chunks. Tested against real LSL outlets on loopback;
-not yet against a headset.
+It finds an EEG stream, refuses one whose channel count or nominal rate differs from the
+decoder's (`StreamMismatch`, naming both), and assembles decision windows ``(n_samples,
+channels)`` from pulled chunks; `LSLBCIExpert` (``bci-lsl``) decides from them. Tested
+against real LSL outlets on loopback; not yet against a headset.
 """
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import numpy as np
 
+from ...types import Observation
+from ..base import ExpertAnswer
+from ..threaded import ThreadedExpert
 from .config import DecoderConfig
+from .ssvep import GRIPPER_OPEN
 
 
 class StreamMismatch(ValueError):
@@ -66,20 +71,29 @@ class LSLInlet:
         self.inlet = pylsl.StreamInlet(info, max_buflen=max(1, int(np.ceil(2 * self.config.window_s))))
         self._buf = np.zeros((0, self.config.channels))
 
-    def window(self, timeout_s: float = 10.0) -> np.ndarray:
+    def flush(self) -> None:
+        """Drops every sample received so far: the next window starts now."""
+        self.inlet.flush()
+        self._buf = np.zeros((0, self.config.channels))
+
+    def window(self, timeout_s: float = 10.0, cancelled: threading.Event | None = None) -> np.ndarray | None:
         """The newest ``(n_samples, channels)`` window: pulls chunks until enough samples
-        have arrived since the last window (``TimeoutError`` after ``timeout_s`` s without)."""
+        have arrived since the last window (``TimeoutError`` after ``timeout_s`` s without);
+        None as soon as ``cancelled`` is set."""
         import time
 
         n = self.config.n_samples
         deadline = time.monotonic() + timeout_s
         while self._buf.shape[0] < n:
+            if cancelled is not None and cancelled.is_set():
+                return None
             left = deadline - time.monotonic()
             if left <= 0:
                 raise TimeoutError(
                     f"LSL stream {self.name!r}: {self._buf.shape[0]} of {n} samples after {timeout_s:g} s"
                 )
-            chunk, _stamps = self.inlet.pull_chunk(timeout=min(left, 1.0), max_samples=n)
+            # Short pulls, so a cancel is seen within a fraction of a second.
+            chunk, _stamps = self.inlet.pull_chunk(timeout=min(left, 0.1), max_samples=n)
             if chunk:
                 c = np.asarray(chunk, dtype=np.float64)
                 if c.ndim != 2 or c.shape[1] != self.config.channels:
@@ -92,4 +106,62 @@ class LSLInlet:
         self.inlet.close_stream()
 
 
-__all__ = ["LSLInlet", "StreamMismatch", "check_stream"]
+
+
+class LSLBCIExpert(ThreadedExpert):
+    """A headset on Lab Streaming Layer as an asynchronous expert (``bci-lsl``, kind
+    ``"bci"``): at each request the inlet is flushed (samples from before the request are
+    not the user's answer to it), the next ``window_s`` of EEG is pulled and decoded (FBCCA
+    or CCA), and the decoded target's move is the action (`TargetSet.action`, the gripper
+    command held by translations). The latency is the window plus the decoding, measured."""
+
+    kind = "bci"
+
+    def __init__(
+        self,
+        window_s: float | None = None,
+        *,
+        stream: str | None = None,
+        stream_type: str = "EEG",
+        method: str = "fbcca",
+        decoder: DecoderConfig | None = None,
+        timeout_s: float = 5.0,
+        operator_id: str = "",
+    ) -> None:
+        super().__init__()
+        import dataclasses
+
+        from .decode import make_decoder
+
+        decoder = decoder if decoder is not None else DecoderConfig()
+        if window_s is not None:
+            decoder = dataclasses.replace(decoder, window_s=float(window_s))
+        self.operator_id = operator_id or (stream or stream_type)
+        self.decoder = make_decoder(method, decoder)
+        self.inlet = LSLInlet(decoder, stream_type=stream_type, name=stream, timeout_s=timeout_s)
+        self.window_timeout_s = max(10.0, 4 * decoder.window_s)
+        self.gripper = GRIPPER_OPEN
+
+    def reset(self, *, seed: int | None = None, task: str = "", instruction: str = "") -> None:
+        self.cancel()
+        self.gripper = GRIPPER_OPEN
+
+    def prepare(self, observation: Observation) -> None:
+        self.inlet.flush()
+
+    def decide(self, payload: None, cancelled: threading.Event) -> ExpertAnswer | None:
+        w = self.inlet.window(self.window_timeout_s, cancelled)
+        if w is None:
+            return None
+        d = self.decoder.decide(w)
+        action = self.decoder.targets.action(d.index, self.gripper)
+        if d.move in ("open", "close"):
+            self.gripper = float(action[3])
+        return ExpertAnswer(action=action, info={"decoded": d.move, "stream": self.inlet.name})
+
+    def close(self) -> None:
+        super().close()
+        self.inlet.close()
+
+
+__all__ = ["LSLBCIExpert", "LSLInlet", "StreamMismatch", "check_stream"]

@@ -69,11 +69,8 @@ fn maintain(app: &AppState, name: &str, every: u64) -> anyhow::Result<()> {
     let _held = lock.lock().unwrap_or_else(|p| p.into_inner());
     let report = Dataset::open(&path)?.compact(&CompactOptions::default())?;
     // Nothing worth merging still resets the count: the next try is `every` commits on.
-    let (head, compacted) = match report.version {
-        Some(v) => (v, v),
-        None => (report.base_version, report.base_version),
-    };
-    app.maintenance.remember(name, head, compacted);
+    let now = report.version.unwrap_or(report.base_version);
+    app.maintenance.remember(name, now, now);
     if let Some(v) = report.version {
         app.metrics.compactions.with_label_values(&[name]).inc();
         tracing::info!(

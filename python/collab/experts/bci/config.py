@@ -6,7 +6,7 @@ Importing it loads numpy only (no scipy, no torch): ``collab.cli`` imports it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from ...dataclass_cli import option
 from .ssvep import MOVES, check_sampling, frequencies
@@ -61,6 +61,13 @@ class DecoderConfig:
                 f"fb_bands={self.fb_bands} with fb_step_hz={self.fb_step_hz:g}: sub-band {self.fb_bands} would "
                 f"start at {lo:g} Hz, above its upper edge {hi:g} Hz (fs={self.fs:g} Hz); use fewer sub-bands"
             )
+
+    @classmethod
+    def with_window(cls, base: DecoderConfig | None, window_s: float | None) -> DecoderConfig:
+        """``base`` (default: the defaults) with ``window_s`` when given: what the BCI experts'
+        ``window_s`` / ``decoder`` arguments mean."""
+        cfg = base if base is not None else cls()
+        return cfg if window_s is None else replace(cfg, window_s=float(window_s))
 
     @property
     def n_samples(self) -> int:

@@ -46,10 +46,8 @@ class SimulatedBCIExpert(ThreadedExpert):
         operator_id: str = "simulated-user",
     ) -> None:
         super().__init__()
-        decoder = decoder if decoder is not None else DecoderConfig()
+        decoder = DecoderConfig.with_window(decoder, window_s)
         sim = sim if sim is not None else SimConfig()
-        if window_s is not None:
-            decoder = dataclasses.replace(decoder, window_s=float(window_s))
         if snr_db is not None:
             sim = dataclasses.replace(sim, snr_db=float(snr_db))
         self.method = method

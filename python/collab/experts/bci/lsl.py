@@ -17,6 +17,7 @@ from ...types import Observation
 from ..base import ExpertAnswer
 from ..threaded import ThreadedExpert
 from .config import DecoderConfig
+from .decode import make_decoder
 from .ssvep import GRIPPER_OPEN
 
 
@@ -106,8 +107,6 @@ class LSLInlet:
         self.inlet.close_stream()
 
 
-
-
 class LSLBCIExpert(ThreadedExpert):
     """A headset on Lab Streaming Layer as an asynchronous expert (``bci-lsl``, kind
     ``"bci"``): at each request the inlet is flushed (samples from before the request are
@@ -129,13 +128,7 @@ class LSLBCIExpert(ThreadedExpert):
         operator_id: str = "",
     ) -> None:
         super().__init__()
-        import dataclasses
-
-        from .decode import make_decoder
-
-        decoder = decoder if decoder is not None else DecoderConfig()
-        if window_s is not None:
-            decoder = dataclasses.replace(decoder, window_s=float(window_s))
+        decoder = DecoderConfig.with_window(decoder, window_s)
         self.operator_id = operator_id or (stream or stream_type)
         self.decoder = make_decoder(method, decoder)
         self.inlet = LSLInlet(decoder, stream_type=stream_type, name=stream, timeout_s=timeout_s)

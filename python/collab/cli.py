@@ -17,6 +17,9 @@
     collab bci compare --tasks reach-v3 --episodes 2 --n 16 [--bci-window 2.0] [--control-hz 10] [--json]
     collab bci stimulus [--targets 8] [--port 0]
                         # pure BCI control vs BCI + policy: success, steps, wall time
+    collab reproduce table2 --suite MT10 --models ckpt:DIR,...|noisy-scripted --n 32,16,8,4,2,1 \\
+                            [--episodes-per-task K] --out DIR    # Table II + success vs N (docs/results.md)
+    collab reproduce learning|adaptive|results ...           # re-tuning via collabd; adaptive hand-off; the page
     collab teleop --suite MT10 [--tasks ...] --policy ckpt:DIR|noisy-scripted --n 4 --operator NAME [--round R] \\
                   [--episodes K] [--port P] [--out DIR] [--upload URL --token T --dataset NAME]
                         # a person plays the expert in the browser (docs/teleop.md)
@@ -189,12 +192,37 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, _Command]]:
     bs = bsub.add_parser("stimulus", help=help_, description=help_)
     cmds["bci stimulus"] = _Command(bs, {})
     cmds["bci stimulus"].groups["bci"] = add_dataclass_arguments(bs, StimulusConfig)
+    # `collab reproduce table2|learning|adaptive|results`: the paper's experiments.
+    from .reproduce.config import AdaptiveConfig, LearningConfig, ResultsConfig, Table2Config
+
+    help_ = "reproduce the paper's experiments on this stack (docs/results.md)"
+    rp = sub.add_parser("reproduce", help=help_, description=help_)
+    rsub = rp.add_subparsers(dest="reproduce_cmd", required=True, metavar="{table2,learning,adaptive,results}")
+    for name, cls, help_ in (
+        ("table2", Table2Config, "each model alone and with the expert every N steps: Table II and success vs N"),
+        ("learning", LearningConfig, "re-tune each model on its own collaboration data through collabd's scheduler"),
+        ("adaptive", AdaptiveConfig, "the fixed schedule against the adaptive hand-off at the same expert share"),
+        ("results", ResultsConfig, "write docs/results.md from the experiments' and bench/run's outputs"),
+    ):
+        p_ = rsub.add_parser(name, help=help_, description=help_)
+        cmds[f"reproduce {name}"] = _Command(p_, {"reproduce": add_dataclass_arguments(p_, cls)})
     return ap, cmds
+
+
+#: ``collab reproduce NAME`` -> (config class path, module of its ``run_command``).
+REPRODUCE = {
+    "table2": ("Table2Config", "table2"),
+    "learning": ("LearningConfig", "learning"),
+    "adaptive": ("AdaptiveConfig", "adaptive"),
+    "results": ("ResultsConfig", "results_doc"),
+}
 
 
 def _command_name(ns: argparse.Namespace) -> str:
     """The command's key in `_parser`'s table: ``"run"``, or ``"bci evaluate"`` for a group."""
-    return f"bci {ns.bci_cmd}" if ns.cmd == "bci" else ns.cmd
+    if ns.cmd in ("bci", "reproduce"):
+        return f"{ns.cmd} {getattr(ns, ns.cmd + '_cmd')}"
+    return ns.cmd
 
 
 def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
@@ -255,6 +283,10 @@ def parse(argv: Sequence[str] | None = None) -> tuple[str, dict[str, Any]]:
     elif cmd_name == "bci compare":
         out["output"] = build(OutputOptions, given_["output"])
         out["bci"] = checked(BCICompareConfig, given_["bci"])
+    elif ns.cmd == "reproduce":
+        from . import reproduce
+
+        out["reproduce"] = checked(getattr(reproduce, REPRODUCE[ns.reproduce_cmd][0]), given_["reproduce"])
     return cmd_name, out
 
 
@@ -373,6 +405,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .experts.bci.compare import run_command as bci_compare
 
         return bci_compare(a["bci"], as_json=a["output"].json, progress=a["output"].progress)
+    if cmd.startswith("reproduce "):
+        import importlib
+
+        import shlex
+
+        module = importlib.import_module(f".reproduce.{REPRODUCE[cmd.split()[1]][1]}", __package__)
+        cfg = a["reproduce"]
+        if hasattr(cfg, "command"):  # what results.json and docs/results.md say made it
+            cfg.command = shlex.join(["collab", *(sys.argv[1:] if argv is None else argv)])
+        return module.run_command(cfg)
     return 2  # pragma: no cover - argparse allows only the commands above
 
 

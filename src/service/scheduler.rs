@@ -27,7 +27,7 @@ use collab_trainer::{
 };
 use serde_json::{json, Value};
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{Condvar, Mutex};
 use std::time::Duration;
 
@@ -258,11 +258,13 @@ fn collecting(
     }
     let incumbent = holder(reg, m)?;
     // A holder promoted by hand before the scheduler's first round: its training data is
-    // not new data.
+    // not new data when it was this dataset (a holder trained elsewhere has seen none of it).
     if st.since_version.is_none() && st.rounds == 0 {
         if let Some(v) = incumbent {
             let pin = reg.version(&ModelRef::version(&m.name, v))?.dataset;
-            st.since_version = pin.and_then(|p| p.version);
+            st.since_version = pin
+                .filter(|p| same_dataset(Path::new(&p.dir), &dataset))
+                .and_then(|p| p.version);
         }
     }
     let fill = expert_buffer(&dataset, st.since_version)?;
@@ -288,6 +290,22 @@ fn collecting(
     st.start_training(head, &format!("{}-r{}-train", m.name, st.rounds + 1))?;
     st.incumbent = incumbent;
     Ok(true)
+}
+
+/// Whether a lineage's dataset folder is `dataset`. Both name the live link, whose target
+/// moves with every version, so their parents are resolved, not the links themselves.
+fn same_dataset(pinned: &Path, dataset: &Path) -> bool {
+    let resolve = |p: &Path| -> Option<PathBuf> {
+        let parent = p
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        Some(std::fs::canonicalize(parent).ok()?.join(p.file_name()?))
+    };
+    match (resolve(pinned), resolve(dataset)) {
+        (Some(a), Some(b)) => a == b,
+        _ => pinned == dataset,
+    }
 }
 
 fn job_dir(app: &AppState, id: &str) -> PathBuf {
@@ -672,4 +690,28 @@ pub fn job_json(app: &AppState, rec: &JobRecord) -> Value {
         "status": status,
         "args": rec.spec["args"],
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::same_dataset;
+
+    #[test]
+    fn a_pin_names_this_dataset_through_any_spelling_of_its_folder_only() {
+        let tmp = tempfile::tempdir().unwrap();
+        let datasets = tmp.path().join("datasets");
+        std::fs::create_dir_all(datasets.join("_trees/1")).unwrap();
+        std::os::unix::fs::symlink(datasets.join("_trees/1"), datasets.join("mt10")).unwrap();
+        let here = datasets.join("mt10");
+        assert!(same_dataset(&datasets.join("../datasets/mt10"), &here));
+        assert!(same_dataset(&here, &here));
+        // The live link's target moves with each version; the pin still names the link.
+        std::fs::create_dir_all(datasets.join("_trees/2")).unwrap();
+        std::fs::remove_file(&here).unwrap();
+        std::os::unix::fs::symlink(datasets.join("_trees/2"), &here).unwrap();
+        assert!(same_dataset(&datasets.join("./mt10"), &here));
+        // Another dataset, or the folder a holder was trained on elsewhere, is not this one.
+        assert!(!same_dataset(&datasets.join("other"), &here));
+        assert!(!same_dataset(&tmp.path().join("elsewhere/mt10"), &here));
+    }
 }

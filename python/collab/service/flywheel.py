@@ -109,16 +109,17 @@ def _upload_all(c: Client, folder: Path) -> list[dict]:
     return out
 
 
-class _Progress:
-    """One line per job state change, and a tqdm bar for the running job's progress."""
+class JobProgress:
+    """One line per job state change of ``model``, and a tqdm bar for the running job's
+    progress (call it while waiting on the service)."""
 
-    def __init__(self, c: Client):
+    def __init__(self, c: Client, model: str = "flywheel"):
         from tqdm import tqdm
 
-        self.c, self.tqdm, self.bar, self.seen = c, tqdm, None, {}
+        self.c, self.model, self.tqdm, self.bar, self.seen = c, model, tqdm, None, {}
 
     def __call__(self) -> None:
-        for j in self.c.jobs("flywheel"):
+        for j in self.c.jobs(self.model):
             st = j["status"] or {}
             if self.seen.get(j["id"]) != j["state"]:
                 self.close()
@@ -178,7 +179,7 @@ def run(cfg: FlywheelConfig) -> dict[str, Any]:
 
         print("2/5 round 1: the buffer is full; collabd trains v1 from scratch, evaluates it, gates it")
         t0 = time.monotonic()
-        prog = _Progress(admin)
+        prog = JobProgress(admin)
         admin.wait_round("flywheel", 1, timeout=6 * 3600, on_tick=prog)
         prog.close()
         times["round 1 (train + evaluate + gate)"] = time.monotonic() - t0

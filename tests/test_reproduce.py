@@ -182,19 +182,25 @@ def tiny_checkpoint(path: Path) -> Path:
 
 def test_learning_runs_through_collabds_scheduler_and_pairs_before_with_after(tmp_path):
     ckpt = tiny_checkpoint(tmp_path / "ckpt")
+    demos = tmp_path / "demos"
+    got = collab("collect", "--tasks", "reach-v3", "--episodes-per-task", "3", "--image-size", "32", "--state",
+                 "proprio", "--max-steps", "30", "--workers", "1", "--no-progress", "--json", "--out", demos)
+    demo_steps = json.loads(got.stdout)["total"]["steps"]
     out = tmp_path / "learning"
     collab("reproduce", "learning", "--models", f"tiny=ckpt:{ckpt}", "--tasks", "reach-v3", "--episodes-per-task", "2",
            "--collab-per-task", "2", "--finetune-steps", "3", "--batch", "8", "--max-steps", "30", "--workers", "1",
-           "--no-progress", "--out", out)
+           "--demos", demos, "--no-progress", "--out", out)
     r = json.loads((out / "results.json").read_text())
     m = r["models"]["tiny"]
     # collabd registered the fine-tuned candidate as version 2 and gated it against version 1
     assert m["round"]["candidate"] == 2
     assert m["round"]["decision"]["candidate"] == 2 and m["round"]["decision"]["incumbent"] == 1
     assert m["round"]["production"] in (1, 2)
-    # the dataset holds exactly the collaboration episodes the run recorded
-    assert m["round"]["dataset"]["episodes"] == m["collaboration"]["episodes"] == 2
-    assert m["round"]["dataset"]["frames"] == m["collaboration"]["steps"]
+    # the dataset holds the demonstrations, then exactly the collaboration episodes the run
+    # recorded: the round waited for them (the buffer counted the demonstrations too)
+    assert m["collaboration"]["episodes"] == 2
+    assert m["round"]["dataset"]["episodes"] == 3 + 2
+    assert m["round"]["dataset"]["frames"] == demo_steps + m["collaboration"]["steps"]
     before = json.loads((out / "evals" / "tiny" / "policy.json").read_text())
     after = json.loads((out / "evals" / "tiny-retuned" / "policy.json").read_text())
     assert before["config"]["checkpoint"]["model_sha256"] != after["config"]["checkpoint"]["model_sha256"]

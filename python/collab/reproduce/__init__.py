@@ -8,10 +8,11 @@
 
 Every experiment is a set of `collab evaluate` runs (`collab.evaluate.evaluate`) on one seed
 set, so any two of its evaluations pair up episode by episode. Each evaluation is saved under
-``OUT/evals/<model>/<mode>.json`` as it finishes and reused when the command runs again with
-the same settings (a long run that stops resumes where it stopped; a changed setting runs
-again). What a command prints and writes (``table.md``, ``results.json``, a PNG) is computed
-from those files alone (`table2.build`, `adaptive.build`): the arithmetic is testable without
+``OUT/evals/<model>/<mode>.json`` (or under ``--evals DIR``, which experiments can share) as
+it finishes and reused when a command runs again with the same settings (a long run that
+stops resumes where it stopped; a changed setting runs again). What a command prints and
+writes (``table.md``, ``results.json``, a PNG) is computed from those files alone
+(`table2.build`, `adaptive.build`, `learning.build`): the arithmetic is testable without
 running an episode.
 
 Importing this package imports neither MuJoCo nor torch.

@@ -83,6 +83,10 @@ class ExperimentConfig:
         "results folder (required): evals/ (one JSON per evaluation, reused on a rerun), the table, the plot",
         metavar="DIR",
     )
+    evals: str | None = option(
+        None, "where evaluations are kept and looked up (default OUT/evals); experiments that share one reuse each "
+        "other's (an evaluation is reused only when made with the same settings)", metavar="DIR",
+    )
     models: list[str] = option(
         default_factory=lambda: ["noisy-scripted"],
         help="ckpt:DIR (a trained checkpoint) | noisy-scripted | a registered policy; comma or space separated; "

@@ -43,7 +43,7 @@ class Evaluations:
 
     @classmethod
     def under(cls, config: ExperimentConfig) -> Evaluations:
-        return cls(config, Path(str(config.out)) / "evals")
+        return cls(config, Path(config.evals) if config.evals else Path(str(config.out)) / "evals")
 
     def path(self, model: Model, mode: str) -> Path:
         return self.root / model.label / f"{mode_file(mode)}.json"

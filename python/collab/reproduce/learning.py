@@ -40,12 +40,15 @@ SCHEMA = "collab.reproduce.learning.v1"
 GATE = 'mode = "policy"\nmin_episodes = 1\nmin_mean_gain = 0.0\nmax_task_drop = 0.5\nalpha = 1.0\n'
 
 
-def models_toml(config: LearningConfig, tasks: list[str]) -> str:
+def models_toml(config: LearningConfig, tasks: list[str], present: dict[str, int] | None = None) -> str:
     """One scheduler model per checkpoint: its own dataset, a buffer of its collaboration
-    episodes, fine-tuning from the holder, the gate's evaluation on the reproduction's seeds."""
-    episodes = len(tasks) * config.collab_per_task
+    episodes, fine-tuning from the holder, the gate's evaluation on the reproduction's seeds.
+    ``present[label]``: episodes the dataset holds already (the demonstrations), which the
+    buffer counts too (the holder was trained on another folder), so the round waits for the
+    collaboration episodes on top of them."""
     out = []
     for m in config.model_list:
+        episodes = len(tasks) * config.collab_per_task + (present or {}).get(m.label, 0)
         out.append(f"""
 [[models]]
 name = "{m.label}"
@@ -125,12 +128,14 @@ def collect(config: LearningConfig, model: Model, tasks: list[str], folder: Path
     return summary
 
 
-def _ingest_demos(demos: str, dataset: Path) -> None:
-    """The demonstrations as the dataset's first commit (what the checkpoint was trained on)."""
+def _ingest_demos(demos: str, dataset: Path) -> int:
+    """The demonstrations as the dataset's first commit (what the checkpoint was trained on);
+    returns the episodes the dataset holds before any upload."""
     from ..service.daemon import collabd_binary
 
-    if (dataset / "meta" / "info.json").exists():
-        return
+    info = dataset / "meta" / "info.json"
+    if info.exists():
+        return int(json.loads(info.read_text())["total_episodes"])
     paths = sorted(Path(demos).glob("*.mcap")) if Path(demos).is_dir() else [Path(demos)]
     if not paths:
         raise ReproduceError(f"--demos {demos}: no .mcap recordings there")
@@ -141,6 +146,7 @@ def _ingest_demos(demos: str, dataset: Path) -> None:
     )
     if p.returncode != 0:
         raise ReproduceError(f"--demos {demos}: collab-data ingest failed: {p.stderr.strip()[-400:]}")
+    return int(json.loads(info.read_text())["total_episodes"])
 
 
 def _bootstrap(svc: Path, model: Model) -> None:
@@ -185,12 +191,13 @@ def run(config: LearningConfig) -> dict[str, Any]:
     svc.mkdir(parents=True, exist_ok=True)
     (svc / "gate.toml").write_text(GATE)
     settings = {"collab": [sys.executable, "-m", "collab"], "poll_s": 0.5}
-    daemon = Daemon(svc, models_toml(config, tasks), settings)
-    daemon.replace_models(models_toml(config, tasks), settings)
+    daemon = Daemon(svc, "", settings)
+    present = {}
     for m in config.model_list:
         if config.demos:
-            _ingest_demos(config.demos, svc / "datasets" / m.label)
+            present[m.label] = _ingest_demos(config.demos, svc / "datasets" / m.label)
         _bootstrap(svc, m)
+    daemon.replace_models(models_toml(config, tasks, present), settings)
     rounds: dict[str, Any] = {}
     daemon.start()
     try:

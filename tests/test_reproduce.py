@@ -114,6 +114,14 @@ def test_bad_reproduce_input_names_the_flag():
     assert p.returncode == 2 and "re-tunes trained checkpoints" in p.stderr
 
 
+def test_adaptive_refuses_a_policy_that_cannot_say_how_unsure_it_is(tmp_path):
+    p = collab("reproduce", "adaptive", "--models", "noisy-scripted", "--tasks", "reach-v3", "--episodes-per-task", "1",
+               "--max-steps", "20", "--workers", "1", "--no-progress", "--out", tmp_path, check=False)
+    assert p.returncode == 2, p.stderr
+    assert "--mode adaptive:0.2" in p.stderr and "has no uncertainty(observation)" in p.stderr
+    assert not (tmp_path / "results.json").exists()
+
+
 def test_the_paired_interval_and_mcnemar_against_scipy():
     from scipy.stats import binomtest
 

@@ -407,7 +407,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return bci_compare(a["bci"], as_json=a["output"].json, progress=a["output"].progress)
     if cmd.startswith("reproduce "):
         import importlib
-
         import shlex
 
         module = importlib.import_module(f".reproduce.{REPRODUCE[cmd.split()[1]][1]}", __package__)

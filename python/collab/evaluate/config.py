@@ -10,7 +10,7 @@ from ..dataclass_cli import option
 from ..envs.spec import MAX_PATH_LENGTH
 from ..envs.suites import SUITES
 from ..runner.config import SuiteName
-from ..schedules import FixedInterval, PolicyOnly, Schedule
+from ..schedules import FixedInterval, PolicyOnly, Schedule, parse_schedule
 
 
 class EvaluationError(ValueError):
@@ -20,7 +20,10 @@ class EvaluationError(ValueError):
 
 def parse_mode(mode: str) -> Schedule:
     """``"policy"`` -> `PolicyOnly`; ``"collab:N"`` (N >= 1) -> `FixedInterval(N)`: N policy
-    steps, then one expert step."""
+    steps, then one expert step; ``"adaptive:SHARE"`` (0 < SHARE < 1; options as
+    `collab.schedules.parse_schedule` takes them, ``adaptive:0.2,slack=2``) ->
+    `AdaptiveHandoff`: the expert takes about SHARE of the steps, where the policy is least
+    sure (the policy needs an ``uncertainty``: the VLA checkpoints have one)."""
     s = str(mode).strip()
     if s == "policy":
         return PolicyOnly()
@@ -28,9 +31,17 @@ def parse_mode(mode: str) -> Schedule:
         tail = s.split(":", 1)[1]
         if tail.isdigit() and int(tail) >= 1:
             return FixedInterval(int(tail))
+    if s.startswith("adaptive:"):
+        try:
+            return parse_schedule(s)
+        except ValueError as e:
+            raise EvaluationError(
+                f"--mode {mode!r} does not parse: {e}".replace(f"schedule {s!r}: ", "")
+            ) from None
     raise EvaluationError(
-        f"--mode {mode!r} does not parse: expected 'policy' (the policy alone) or 'collab:N' with N >= 1 "
-        "policy steps per expert step (e.g. collab:4)"
+        f"--mode {mode!r} does not parse: expected 'policy' (the policy alone), 'collab:N' with N >= 1 "
+        "policy steps per expert step (e.g. collab:4), or 'adaptive:SHARE' with 0 < SHARE < 1, the expert's "
+        "share of the steps, given where the policy is least sure (e.g. adaptive:0.2)"
     )
 
 
@@ -50,8 +61,13 @@ class EvalConfig:
     tasks: list[str] | None = option(None, "only these tasks (default: every task of the suite)", metavar="TASK")
     seed_set: str = option("eval-v1", "named seed set (collab seeds lists them)")
     episodes_per_task: int = option(50, "first K variants of the seed set per task", metavar="K")
-    mode: str = option("policy", "policy (the policy alone) | collab:N (N policy steps, then 1 expert step)")
-    expert: str = option("scripted", "the expert of collab:N (collab.experts.EXPERTS)")
+    mode: str = option(
+        "policy",
+        "policy (the policy alone) | collab:N (N policy steps, then 1 expert step) | adaptive:SHARE (0 < SHARE "
+        "< 1: the expert takes that share of the steps, where the policy's uncertainty is highest; VLA "
+        "checkpoints)",
+    )
+    expert: str = option("scripted", "the expert of collab:N / adaptive:SHARE (collab.experts.EXPERTS)")
     workers: int = option(1, "worker processes (results do not depend on it)")
     out: str | None = option(
         None, "write the results JSON here and the bar chart next to it (.png) (default: the table only)"

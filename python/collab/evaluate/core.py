@@ -84,6 +84,12 @@ def evaluate(
     except Exception as e:
         raise EvaluationError(f"--policy {config.policy}: cannot build it: {type(e).__name__}: {e}") from e
     try:
+        from ..runner.core import check_uncertainty
+
+        try:  # an adaptive mode needs a policy that can say how unsure it is
+            check_uncertainty(schedule, policy, config.policy)
+        except ValueError as e:
+            raise EvaluationError(f"--mode {config.mode}: {e}") from None
         env = env_overrides(policy, resolved.kind)
         if config.images is not None:
             env["render"] = config.images

@@ -210,9 +210,10 @@ def run(config: LearningConfig) -> dict[str, Any]:
                 for f in sorted((root / "collab" / m.label).glob("*.mcap")):
                     ingest.upload(m.label, f)
             print(f"reproduce learning: {m.label}: collabd fine-tunes, evaluates and gates", file=sys.stderr)
-            prog = JobProgress(c, m.label)
+            prog = JobProgress(c, m.label) if config.progress else None
             final = c.wait_round(m.label, 1, timeout=12 * 3600, on_tick=prog)
-            prog.close()
+            if prog is not None:
+                prog.close()
             times[f"{m.label}: collabd round"] = time.monotonic() - t0
             decision = final["state"].get("decision")
             versions = c.model(m.label)["versions"]

@@ -58,7 +58,11 @@ class RunConfig:
     tasks: list[str] | None = option(None, "restrict to these tasks (default: every task of the suite)", metavar="TASK")
     episodes_per_task: int | None = option(None, "first K variants per task (default: all 50)", metavar="K")
     salt: int = option(0, "changes policy/expert noise seeds, not the task variants")
-    schedule: str = option("fixed-interval:4", "fixed-interval:N | policy-only | expert-only")
+    schedule: str = option(
+        "fixed-interval:4",
+        "fixed-interval:N | policy-only | expert-only | adaptive:SHARE (the expert takes SHARE of the steps, "
+        "where the policy is least sure; needs a policy with an uncertainty, e.g. a VLA checkpoint)",
+    )
     policy: str | Callable[[], Any] | None = option(
         "noisy-scripted", "ckpt:DIR (a trained checkpoint) | scripted | noisy-scripted | a registered policy name"
     )

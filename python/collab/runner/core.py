@@ -67,6 +67,12 @@ class EpisodeResult:
     expert_requests: int = 0  # decisions asked for (a synchronous expert: its steps)
     expert_dropped: int = 0  # asynchronous: decisions still pending at the episode's end
     expert_latency_s: float = 0.0  # sum of the applied decisions' latencies
+    # Schedules that decide from the policy's uncertainty (`Schedule.needs_uncertainty`): the
+    # mean of `policy.uncertainty` over the expert's / the policy's steps (None: no such
+    # step, or a schedule that does not ask), and the wall time the calls took.
+    uncertainty_expert_mean: float | None = None
+    uncertainty_policy_mean: float | None = None
+    uncertainty_s: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -206,6 +212,23 @@ def policy_factory(config: RunConfig) -> Callable[[], Any] | None:
     return resolve_policy_spec(spec, config.policy_kwargs)
 
 
+def check_uncertainty(schedule: Schedule, policy: Any, spec: Any = None) -> None:
+    """Raises `ValueError` naming the policy and the schedule when ``schedule`` decides from
+    the policy's uncertainty (``needs_uncertainty``) and ``policy`` has none
+    (`collab.policies.base.supports_uncertainty`)."""
+    from ..policies.base import supports_uncertainty
+
+    if not getattr(schedule, "needs_uncertainty", False) or supports_uncertainty(policy):
+        return
+    name = getattr(policy, "name", None) or type(policy).__name__
+    given = f" (--policy {spec})" if isinstance(spec, str) and spec != name else ""
+    raise ValueError(
+        f"schedule {schedule.name} hands the step to the expert where the policy is unsure, but policy "
+        f"{name}{given} has no uncertainty(observation) (the VLA policies and their checkpoints have one); "
+        "use a fixed schedule (fixed-interval:N / collab:N) with this policy"
+    )
+
+
 #: `EnvConfig` field -> its ``collab run`` flag (for messages).
 _ENV_FLAGS = {"render": "--images", "image_size": "--image-size", "state": "--state", "fast_render": "--fast-render"}
 
@@ -220,12 +243,14 @@ def apply_policy_env(config: RunConfig, given: Collection[str] = ()) -> RunConfi
     """``config`` with the environment its policy needs: a policy with ``env_overrides()``
     (a checkpoint: camera frames at its image size, the state it was trained on) sets those
     `EnvConfig` fields, except the ones named in ``given`` (dotted, ``"env.state"``: set by
-    the user), which must agree or a `collab.policies.PolicySpecError` says which flag to use.
+    the user), which must agree or a `collab.policies.PolicySpecError` says which flag to use;
+    a schedule that needs the policy's uncertainty and a policy without one raise it too.
     The policy is built once here to ask it (then closed); a config whose schedule uses no
     policy, or whose policy needs nothing, comes back unchanged."""
     from ..policies import PolicySpecError
 
-    factory = policy_factory(config) if parse_schedule(config.schedule).uses_policy else None
+    schedule = parse_schedule(config.schedule)
+    factory = policy_factory(config) if schedule.uses_policy else None
     if factory is None:
         return config
     try:
@@ -233,6 +258,10 @@ def apply_policy_env(config: RunConfig, given: Collection[str] = ()) -> RunConfi
     except Exception as e:
         raise PolicySpecError(f"--policy {config.policy}: cannot build it: {type(e).__name__}: {e}") from e
     try:
+        try:
+            check_uncertainty(schedule, policy, config.policy)
+        except ValueError as e:
+            raise PolicySpecError(str(e)) from None
         got = getattr(policy, "env_overrides", None)
         wanted = dict(got() if callable(got) else (got or {}))
     finally:
@@ -314,6 +343,8 @@ class EpisodeWorker:
             raise ValueError(f"schedule {self.schedule.name} needs a policy")
         if self.schedule.uses_expert and self.expert is None:
             raise ValueError(f"schedule {self.schedule.name} needs an expert")
+        if getattr(self.schedule, "needs_uncertainty", False):
+            check_uncertainty(self.schedule, self.policy, config.policy)
         self._envs: OrderedDict[str, MetaWorldEnv] = OrderedDict()
         self.recording_path = recording_path
         self._recorder = None
@@ -418,6 +449,11 @@ class EpisodeWorker:
             observer.episode_started(spec, uid, env, obs)
 
         pending: list[np.ndarray] = []
+        # `needs_uncertainty` schedules: the policy says how unsure it is before each step
+        asks = bool(getattr(sched, "needs_uncertainty", False))
+        u_sum = {EXPERT: 0.0, POLICY: 0.0}
+        u_n = {EXPERT: 0, POLICY: 0}
+        u_time = 0.0
         steps = expert_steps = 0
         expert_wait = expert_latency = 0.0
         success = False
@@ -439,7 +475,16 @@ class EpisodeWorker:
         try:
             for k in range(cfg.max_steps):
                 t_step = time.perf_counter()
-                actor = sched.actor(k)
+                u = None
+                if asks:
+                    u = float(policy.uncertainty(obs))
+                    u_time += time.perf_counter() - t_step
+                    if not np.isfinite(u):
+                        who = getattr(policy, "name", "?")
+                        raise ValueError(f"policy {who} returned uncertainty {u!r} at step {k} of {spec.key}")
+                    actor = sched.actor(k, uncertainty=u)
+                else:
+                    actor = sched.actor(k)
                 latency = 0.0
                 ans = None
                 if turns is not None:  # the expert acts when a decision has arrived
@@ -491,6 +536,9 @@ class EpisodeWorker:
                 steps += 1
                 expert_steps += actor == EXPERT
                 expert_latency += latency if actor == EXPERT else 0.0
+                if u is not None:
+                    u_sum[actor] += u
+                    u_n[actor] += 1
                 obs = res.observation
                 if res.success:
                     success = True
@@ -550,6 +598,9 @@ class EpisodeWorker:
             expert_requests=turns.requests if turns is not None else expert_steps,
             expert_dropped=turns.dropped if turns is not None else 0,
             expert_latency_s=expert_latency,
+            uncertainty_expert_mean=u_sum[EXPERT] / u_n[EXPERT] if u_n[EXPERT] else None,
+            uncertainty_policy_mean=u_sum[POLICY] / u_n[POLICY] if u_n[POLICY] else None,
+            uncertainty_s=u_time,
         )
 
     def close(self) -> None:
@@ -751,6 +802,7 @@ __all__ = [
     "Runner",
     "TaskSummary",
     "apply_policy_env",
+    "check_uncertainty",
     "default_session_name",
     "format_table",
     "policy_factory",

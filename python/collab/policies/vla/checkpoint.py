@@ -214,12 +214,14 @@ def load_policy(
     temporal_ensemble: float | None = None,
     flow_steps: int | None = None,
     threads: int | None = None,
+    uncertainty_samples: int = 8,
 ):
     """The checkpoint at ``path`` as a `VLAPolicy` (registered as the ``ckpt`` policy).
 
     ``state_dim`` / ``action_dim``: the sizes the caller will feed (the environment's);
     a mismatch raises `CheckpointError`. ``action_steps``, ``temporal_ensemble`` and
-    ``flow_steps`` override how the policy executes (they do not change the weights). The
+    ``flow_steps`` override how the policy executes (they do not change the weights);
+    ``uncertainty_samples`` is the K of `VLAPolicy.uncertainty` (samples / views). The
     policy's ``name`` is ``vla-<head>@<first 12 hex of the weights' sha256>``."""
     from dataclasses import replace
 
@@ -235,7 +237,9 @@ def load_policy(
         changes["head"] = replace(config.head, flow_steps=flow_steps)
     if changes:
         model.config = replace(config, **changes)
-    return VLAPolicy(model, name=f"{config.policy_name}@{sha[:12]}", threads=threads)
+    return VLAPolicy(
+        model, name=f"{config.policy_name}@{sha[:12]}", threads=threads, uncertainty_samples=uncertainty_samples
+    )
 
 
 __all__ = [

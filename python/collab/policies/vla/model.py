@@ -332,10 +332,19 @@ class VLAModel(nn.Module):
     def predict(self, images: Any, state: Any, text: torch.Tensor, generator=None) -> torch.Tensor:
         """Raw (unnormalised) action chunks [B, chunk, A] for uint8 images [B, (T,) H, W, 3],
         raw state [B, S] and text embeddings [B, text_dim]. Discrete: argmax bin -> centre;
-        flow: ``flow_steps`` Euler steps from N(0, I) noise (from ``generator``)."""
+        flow: ``flow_steps`` Euler steps from N(0, I) noise (from ``generator``).
+        ``decode(encode(...))``."""
+        return self.decode(self.encode(images, state, text), generator=generator)
+
+    @torch.inference_mode()
+    def encode(self, images: Any, state: Any, text: torch.Tensor) -> torch.Tensor:
+        """The trunk's features [B, d_model] for raw inputs (as `predict` takes them)."""
+        return self.features(self.images_to_float(torch.as_tensor(images)), self._state(state), text)
+
+    @torch.inference_mode()
+    def decode(self, h: torch.Tensor, generator=None) -> torch.Tensor:
+        """Raw action chunks [B, chunk, A] from trunk features ``h`` (`encode`)."""
         c = self.config
-        x = self.images_to_float(torch.as_tensor(images))
-        h = self.features(x, self._state(state), text)
         b, k, a = h.shape[0], c.head.chunk, c.action_dim
         if c.head.kind == "discrete":
             idx = self.head(h).view(b, k, a, c.head.bins).argmax(-1)
@@ -343,12 +352,70 @@ class VLAModel(nn.Module):
         elif c.head.kind == "continuous":
             out = self.head(h).view(b, k, a)
         else:
-            out = torch.randn((b, k, a), generator=generator)
-            n = c.head.flow_steps
-            for i in range(n):
-                t = torch.full((b,), i / n)
-                out = out + self._velocity(h, out, t) / n
+            out = self._integrate(h, torch.randn((b, k, a), generator=generator))
         return self.normalizer.unnorm(ACTION_KEY, out)
+
+    def _integrate(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        n = self.config.head.flow_steps
+        for i in range(n):
+            t = torch.full((h.shape[0],), i / n)
+            x = x + self._velocity(h, x, t) / n
+        return x
+
+    @torch.inference_mode()
+    def uncertainty(
+        self,
+        images: Any,
+        state: Any,
+        text: torch.Tensor,
+        *,
+        features: torch.Tensor | None = None,
+        samples: int = 8,
+        rows: int | None = None,
+        generator=None,
+    ) -> torch.Tensor:
+        """How unsure the model is, per sample [B] (larger: less sure), over the first
+        ``rows`` actions of the chunk (default: all of it); ``features``: `encode`'s output for
+        these inputs, when already computed.
+
+        - discrete: the mean normalised entropy (``H / log(bins)``, in [0, 1]) of the
+          per-dimension bin distributions;
+        - flow: the disagreement of ``samples`` chunks drawn from different noise (from
+          ``generator``) in one batched integration over the same features: the mean, over
+          dimensions and rows, of the standard deviation across samples of the raw actions
+          clipped to [-1, 1] (what the runner would execute);
+        - continuous: the same disagreement across ``samples`` test-time augmented views of
+          the images (the training augmentations, `collab.policies.vla.train.augment`, drawn
+          from ``generator``): the head is deterministic, so the views are what varies; it
+          costs ``samples`` encoder passes (one batch).
+        """
+        c = self.config
+        rows = c.head.chunk if rows is None else max(1, min(int(rows), c.head.chunk))
+        k, a = c.head.chunk, c.action_dim
+        if c.head.kind != "discrete" and samples < 2:
+            raise ValueError(f"uncertainty of the {c.head.kind} head needs samples >= 2, got {samples}")
+        if c.head.kind == "continuous":
+            from .train import augment
+
+            x = self.images_to_float(torch.as_tensor(images))
+            b = x.shape[0]
+            xk = augment(x.repeat_interleave(samples, 0), generator=generator)
+            s = self._state(state)
+            h = self.features(
+                xk, None if s is None else s.repeat_interleave(samples, 0), text.repeat_interleave(samples, 0)
+            )
+            out = self.head(h).view(b, samples, k, a)
+        else:
+            h = features if features is not None else self.encode(images, state, text)
+            b = h.shape[0]
+            if c.head.kind == "discrete":
+                logp = torch.log_softmax(self.head(h).view(b, k, a, c.head.bins)[:, :rows], dim=-1)
+                ent = -(logp.exp() * logp).sum(-1) / math.log(c.head.bins)
+                return ent.mean(dim=(1, 2))
+            noise = torch.randn((b * samples, k, a), generator=generator)
+            out = self._integrate(h.repeat_interleave(samples, 0), noise).view(b, samples, k, a)
+        acts = self.normalizer.unnorm(ACTION_KEY, out).clamp(-1.0, 1.0)[:, :, :rows]
+        return acts.std(dim=1, correction=0).mean(dim=(1, 2))
 
 
 __all__ = ["ACTION_KEY", "STATE_KEY", "Normalizer", "VLAModel", "from_bins", "stats_subset", "to_bins"]

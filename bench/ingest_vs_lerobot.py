@@ -1,10 +1,11 @@
 """Ingest throughput: `collab-data ingest` vs LeRobot's own dataset writer, same episodes, same run.
 
-    .venv/bin/python bench/ingest_vs_lerobot.py [--episodes 100] [--frames 200] [--out bench/out/ingest]
+    .venv/bin/python bench/ingest_vs_lerobot.py [--episodes 100] [--frames 200] [--out bench/out/ingest] [--json PATH]
 
 Episodes: 39-d state, 4-d action, one 64x64 camera. Both writers get identical frames; LeRobot's
 is given uint8 arrays (it PNG-encodes them itself), ours gets the recorder's MCAP (PNG bytes).
 Prints frames/s for each and the ratio; also the recorder's own write speed and a loader check.
+With --json PATH, also writes those figures there (bench/run reads them).
 """
 
 from __future__ import annotations
@@ -117,6 +118,7 @@ def main() -> None:
                     help="camera frames: real MetaWorld renders (default) or a synthetic pattern")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "ingest")
     ap.add_argument("--collab-data", type=Path, default=ROOT / "target" / "release" / "collab-data")
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures to this JSON file")
     args = ap.parse_args()
     if args.out.exists():
         shutil.rmtree(args.out)
@@ -153,6 +155,19 @@ def main() -> None:
     png_kb = rec.stat().st_size / total / 1024
     print(f"\ncollab-data ingest vs LeRobot writer: {t_lerobot / t_collab:.1f}x faster "
           f"({total} frames, 39-d state, 64x64 PNG from {args.images} images, ~{png_kb:.1f} KiB/frame recorded)")
+    if args.json:
+        keys = ("recorder_mcap_write", "collab_data_ingest", "lerobot_writer")
+        figures = {
+            "benchmark": "ingest: collab-data ingest vs LeRobot's dataset writer, same episodes",
+            "episodes": args.episodes, "frames_per_episode": args.frames, "frames": total, "images": args.images,
+            "png_kib_per_frame": png_kb,
+            "seconds": {k: t for k, (_, t) in zip(keys, rows, strict=True)},
+            "frames_per_s": {k: total / t for k, (_, t) in zip(keys, rows, strict=True)},
+            "ratio_collab_over_lerobot": t_lerobot / t_collab,
+            "cpus": os.cpu_count(),
+        }
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
 
 
 if __name__ == "__main__":

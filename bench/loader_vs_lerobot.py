@@ -1,6 +1,7 @@
 """Random-access read speed: `collab._core.FrameLoader` (Rust) vs `LeRobotDataset`, same dataset, same run.
 
     .venv/bin/python bench/loader_vs_lerobot.py [--episodes 50] [--frames 200] [--size 64] [--out bench/out/loader]
+        [--json PATH]
 
 The dataset is made as users make one: recorded with `collab.record.Recorder` (39-d state, 4-d
 action, one SIZExSIZE PNG camera, every fourth step the expert's), then `collab-data ingest`.
@@ -13,12 +14,14 @@ Two workloads, each over uniformly random global indices:
 LeRobot reads one frame per `ds[i]` (what its DataLoader does per sample); ours reads batches
 of --batch frames with one `batch()` call (and, for reference, one frame per call). Both are
 warmed up first (LeRobot's Arrow tables are memory-mapped; ours keeps each episode's encoded
-bytes after its first read). Prints frames/s and the ratios (targets: >= 10x and >= 50x).
+bytes after its first read). Prints frames/s and the ratios (targets: >= 10x and >= 50x); with
+--json PATH also writes them there (bench/run reads them).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import shutil
@@ -106,6 +109,7 @@ def main() -> None:
     ap.add_argument("--lerobot-window-samples", type=int, default=300)
     ap.add_argument("--ours-samples", type=int, default=20480)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "loader")
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures to this JSON file")
     args = ap.parse_args()
 
     args.out.mkdir(parents=True, exist_ok=True)
@@ -139,6 +143,20 @@ def main() -> None:
         print(f"{name:<34} {lr:>12.0f} {ours:>12.0f} {ours / lr:>7.1f}x {single:>12.0f} {single / lr:>6.1f}x")
     print(f"\nours: batches of {args.batch}; 'ours 1/call' = one frame per batch() call. "
           f"Open + first read of every episode: {rows[0][4]:.2f} s / {rows[1][4]:.2f} s. Targets: >= 10x, >= 50x.")
+    if args.json:
+        figures = {
+            "benchmark": "loader: collab._core.FrameLoader vs LeRobotDataset, random access, same dataset",
+            "episodes": args.episodes, "frames_per_episode": args.frames, "size": args.size, "batch": args.batch,
+            "history": HISTORY, "chunk": CHUNK, "cpus": os.cpu_count(),
+            "workloads": {
+                key: {"name": name, "lerobot_frames_per_s": lr, "ours_frames_per_s": ours,
+                      "ours_one_per_call_frames_per_s": single, "ours_open_first_pass_s": cold,
+                      "ratio": ours / lr, "ratio_one_per_call": single / lr}
+                for key, (name, lr, ours, single, cold) in zip(("random", "window"), rows, strict=True)
+            },
+        }
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
 
 
 if __name__ == "__main__":

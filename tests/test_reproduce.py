@@ -173,7 +173,7 @@ def test_results_page_embeds_what_was_measured_and_names_what_was_not(t2, tmp_pa
     assert not math.isnan(json.loads((t2 / "results.json").read_text())["models"]["noisy-scripted"]["alone"]["success"])
 
 
-def tiny_checkpoint(path: Path) -> Path:
+def tiny_checkpoint(path: Path, head: str = "continuous") -> Path:
     """An untrained 32 px proprio VLA (what collabd fine-tunes in the learning test)."""
     pytest.importorskip("torch")
     from collab.policies.vla import build_model, make_config, save_checkpoint
@@ -183,7 +183,7 @@ def tiny_checkpoint(path: Path) -> Path:
         "observation.state": {"mean": [0.0, 0.6, 0.2, 0.5], "std": [0.1, 0.1, 0.05, 0.3],
                               "min": [-0.5, 0.4, 0.05, 0.0], "max": [0.5, 0.9, 0.3, 1.0]},
     }
-    vla = make_config("continuous", tasks=["reach the goal position"], state_dim=4, action_dim=4, image_size=32,
+    vla = make_config(head, tasks=["reach the goal position"], state_dim=4, action_dim=4, image_size=32,
                       d_model=32, encoder_widths=[8, 16], encoder_pool=2, encoder_out_dim=32, head_hidden=32)
     return save_checkpoint(path, build_model(vla, stats, seed=0), vla, stats, {"test": True})
 
@@ -220,3 +220,28 @@ def test_learning_runs_through_collabds_scheduler_and_pairs_before_with_after(tm
         assert m[arm]["change"]["pairs"] == 2
     assert "| tiny |" in (out / "table.md").read_text()
     assert (out / "learning.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_adaptive_against_fixed_on_the_same_episodes(tmp_path):
+    ckpt = tiny_checkpoint(tmp_path / "ckpt", "flow")
+    out = tmp_path / "adaptive"
+    collab("reproduce", "adaptive", "--models", f"tiny=ckpt:{ckpt}", "--tasks", "reach-v3", "--episodes-per-task", "3",
+           "--n", "4", "--max-steps", "40", "--workers", "1", "--no-progress", "--out", out)
+    r = json.loads((out / "results.json").read_text())
+    assert r["config"]["share"] == pytest.approx(0.2)
+    m = r["models"]["tiny"]
+    runs = {arm: json.loads((out / "evals" / "tiny" / f"{f}.json").read_text())
+            for arm, f in (("alone", "policy"), ("fixed", "collab4"), ("adaptive", "adaptive0.2"))}
+    assert runs["adaptive"]["config"]["mode"] == "adaptive:0.2"
+    for arm, ev in runs.items():
+        eps = ev["episodes"]
+        steps, expert, wins = (sum(e[k] for e in eps) for k in ("steps", "expert_steps", "success"))
+        assert m[arm]["expert_share"] == pytest.approx(expert / steps)
+        assert m[arm]["successes_per_expert_step"] == (pytest.approx(wins / expert) if expert else None)
+    # the adaptive schedule keeps every episode within its credit band (slack 3 steps) of 20%
+    for e in runs["adaptive"]["episodes"]:
+        assert abs(e["expert_steps"] - 0.2 * e["steps"]) <= 3 + 1e-9, e
+    d = m["adaptive_minus_fixed"]
+    assert d["pairs"] == 3 and d["difference"] == pytest.approx(m["adaptive"]["success"] - m["fixed"]["success"])
+    assert "| tiny |" in (out / "table.md").read_text()
+    assert (out / "adaptive_vs_fixed.png").read_bytes()[:4] == b"\x89PNG"

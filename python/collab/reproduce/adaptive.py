@@ -20,9 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from .config import AdaptiveConfig, ReproduceError
-from .evals import Evaluations, summary_cell, write_outputs
+from .evals import Evaluations, run_as_command, summary_cell, write_outputs
 from .stats import paired_difference
 
+PNG = "adaptive_vs_fixed.png"
 SCHEMA = "collab.reproduce.adaptive.v1"
 
 
@@ -145,22 +146,12 @@ def run(config: AdaptiveConfig) -> dict[str, Any]:
             print(f"reproduce adaptive: {model.label} {mode}", file=sys.stderr)
             reports[model.label][arm] = evals.get(model, mode).to_dict()
     result = build(result_config(config), reports)
-    write_outputs(str(config.out), result, markdown(result), plot, "adaptive_vs_fixed.png")
+    write_outputs(str(config.out), result, markdown(result), plot, PNG)
     return result
 
 
-def run_command(config: AdaptiveConfig) -> int:
-    from ..evaluate.config import EvaluationError
-
-    try:
-        result = run(config)
-    except (ReproduceError, EvaluationError) as e:
-        print(f"collab reproduce adaptive: error: {e}", file=sys.stderr)
-        return 2
-    print(markdown(result))
-    out = Path(str(config.out))
-    print(f"wrote {out / 'results.json'}, {out / 'table.md'} and {out / 'adaptive_vs_fixed.png'}")
-    return 0
+def run_command(config) -> int:
+    return run_as_command("adaptive", run, markdown, config, PNG)
 
 
 __all__ = ["SCHEMA", "build", "markdown", "modes", "plot", "run", "run_command"]

@@ -160,4 +160,31 @@ def write_outputs(out: str | Path, result: dict[str, Any], markdown: str, plot, 
     return paths
 
 
-__all__ = ["FINGERPRINT_KEYS", "Evaluations", "fingerprint", "mode_file", "summary_cell", "write_outputs"]
+def run_as_command(name: str, run, markdown, config: ExperimentConfig, png: str) -> int:
+    """The body of ``collab reproduce NAME``: run, print the table, say what was written;
+    exit 2 with ``collab reproduce NAME: error: ...`` on bad input."""
+    import sys
+
+    from ..evaluate.config import EvaluationError
+    from .config import ReproduceError
+
+    try:
+        result = run(config)
+    except (ReproduceError, EvaluationError) as e:
+        print(f"collab reproduce {name}: error: {e}", file=sys.stderr)
+        return 2
+    print(markdown(result))
+    out = Path(str(config.out))
+    print(f"wrote {out / 'results.json'}, {out / 'table.md'} and {out / png}")
+    return 0
+
+
+__all__ = [
+    "FINGERPRINT_KEYS",
+    "Evaluations",
+    "fingerprint",
+    "mode_file",
+    "run_as_command",
+    "summary_cell",
+    "write_outputs",
+]

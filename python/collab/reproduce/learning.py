@@ -33,9 +33,10 @@ from pathlib import Path
 from typing import Any
 
 from .config import LearningConfig, Model, ReproduceError
-from .evals import Evaluations, summary_cell, write_outputs
+from .evals import Evaluations, run_as_command, summary_cell, write_outputs
 from .stats import paired_difference
 
+PNG = "learning.png"
 SCHEMA = "collab.reproduce.learning.v1"
 GATE = 'mode = "policy"\nmin_episodes = 1\nmin_mean_gain = 0.0\nmax_task_drop = 0.5\nalpha = 1.0\n'
 
@@ -247,7 +248,7 @@ def run(config: LearningConfig) -> dict[str, Any]:
         times[f"{m.label}: after"] = time.monotonic() - t0
     result = build(result_config(config, tasks), before, after, rounds, collected)
     result["seconds"] = times
-    write_outputs(root, result, markdown(result), plot, "learning.png")
+    write_outputs(root, result, markdown(result), plot, PNG)
     return result
 
 
@@ -358,17 +359,8 @@ def plot(result: Mapping[str, Any], path: Path) -> Path:
     return path
 
 
-def run_command(config: LearningConfig) -> int:
-    from ..evaluate.config import EvaluationError
-
-    try:
-        result = run(config)
-    except (ReproduceError, EvaluationError) as e:
-        print(f"collab reproduce learning: error: {e}", file=sys.stderr)
-        return 2
-    print(markdown(result))
-    print(f"wrote {Path(str(config.out)) / 'results.json'}, table.md and learning.png")
-    return 0
+def run_command(config) -> int:
+    return run_as_command("learning", run, markdown, config, PNG)
 
 
 __all__ = ["SCHEMA", "build", "markdown", "models_toml", "plot", "run", "run_command"]

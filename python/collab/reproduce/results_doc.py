@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from . import adaptive, learning, table2
 from .config import ResultsConfig
 
 SECTIONS = (
@@ -22,19 +23,19 @@ SECTIONS = (
         "The paper's Table II: success against N",
         "collab reproduce table2 --suite MT10 --models ckpt:DIR,... --n 32,16,8,4,2,1 --episodes-per-task K "
         "--out bench/results/reproduce/table2",
-        "success_vs_n.png",
+        table2.PNG,
     ),
     (
         "learning",
         "Bi-directional learning: re-tuning on collaboration data (through collabd)",
         "collab reproduce learning --models ckpt:DIR,... --out bench/results/reproduce/learning",
-        "learning.png",
+        learning.PNG,
     ),
     (
         "adaptive",
         "Beyond the paper: adaptive hand-off against the fixed schedule",
         "collab reproduce adaptive --models ckpt:DIR,... --n 4 --out bench/results/reproduce/adaptive",
-        "adaptive_vs_fixed.png",
+        adaptive.PNG,
     ),
 )
 

@@ -24,9 +24,10 @@ from pathlib import Path
 from typing import Any
 
 from .config import ReproduceError, Table2Config
-from .evals import Evaluations, summary_cell, write_outputs
+from .evals import Evaluations, run_as_command, summary_cell, write_outputs
 from .stats import monotone_within_intervals
 
+PNG = "success_vs_n.png"
 SCHEMA = "collab.reproduce.table2.v1"
 
 #: The paper's Table II (MT10, N=4: policy alone -> with the expert) and its MT50 averages.
@@ -226,22 +227,12 @@ def result_config(config: Table2Config) -> dict[str, Any]:
 
 def write(config: Table2Config, reports: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     result = build(result_config(config), reports)
-    write_outputs(str(config.out), result, markdown(result), plot, "success_vs_n.png")
+    write_outputs(str(config.out), result, markdown(result), plot, PNG)
     return result
 
 
-def run_command(config: Table2Config) -> int:
-    from ..evaluate.config import EvaluationError
-
-    try:
-        result = run(config)
-    except (ReproduceError, EvaluationError) as e:
-        print(f"collab reproduce table2: error: {e}", file=sys.stderr)
-        return 2
-    print(markdown(result))
-    out = Path(str(config.out))
-    print(f"wrote {out / 'results.json'}, {out / 'table.md'} and {out / 'success_vs_n.png'}")
-    return 0
+def run_command(config) -> int:
+    return run_as_command("table2", run, markdown, config, PNG)
 
 
 __all__ = ["PAPER", "SCHEMA", "build", "markdown", "modes", "plot", "run", "run_command", "write"]

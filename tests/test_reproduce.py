@@ -241,6 +241,11 @@ def test_adaptive_against_fixed_on_the_same_episodes(tmp_path):
     # the adaptive schedule keeps every episode within its credit band (slack 3 steps) of 20%
     for e in runs["adaptive"]["episodes"]:
         assert abs(e["expert_steps"] - 0.2 * e["steps"]) <= 3 + 1e-9, e
+    # the hand-offs' uncertainty, step-weighted over the adaptive arm's episodes
+    eps = runs["adaptive"]["episodes"]
+    want = sum(e["uncertainty_expert_mean"] * e["expert_steps"] for e in eps) / sum(e["expert_steps"] for e in eps)
+    assert m["adaptive"]["uncertainty"]["expert"] == pytest.approx(want)
+    assert "uncertainty_expert_mean" not in runs["fixed"]["episodes"][0]
     d = m["adaptive_minus_fixed"]
     assert d["pairs"] == 3 and d["difference"] == pytest.approx(m["adaptive"]["success"] - m["fixed"]["success"])
     assert "| tiny |" in (out / "table.md").read_text()

@@ -11,7 +11,9 @@ JSON (``schema: collab.evaluation.v1``)::
                 steps, expert_steps, expert_share, mean_steps
     per_task    task -> the same fields for that task (suite order)
     episodes    [{index, task, variant, seed, success, steps, expert_steps, policy_steps,
-                  reason, trajectory_sha256}]   (episode order: task-major, then variant)
+                  reason, trajectory_sha256[, uncertainty_expert_mean, uncertainty_policy_mean]}]
+                (episode order: task-major, then variant; the uncertainty means only where an
+                adaptive schedule asked the policy)
     timing      wall_time_s, steps_per_s, workers, started_at, episode_wall_time_s [..]
 
 Everything but ``timing`` depends only on the config (and the installed versions): two runs
@@ -216,10 +218,17 @@ def pair_episodes(a: EvalReport, b: EvalReport) -> list[tuple[dict[str, Any], di
     return [(e, other[key(e)]) for e in a.episodes if key(e) in other]
 
 
+#: Kept only where set: an adaptive schedule's mean policy uncertainty at the expert's and the
+#: policy's steps (what shows whether the hand-offs went where the policy was unsure).
+OPTIONAL_EPISODE_KEYS = ("uncertainty_expert_mean", "uncertainty_policy_mean")
+
+
 def episode_record(result: Any, keys: Iterable[str] = EPISODE_KEYS) -> dict[str, Any]:
     """The deterministic part of a runner `EpisodeResult`."""
     d = result.to_dict() if hasattr(result, "to_dict") else dict(result)
-    return {k: d[k] for k in keys}
+    out = {k: d[k] for k in keys}
+    out.update({k: d[k] for k in OPTIONAL_EPISODE_KEYS if d.get(k) is not None})
+    return out
 
 
 __all__ = ["SCHEMA", "EvalReport", "chart_path", "episode_record", "pair_episodes", "summarize_episodes"]

@@ -35,7 +35,20 @@ def _arm(report: Mapping[str, Any]) -> dict[str, Any]:
     cell = summary_cell(report)
     cell["successes_per_expert_step"] = cell["successes"] / cell["expert_steps"] if cell["expert_steps"] else None
     cell["per_task"] = {t: v["success_rate"] for t, v in report["per_task"].items()}
+    cell["uncertainty"] = _uncertainty(report["episodes"])
     return cell
+
+
+def _uncertainty(episodes) -> dict[str, float | None]:
+    """The policy's mean uncertainty at the expert's and at its own steps, weighted by steps
+    (adaptive runs only: the episodes carry it where the schedule asked)."""
+    out: dict[str, float | None] = {}
+    for who, key, n in (("expert", "uncertainty_expert_mean", "expert_steps"),
+                        ("policy", "uncertainty_policy_mean", "policy_steps")):
+        got = [(e[key], e[n]) for e in episodes if e.get(key) is not None]
+        steps = sum(w for _, w in got)
+        out[who] = sum(u * w for u, w in got) / steps if steps else None
+    return out
 
 
 def build(config: Mapping[str, Any], reports: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> dict[str, Any]:
@@ -81,6 +94,14 @@ def markdown(result: Mapping[str, Any]) -> str:
             f"{d['ci95'][1] * 100:+.1f}] ({d['first_only']} vs {d['second_only']} discordant) | "
             f"{d['p_mcnemar']:.3f} |"
         )
+    notes = []
+    for label, m in result["models"].items():
+        u = m["adaptive"].get("uncertainty") or {}
+        if u.get("expert") is not None and u.get("policy"):
+            notes.append(f"- {label}: the policy's mean uncertainty at the adaptive arm's expert steps "
+                         f"{u['expert']:.4g} vs {u['policy']:.4g} at its own ({u['expert'] / u['policy']:.2f}x)")
+    if notes:
+        out += ["", *notes]
     return "\n".join(out) + "\n"
 
 

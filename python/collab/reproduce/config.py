@@ -172,6 +172,10 @@ class LearningConfig(ExperimentConfig):
     collab_per_task: int = option(10, "collaboration episodes per task (on train-v1 seeds) that fill the buffer")
     finetune_steps: int = option(500, "fine-tuning steps (S) of the scheduler's round")
     batch: int = option(64, "samples per fine-tuning step")
+    lr: float = option(
+        5e-5, "fine-tuning peak learning rate (cosine decay, 10% warm-up): a trained model's own 3e-4 restart "
+        "undoes part of what it learned"
+    )
     select: list[str] = option(
         default_factory=lambda: ["actor=expert"], help="the training mix (collab train --select)", metavar="KEY=VALUE"
     )
@@ -180,6 +184,8 @@ class LearningConfig(ExperimentConfig):
         super().__post_init__()
         if self.n < 1 or self.collab_per_task < 1 or self.finetune_steps < 1 or self.batch < 1:
             raise ReproduceError("--n, --collab-per-task, --finetune-steps and --batch must be >= 1")
+        if not self.lr > 0:
+            raise ReproduceError(f"--lr must be > 0, got {self.lr}")
         bad = [m.spec for m in self.model_list if not m.spec.startswith("ckpt:")]
         if bad:
             raise ReproduceError(f"--models {bad}: learning re-tunes trained checkpoints (ckpt:DIR)")

@@ -63,7 +63,7 @@ policy = "vla-discrete"
 steps = 1
 finetune_steps = {config.finetune_steps}
 select = {json.dumps(list(config.select))}
-args = ["--batch", "{config.batch}"]
+args = {json.dumps(finetune_args(config))}
 [models.evaluate]
 suite = "{config.suite}"
 tasks = {json.dumps(tasks)}
@@ -74,6 +74,13 @@ workers = {config.workers}
 args = ["--max-steps", "{config.max_steps}"]
 """)
     return "".join(out)
+
+
+def finetune_args(config: LearningConfig) -> list[str]:
+    """The fine-tuning round's flags: batch, a low peak LR with a cosine decay and a warm-up."""
+    warmup = max(1, config.finetune_steps // 10)
+    return ["--batch", str(config.batch), "--lr", f"{config.lr:g}", "--lr-schedule", "cosine",
+            "--warmup-steps", str(warmup)]
 
 
 def _collab(args: list[str]) -> str:
@@ -264,6 +271,7 @@ def result_config(config: LearningConfig, tasks: list[str]) -> dict[str, Any]:
         "collab_per_task": config.collab_per_task,
         "finetune_steps": config.finetune_steps,
         "batch": config.batch,
+        "lr": config.lr,
         "select": list(config.select),
         "demos": config.demos,
         "models": config.models,
@@ -298,13 +306,18 @@ def build(
     }
 
 
+def _lr(c: Mapping[str, Any]) -> str:
+    # results made before --lr existed fine-tuned at `collab train`'s default: 3e-4, constant
+    return f"peak lr {c['lr']:g}, cosine" if "lr" in c else "lr 3e-4, constant"
+
+
 def markdown(result: Mapping[str, Any]) -> str:
     c = result["config"]
     out = [
         f"**Re-tuning on collaboration data** — {c['suite']} ({len(c['tasks'])} tasks), seed set {c['seed_set']}, "
         f"{c['episodes_per_task']} evaluation episodes per task; collaboration data: {c['collab_per_task']} "
         f"episodes per task at N={c['n']} on train-v1 seeds; collabd's scheduler fine-tuned {c['finetune_steps']} "
-        f"steps (batch {c['batch']}) on `{' '.join(c['select'])}`"
+        f"steps (batch {c['batch']}, {_lr(c)}) on `{' '.join(c['select'])}`"
         + (" of the demonstrations + collaboration data" if c.get("demos") else " of the collaboration data")
         + ". Change: after - before on the same episodes [Newcombe 95%].",
         "",

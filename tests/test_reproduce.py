@@ -210,12 +210,14 @@ def test_learning_runs_through_collabds_scheduler_and_pairs_before_with_after(tm
     assert m["round"]["dataset"]["episodes"] == 3 + 2
     assert m["round"]["dataset"]["frames"] == demo_steps + m["collaboration"]["steps"]
     before = json.loads((out / "evals" / "tiny" / "policy.json").read_text())
-    after = json.loads((out / "evals" / "tiny-retuned" / "policy.json").read_text())
+    (retuned,) = [p for p in (out / "evals").iterdir() if p.name.startswith("tiny-retuned-")]
+    assert retuned.name == f"tiny-retuned-{m['round']['candidate_sha256'][:8]}"
+    after = json.loads((retuned / "policy.json").read_text())
     assert before["config"]["checkpoint"]["model_sha256"] != after["config"]["checkpoint"]["model_sha256"]
     assert [(e["task"], e["seed"]) for e in before["episodes"]] == [(e["task"], e["seed"]) for e in after["episodes"]]
     for arm, mode in (("alone", "policy"), ("collab", "collab4")):
         b = json.loads((out / "evals" / "tiny" / f"{mode}.json").read_text())["summary"]["success_rate"]
-        a = json.loads((out / "evals" / "tiny-retuned" / f"{mode}.json").read_text())["summary"]["success_rate"]
+        a = json.loads((retuned / f"{mode}.json").read_text())["summary"]["success_rate"]
         assert m[arm]["change"]["difference"] == pytest.approx(a - b)
         assert m[arm]["change"]["pairs"] == 2
     assert "| tiny |" in (out / "table.md").read_text()

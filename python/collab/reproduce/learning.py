@@ -232,6 +232,7 @@ def run(config: LearningConfig) -> dict[str, Any]:
             rounds[m.label] = {
                 "candidate": cand,
                 "candidate_path": c.model(f"{m.label}@{cand}")["path"],
+                "candidate_sha256": c.model(f"{m.label}@{cand}")["sha256"],
                 "production": c.model(f"{m.label}@production")["version"],
                 "decision": c.decision(decision) if decision is not None else None,
                 "dataset": {
@@ -246,7 +247,9 @@ def run(config: LearningConfig) -> dict[str, Any]:
     after: dict[str, dict[str, Any]] = {}
     for m in config.model_list:
         t0 = time.monotonic()
-        retuned = Model(f"{m.label}-retuned", f"ckpt:{rounds[m.label]['candidate_path']}")
+        # named by its weights: another run's re-tuned model keeps its own evaluations
+        sha = rounds[m.label]["candidate_sha256"][:8]
+        retuned = Model(f"{m.label}-retuned-{sha}", f"ckpt:{rounds[m.label]['candidate_path']}")
         print(f"reproduce learning: {m.label}: after (alone, {n_mode})", file=sys.stderr)
         after[m.label] = {
             "alone": evals.get(retuned, "policy").to_dict(),

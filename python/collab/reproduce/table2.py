@@ -139,13 +139,13 @@ def markdown(result: Mapping[str, Any]) -> str:
     out.append(
         "| **improvement** | " + " | ".join(f" | {models[m]['table']['improvement']:+.3f}" for m in labels) + " |"
     )
-    paper = result.get("paper", PAPER)["MT10"]
-    out += [
-        "",
-        "Paper (MT10, N=4, alone -> with the expert): "
-        + "; ".join(f"{name} {a:.3f} -> {b:.3f} ({b - a:+.3f})" for name, (a, b) in paper.items())
-        + ".",
-    ]
+    paper = result.get("paper", PAPER)
+    if c["suite"] == "MT50":
+        gains = "; ".join(f"{g:+.3f} at N={n}" for n, g in paper["MT50_gain"].items())
+        out += ["", f"Paper (MT50, average gain over the policy alone): {gains}; at N=32 almost none."]
+    else:
+        pairs = "; ".join(f"{name} {a:.3f} -> {b:.3f} ({b - a:+.3f})" for name, (a, b) in paper["MT10"].items())
+        out += ["", f"Paper (MT10, N=4, alone -> with the expert): {pairs}."]
     out.append("")
     for m in labels:
         tr = models[m]["trend"]

@@ -164,8 +164,11 @@ def test_results_page_embeds_what_was_measured_and_names_what_was_not(t2, tmp_pa
     (tmp_path / "bench_run.md").write_text("# Benchmarks\n\n| benchmark | ratio |\n| --- | --- |\n| ingest | 5.0x |\n")
     page = tmp_path / "docs" / "results.md"
     collab("reproduce", "results", "--out", page, "--table2", t2, "--learning", tmp_path / "none",
-           "--adaptive", tmp_path / "none", "--bench", bench)
+           "--adaptive", tmp_path / "none", "--bench", bench, "--earlier", t2)
     text = page.read_text()
+    # an earlier run is shown after its own experiment's main one, under its folder's name
+    assert text.index(f"### Also: `{t2}`") > text.index("## The paper's Table II")
+    assert text.index(f"### Also: `{t2}`") < text.index("## Bi-directional learning")
     assert (t2 / "table.md").read_text().strip() in text
     assert "Made by `collab reproduce table2 --models noisy-scripted" in text
     assert f"]({os.path.relpath(t2 / 'success_vs_n.png', page.parent)})" in text

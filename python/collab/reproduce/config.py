@@ -198,6 +198,10 @@ class ResultsConfig:
     out: str = option("docs/results.md", "the page to write")
     table2: str | None = option("bench/results/reproduce/table2", "reproduce table2's --out", metavar="DIR")
     learning: str | None = option("bench/results/reproduce/learning", "reproduce learning's --out", metavar="DIR")
+    earlier: list[str] | None = option(
+        None, "more runs to show after their experiment's main one, each OUT folder of table2 / learning / "
+        "adaptive (e.g. an earlier setting kept for comparison)", metavar="DIR"
+    )
     adaptive: str | None = option("bench/results/reproduce/adaptive", "reproduce adaptive's --out", metavar="DIR")
     bench: str | None = option("bench/results/bench_run.json", "bench/run's results", metavar="JSON")
 

@@ -48,8 +48,15 @@ def _machine_line(result: Mapping[str, Any]) -> str:
             f"{m.get('system', '')}, Python {m.get('python', '?')}.")
 
 
-def _experiment(folder: Path, page: Path, title: str, command: str, png: str) -> list[str]:
-    out = [f"## {title}", ""]
+def _schema_of(folder: Path) -> str | None:
+    try:
+        return json.loads((folder / "results.json").read_text()).get("schema")
+    except (OSError, ValueError):
+        return None
+
+
+def _experiment(folder: Path, page: Path, title: str, command: str, png: str, level: str = "##") -> list[str]:
+    out = [f"{level} {title}", ""]
     table, results = folder / "table.md", folder / "results.json"
     if not (table.is_file() and results.is_file()):
         return [*out, f"Not measured yet. Make it with `{command}`, then `collab reproduce results`.", ""]
@@ -74,9 +81,13 @@ def render(config: ResultsConfig) -> str:
         "",
     ]
     folders = {"table2": config.table2, "learning": config.learning, "adaptive": config.adaptive}
+    schemas = {"table2": table2.SCHEMA, "learning": learning.SCHEMA, "adaptive": adaptive.SCHEMA}
     for key, title, command, png in SECTIONS:
         if folders[key]:
             lines += _experiment(Path(folders[key]), page, title, command, png)
+        for extra in map(Path, config.earlier or []):
+            if _schema_of(extra) == schemas[key]:
+                lines += _experiment(extra, page, f"Also: `{extra}`", command, png, level="###")
     lines += ["## Benchmarks against the tools users would otherwise use", ""]
     bench = Path(config.bench) if config.bench else None
     md = bench.with_suffix(".md") if bench else None

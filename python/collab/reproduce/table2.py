@@ -177,7 +177,10 @@ def plot(result: Mapping[str, Any], path: Path) -> Path:
         ys = [m["n"][str(n)]["success"] for n in ns]
         lo = [y - m["n"][str(n)]["ci95"][0] for n, y in zip(ns, ys, strict=True)]
         hi = [m["n"][str(n)]["ci95"][1] - y for n, y in zip(ns, ys, strict=True)]
-        ax.errorbar(ns, ys, yerr=[lo, hi], color=col, marker="o", capsize=3, label=f"{label} + expert")
+        # models side by side at each N (a small shift on the log axis), so their bars do not hide each other
+        shift = 2 ** (0.06 * (i - (len(models) - 1) / 2))
+        ax.errorbar([n * shift for n in ns], ys, yerr=[lo, hi], color=col, marker="o", capsize=3,
+                    label=f"{label} + expert")
         ax.axhline(m["alone"]["success"], color=col, ls="--", lw=1, label=f"{label} alone")
         ax2.plot(ns, [m["n"][str(n)]["expert_share"] for n in ns], color=col, marker="o", label=label)
     ax2.plot(ns, [1 / (n + 1) for n in ns], color="black", ls=":", label="1/(N+1)")

@@ -68,17 +68,25 @@ TASKS = ["pick-place-v3", "door-open-v3"]
 
 def test_initial_observations_and_images_are_byte_identical(mt10_eval):
     first = {}
-    for t in TASKS:
-        with MetaWorldEnv(t) as env:
-            for v in (0, 1):
+    for t in TASKS:  # each variant's first frame on a fresh env
+        for v in (0, 1):
+            with MetaWorldEnv(t) as env:
                 first[(t, v)] = _digest(env.reset(mt10_eval.variant(t, v)))
-    for t in TASKS:  # a second env, reused after stepping and in another order
+    from collab.experts.scripted import scripted_action
+
+    for t in (*TASKS, "push-v3"):  # one env, reused: each reset follows an episode on the other variant
         with MetaWorldEnv(t) as env:
-            env.reset(mt10_eval.variant(t, 1))
-            for _ in range(30):
-                env.step(np.array([0.5, -0.5, 0.3, 1.0]))
-            for v in (1, 0):
-                assert _digest(env.reset(mt10_eval.variant(t, v))) == first[(t, v)]
+            for v in (1, 0, 1):
+                obs = env.reset(mt10_eval.variant(t, v))
+                if (t, v) not in first:
+                    with MetaWorldEnv(t) as fresh:
+                        first[(t, v)] = _digest(fresh.reset(mt10_eval.variant(t, v)))
+                assert _digest(obs) == first[(t, v)], (t, v)
+                for _ in range(80):  # the scripted expert moves the objects (and the sites MetaWorld places)
+                    res = env.step(scripted_action(t, obs.sim_state))
+                    obs = res.observation
+                    if res.success:
+                        break
     assert first[(TASKS[0], 0)] != first[(TASKS[0], 1)]
 
 

@@ -135,10 +135,25 @@ class MetaWorldEnv:
             raise ValueError(f"variant is for {variant.env_name}, this env is {self.task}")
         self._env.set_task(variant)
         obs, _ = self._env.reset()
+        self._place_target_sites()
         self._variant = variant
         self._steps = 0
         self._last_obs = obs
         return self._observation(obs)
+
+    def _place_target_sites(self) -> None:
+        """MetaWorld writes its target sites' positions (``data.site_xpos``) after each step,
+        not at reset, so the first frame of an episode showed where the previous episode's
+        sites were: the same variant rendered differently on a reused env than on a fresh
+        one, and an image policy's episode depended on which episode its worker ran before.
+        Recomputing the kinematics and placing the sites as `step` does makes the first
+        frame a function of the variant alone."""
+        import mujoco
+
+        env = self._env.unwrapped
+        mujoco.mj_forward(env.model, env.data)
+        for site in getattr(env, "_target_site_config", ()):
+            env._set_pos_site(*site)
 
     def step(self, action) -> StepResult:
         if self._variant is None:

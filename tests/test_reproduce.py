@@ -94,6 +94,15 @@ def test_table2_reuses_its_evaluations_and_reruns_a_changed_one(t2, tmp_path):
     before = {p.name: p.stat().st_mtime_ns for p in (t2 / "evals" / "noisy-scripted").iterdir()}
     table2(t2)
     assert {p.name: p.stat().st_mtime_ns for p in (t2 / "evals" / "noisy-scripted").iterdir()} == before
+    # an evaluation made by an older environment wrapper is made again
+    stale = t2 / "evals" / "noisy-scripted" / "collab4.json"
+    d = json.loads(stale.read_text())
+    assert d["config"]["env"]["revision"] >= 2
+    d["config"]["env"]["revision"] = 1
+    stale.write_text(json.dumps(d))
+    table2(t2)
+    assert json.loads(stale.read_text())["config"]["env"]["revision"] >= 2
+    before = {p.name: p.stat().st_mtime_ns for p in (t2 / "evals" / "noisy-scripted").iterdir()}
     # another noise level is another policy: every evaluation runs again
     table2(t2, "--noise-std", "0.5")
     after = {p.name: p.stat().st_mtime_ns for p in (t2 / "evals" / "noisy-scripted").iterdir()}

@@ -5,6 +5,10 @@ metaworld (a trainer or a client reads these without `collab[sim]`)."""
 from __future__ import annotations
 
 MAX_PATH_LENGTH = 500
+#: Bumped when a change to the environment wrapper alters what an episode sees (2: the target
+#: sites are placed at reset, so the first frame no longer depends on the previous episode).
+#: Evaluations record it; `collab reproduce` reuses only evaluations of the current one.
+ENV_REVISION = 2
 FPS = 80.0  # MetaWorld: frame_skip 5 x timestep 0.0025 s = 12.5 ms per control step
 ACTION_DIM = 4
 STATE_MODES = {"full": 39, "proprio": 4}

@@ -9,6 +9,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from ..envs.spec import ENV_REVISION
 from .config import EvalConfig, EvaluationError, parse_mode
 from .policies import ResolvedPolicy, env_overrides, resolve_policy
 from .report import CONFIDENCE, EvalReport, episode_record
@@ -137,7 +138,8 @@ def evaluate(
         "expert": config.expert if schedule.uses_expert else None,
         "max_steps": config.max_steps,
         "stop_on_success": True,
-        "env": {"image_size": env_cfg.image_size, "state": env_cfg.state, "images": env_cfg.render},
+        "env": {"image_size": env_cfg.image_size, "state": env_cfg.state, "images": env_cfg.render,
+                "revision": ENV_REVISION},
         "confidence": CONFIDENCE,
         "interval": "wilson",
         "suite_fingerprint": suite.fingerprint([(s.task, s.variant) for s in specs]),

@@ -2,7 +2,8 @@
 
 ``OUT/evals/<label>/<mode>.json`` is a `collab.evaluation.v1` result (`EvalReport`). A file
 is reused only when its config matches what would run now (`fingerprint`: the policy and its
-checkpoint's weights, the suite, tasks, seed set, episodes, mode, expert, steps); otherwise
+checkpoint's weights, the suite, tasks, seed set, episodes, mode, expert, steps, and the
+environment's revision, `collab.envs.spec.ENV_REVISION`); otherwise
 the evaluation runs again and replaces it. A file is written whole (temp + rename), so a run
 stopped at any moment leaves complete results or none."""
 
@@ -31,6 +32,7 @@ def fingerprint(config: dict[str, Any]) -> dict[str, Any]:
     out["policy_kwargs"] = config.get("policy_kwargs") or {}
     ckpt = config.get("checkpoint") or {}
     out["model_sha256"] = ckpt.get("model_sha256")
+    out["env_revision"] = (config.get("env") or {}).get("revision")
     return out
 
 
@@ -90,6 +92,7 @@ class Evaluations:
 
     def _expected(self, cfg, resolve_policy) -> dict[str, Any]:
         """What a fresh run's fingerprint would be (without running it)."""
+        from ..envs.spec import ENV_REVISION
         from ..envs.suites import suite_task_names
 
         resolved = resolve_policy(cfg.policy, cfg.policy_kwargs())
@@ -106,6 +109,7 @@ class Evaluations:
                 "max_steps": cfg.max_steps,
                 "policy_kwargs": resolved.kwargs,
                 "checkpoint": resolved.checkpoint,
+                "env": {"revision": ENV_REVISION},
             }
         )
 

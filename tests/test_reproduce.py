@@ -182,6 +182,17 @@ def test_results_page_embeds_what_was_measured_and_names_what_was_not(t2, tmp_pa
     assert "Made by `collab reproduce table2 --models noisy-scripted" in text
     assert f"]({os.path.relpath(t2 / 'success_vs_n.png', page.parent)})" in text
     assert text.count("Not measured yet") == 2 and "| ingest | 5.0x |" in text
+    assert "environment revision" not in text  # made by the current wrapper
+    r = json.loads((t2 / "results.json").read_text())
+    assert r["env_revisions"] == [2]
+    r["env_revisions"] = [1]
+    old = tmp_path / "old-table2"
+    old.mkdir()
+    (old / "results.json").write_text(json.dumps(r))
+    (old / "table.md").write_text("old table\n")
+    collab("reproduce", "results", "--out", page, "--table2", old, "--learning", tmp_path / "none",
+           "--adaptive", tmp_path / "none", "--bench", bench)
+    assert "made with environment revision 1; the current one is 2" in page.read_text()
     assert not math.isnan(json.loads((t2 / "results.json").read_text())["models"]["noisy-scripted"]["alone"]["success"])
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import AdaptiveConfig, ReproduceError
-from .evals import Evaluations, run_as_command, summary_cell, write_outputs
+from .evals import Evaluations, env_revisions, run_as_command, summary_cell, write_outputs
 from .stats import paired_difference
 
 PNG = "adaptive_vs_fixed.png"
@@ -43,8 +43,10 @@ def _uncertainty(episodes) -> dict[str, float | None]:
     """The policy's mean uncertainty at the expert's and at its own steps, weighted by steps
     (adaptive runs only: the episodes carry it where the schedule asked)."""
     out: dict[str, float | None] = {}
-    for who, key, n in (("expert", "uncertainty_expert_mean", "expert_steps"),
-                        ("policy", "uncertainty_policy_mean", "policy_steps")):
+    for who, key, n in (
+        ("expert", "uncertainty_expert_mean", "expert_steps"),
+        ("policy", "uncertainty_policy_mean", "policy_steps"),
+    ):
         got = [(e[key], e[n]) for e in episodes if e.get(key) is not None]
         steps = sum(w for _, w in got)
         out[who] = sum(u * w for u, w in got) / steps if steps else None
@@ -62,7 +64,12 @@ def build(config: Mapping[str, Any], reports: Mapping[str, Mapping[str, Mapping[
         out["adaptive_minus_fixed"] = paired_difference(arms["adaptive"]["episodes"], arms["fixed"]["episodes"])
         out["share_gap"] = out["adaptive"]["expert_share"] - out["fixed"]["expert_share"]
         models[label] = out
-    return {"schema": SCHEMA, "config": dict(config), "models": models}
+    return {
+        "schema": SCHEMA,
+        "config": dict(config),
+        "env_revisions": env_revisions(r for arms in reports.values() for r in arms.values()),
+        "models": models,
+    }
 
 
 def markdown(result: Mapping[str, Any]) -> str:
@@ -98,8 +105,10 @@ def markdown(result: Mapping[str, Any]) -> str:
     for label, m in result["models"].items():
         u = m["adaptive"].get("uncertainty") or {}
         if u.get("expert") is not None and u.get("policy"):
-            notes.append(f"- {label}: the policy's mean uncertainty at the adaptive arm's expert steps "
-                         f"{u['expert']:.4g} vs {u['policy']:.4g} at its own ({u['expert'] / u['policy']:.2f}x)")
+            notes.append(
+                f"- {label}: the policy's mean uncertainty at the adaptive arm's expert steps "
+                f"{u['expert']:.4g} vs {u['policy']:.4g} at its own ({u['expert'] / u['policy']:.2f}x)"
+            )
     if notes:
         out += ["", *notes]
     return "\n".join(out) + "\n"

@@ -10,7 +10,7 @@ stopped at any moment leaves complete results or none."""
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -114,6 +114,12 @@ class Evaluations:
         )
 
 
+def env_revisions(reports: Iterable[Mapping[str, Any]]) -> list[int]:
+    """The environment revisions the evaluations were made with (1: before evaluations
+    recorded it)."""
+    return sorted({int((r["config"].get("env") or {}).get("revision") or 1) for r in reports})
+
+
 def summary_cell(report: Mapping[str, Any]) -> dict[str, Any]:
     """What a results table shows of one evaluation: success as the mean over tasks (the
     paper's average), the pooled Wilson interval, the steps and the expert's share."""
@@ -186,6 +192,7 @@ def run_as_command(name: str, run, markdown, config: ExperimentConfig, png: str)
 __all__ = [
     "FINGERPRINT_KEYS",
     "Evaluations",
+    "env_revisions",
     "fingerprint",
     "mode_file",
     "run_as_command",

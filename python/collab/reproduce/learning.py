@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import LearningConfig, Model, ReproduceError
-from .evals import Evaluations, run_as_command, summary_cell, write_outputs
+from .evals import Evaluations, env_revisions, run_as_command, summary_cell, write_outputs
 from .stats import paired_difference
 
 PNG = "learning.png"
@@ -301,9 +301,11 @@ def build(
                 "change": paired_difference(after[label][arm]["episodes"], before[label][arm]["episodes"]),
             }
         models[label] = out
+    every = [r for side in (before, after) for arms in side.values() for r in arms.values()]
     return {
         "schema": SCHEMA,
         "config": dict(config),
+        "env_revisions": env_revisions(every),
         "models": models,
         "paper": {"Octo MT10 alone": (0.692, 0.730), "Octo MT10 with the expert": (0.716, 0.852)},
     }

@@ -48,6 +48,20 @@ def _machine_line(result: Mapping[str, Any]) -> str:
             f"{m.get('system', '')}, Python {m.get('python', '?')}.")
 
 
+def _revision_line(result: Mapping[str, Any]) -> str:
+    """Says so when the evaluations predate the current environment wrapper (rerunning the
+    command evaluates them again)."""
+    from ..envs.spec import ENV_REVISION
+
+    revs = result.get("env_revisions") or [1]
+    if min(revs) >= ENV_REVISION:
+        return ""
+    return (
+        f"Its evaluations were made with environment revision {', '.join(map(str, revs))}; the current one is "
+        f"{ENV_REVISION} (`collab.envs.spec.ENV_REVISION` says what changed); rerunning the command evaluates again."
+    )
+
+
 def _schema_of(folder: Path) -> str | None:
     try:
         return json.loads((folder / "results.json").read_text()).get("schema")
@@ -62,7 +76,7 @@ def _experiment(folder: Path, page: Path, title: str, command: str, png: str, le
         return [*out, f"Not measured yet. Make it with `{command}`, then `collab reproduce results`.", ""]
     result = json.loads(results.read_text())
     made_by = result.get("config", {}).get("command") or command
-    out += [f"Made by `{made_by}`. {_machine_line(result)}", ""]
+    out += [f"Made by `{made_by}`. {_machine_line(result)} {_revision_line(result)}".rstrip(), ""]
     out += [table.read_text().rstrip(), ""]
     if (folder / png).is_file():
         out += [f"![{title}]({os.path.relpath(folder / png, page.parent)})", ""]

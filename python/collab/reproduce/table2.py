@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import ReproduceError, Table2Config
-from .evals import Evaluations, run_as_command, summary_cell, write_outputs
+from .evals import Evaluations, env_revisions, run_as_command, summary_cell, write_outputs
 from .stats import monotone_within_intervals
 
 PNG = "success_vs_n.png"
@@ -80,7 +80,13 @@ def build(config: Mapping[str, Any], reports: Mapping[str, Mapping[str, Mapping[
             },
             "trend": trend,
         }
-    return {"schema": SCHEMA, "config": dict(config), "models": models, "paper": PAPER}
+    return {
+        "schema": SCHEMA,
+        "config": dict(config),
+        "env_revisions": env_revisions(r for by_mode in reports.values() for r in by_mode.values()),
+        "models": models,
+        "paper": PAPER,
+    }
 
 
 def _pct(x: float) -> str:
@@ -179,8 +185,9 @@ def plot(result: Mapping[str, Any], path: Path) -> Path:
         hi = [m["n"][str(n)]["ci95"][1] - y for n, y in zip(ns, ys, strict=True)]
         # models side by side at each N (a small shift on the log axis), so their bars do not hide each other
         shift = 2 ** (0.06 * (i - (len(models) - 1) / 2))
-        ax.errorbar([n * shift for n in ns], ys, yerr=[lo, hi], color=col, marker="o", capsize=3,
-                    label=f"{label} + expert")
+        ax.errorbar(
+            [n * shift for n in ns], ys, yerr=[lo, hi], color=col, marker="o", capsize=3, label=f"{label} + expert"
+        )
         ax.axhline(m["alone"]["success"], color=col, ls="--", lw=1, label=f"{label} alone")
         ax2.plot(ns, [m["n"][str(n)]["expert_share"] for n in ns], color=col, marker="o", label=label)
     ax2.plot(ns, [1 / (n + 1) for n in ns], color="black", ls=":", label="1/(N+1)")

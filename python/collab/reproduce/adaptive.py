@@ -153,18 +153,7 @@ def plot(result: Mapping[str, Any], path: Path) -> Path:
 
 
 def result_config(config: AdaptiveConfig) -> dict[str, Any]:
-    return {
-        "suite": config.suite,
-        "tasks": config.tasks,
-        "seed_set": config.seed_set,
-        "episodes_per_task": config.episodes_per_task,
-        "expert": config.expert,
-        "max_steps": config.max_steps,
-        "n": config.n,
-        "share": config.share,
-        "models": config.models,
-        "command": config.command,
-    }
+    return config.describe(n=config.n, share=config.share)
 
 
 def run(config: AdaptiveConfig) -> dict[str, Any]:

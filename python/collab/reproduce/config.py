@@ -4,6 +4,7 @@ this module imports neither MuJoCo nor torch."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from ..dataclass_cli import option
 from ..envs.spec import MAX_PATH_LENGTH
@@ -120,6 +121,11 @@ class ExperimentConfig:
     @property
     def model_list(self) -> list[Model]:
         return parse_models(self.models)
+
+    def describe(self, **more: Any) -> dict[str, Any]:
+        """The settings a result records (its ``config``), plus an experiment's own ``more``."""
+        common = ("suite", "tasks", "seed_set", "episodes_per_task", "expert", "max_steps")
+        return {**{k: getattr(self, k) for k in common}, **more, "models": self.models, "command": self.command}
 
 
 @dataclass

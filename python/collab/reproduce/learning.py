@@ -263,23 +263,10 @@ def run(config: LearningConfig) -> dict[str, Any]:
 
 
 def result_config(config: LearningConfig, tasks: list[str]) -> dict[str, Any]:
-    return {
-        "suite": config.suite,
-        "tasks": tasks,
-        "seed_set": config.seed_set,
-        "episodes_per_task": config.episodes_per_task,
-        "expert": config.expert,
-        "max_steps": config.max_steps,
-        "n": config.n,
-        "collab_per_task": config.collab_per_task,
-        "finetune_steps": config.finetune_steps,
-        "batch": config.batch,
-        "lr": config.lr,
-        "select": list(config.select),
-        "demos": config.demos,
-        "models": config.models,
-        "command": config.command,
-    }
+    return config.describe(
+        tasks=tasks, n=config.n, collab_per_task=config.collab_per_task, finetune_steps=config.finetune_steps,
+        batch=config.batch, lr=config.lr, select=list(config.select), demos=config.demos,
+    )
 
 
 def build(

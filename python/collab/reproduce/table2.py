@@ -221,18 +221,7 @@ def run(config: Table2Config) -> dict[str, Any]:
 
 
 def result_config(config: Table2Config) -> dict[str, Any]:
-    return {
-        "suite": config.suite,
-        "tasks": config.tasks,
-        "seed_set": config.seed_set,
-        "episodes_per_task": config.episodes_per_task,
-        "expert": config.expert,
-        "max_steps": config.max_steps,
-        "ns": config.ns,
-        "table_n": config.table_n,
-        "models": config.models,
-        "command": config.command,
-    }
+    return config.describe(ns=config.ns, table_n=config.table_n)
 
 
 def write(config: Table2Config, reports: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:

@@ -183,6 +183,8 @@ def test_results_page_embeds_what_was_measured_and_names_what_was_not(t2, tmp_pa
     assert f"]({os.path.relpath(t2 / 'success_vs_n.png', page.parent)})" in text
     assert text.count("Not measured yet") == 2 and "| ingest | 5.0x |" in text
     assert "environment revision" not in text  # made by the current wrapper
+    span = json.loads((t2 / "results.json").read_text())["measured"]
+    assert f"Evaluations run {span[0]} to {span[1]}, assembled" in text and span[0] <= span[1]
     r = json.loads((t2 / "results.json").read_text())
     assert r["env_revisions"] == [2]
     r["env_revisions"] = [1]

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import AdaptiveConfig, ReproduceError
-from .evals import Evaluations, env_revisions, run_as_command, summary_cell, write_outputs
+from .evals import Evaluations, env_revisions, measured_span, run_as_command, summary_cell, write_outputs
 from .stats import paired_difference
 
 PNG = "adaptive_vs_fixed.png"
@@ -68,6 +68,7 @@ def build(config: Mapping[str, Any], reports: Mapping[str, Mapping[str, Mapping[
         "schema": SCHEMA,
         "config": dict(config),
         "env_revisions": env_revisions(r for arms in reports.values() for r in arms.values()),
+        "measured": measured_span(r for arms in reports.values() for r in arms.values()),
         "models": models,
     }
 

@@ -120,6 +120,12 @@ def env_revisions(reports: Iterable[Mapping[str, Any]]) -> list[int]:
     return sorted({int((r["config"].get("env") or {}).get("revision") or 1) for r in reports})
 
 
+def measured_span(reports: Iterable[Mapping[str, Any]]) -> list[str]:
+    """When the first and the last of the evaluations started (their ``timing.started_at``)."""
+    times = sorted(str(r["timing"]["started_at"]) for r in reports if (r.get("timing") or {}).get("started_at"))
+    return [times[0], times[-1]] if times else []
+
+
 def summary_cell(report: Mapping[str, Any]) -> dict[str, Any]:
     """What a results table shows of one evaluation: success as the mean over tasks (the
     paper's average), the pooled Wilson interval, the steps and the expert's share."""
@@ -194,6 +200,7 @@ __all__ = [
     "Evaluations",
     "env_revisions",
     "fingerprint",
+    "measured_span",
     "mode_file",
     "run_as_command",
     "summary_cell",

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import LearningConfig, Model, ReproduceError
-from .evals import Evaluations, env_revisions, run_as_command, summary_cell, write_outputs
+from .evals import Evaluations, env_revisions, measured_span, run_as_command, summary_cell, write_outputs
 from .stats import paired_difference
 
 PNG = "learning.png"
@@ -293,6 +293,7 @@ def build(
         "schema": SCHEMA,
         "config": dict(config),
         "env_revisions": env_revisions(every),
+        "measured": measured_span(every),
         "models": models,
         "paper": {"Octo MT10 alone": (0.692, 0.730), "Octo MT10 with the expert": (0.716, 0.852)},
     }

@@ -44,7 +44,9 @@ def _machine_line(result: Mapping[str, Any]) -> str:
     m = result.get("machine") or {}
     if not m:
         return ""
-    return (f"Measured {m.get('written_at', '?')} on {m.get('cores', '?')} cores ({m.get('cpu', '?')}), "
+    span = result.get("measured") or []
+    when = f"Evaluations run {span[0]} to {span[-1]}, assembled" if span else "Assembled"
+    return (f"{when} {m.get('written_at', '?')} on {m.get('cores', '?')} cores ({m.get('cpu', '?')}), "
             f"{m.get('system', '')}, Python {m.get('python', '?')}.")
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import ReproduceError, Table2Config
-from .evals import Evaluations, env_revisions, run_as_command, summary_cell, write_outputs
+from .evals import Evaluations, env_revisions, measured_span, run_as_command, summary_cell, write_outputs
 from .stats import monotone_within_intervals
 
 PNG = "success_vs_n.png"
@@ -84,6 +84,7 @@ def build(config: Mapping[str, Any], reports: Mapping[str, Mapping[str, Mapping[
         "schema": SCHEMA,
         "config": dict(config),
         "env_revisions": env_revisions(r for by_mode in reports.values() for r in by_mode.values()),
+        "measured": measured_span(r for by_mode in reports.values() for r in by_mode.values()),
         "models": models,
         "paper": PAPER,
     }

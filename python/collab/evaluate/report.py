@@ -213,9 +213,13 @@ def pair_episodes(a: EvalReport, b: EvalReport) -> list[tuple[dict[str, Any], di
     for k in ("suite", "seed_set"):
         if a.config[k] != b.config[k]:
             raise ValueError(f"evaluations differ in {k}: {a.config[k]!r} vs {b.config[k]!r}")
-    key = lambda e: (e["task"], e["variant"], e["seed"])
-    other = {key(e): e for e in b.episodes}
-    return [(e, other[key(e)]) for e in a.episodes if key(e) in other]
+    other = {episode_key(e): e for e in b.episodes}
+    return [(e, other[episode_key(e)]) for e in a.episodes if episode_key(e) in other]
+
+
+def episode_key(e: Mapping[str, Any]) -> tuple:
+    """What pairs an episode across evaluations of one seed set: ``(task, variant, seed)``."""
+    return (e["task"], e["variant"], e["seed"])
 
 
 #: Kept only where set: an adaptive schedule's mean policy uncertainty at the expert's and the
@@ -231,4 +235,4 @@ def episode_record(result: Any, keys: Iterable[str] = EPISODE_KEYS) -> dict[str,
     return out
 
 
-__all__ = ["SCHEMA", "EvalReport", "chart_path", "episode_record", "pair_episodes", "summarize_episodes"]
+__all__ = ["SCHEMA", "EvalReport", "chart_path", "episode_key", "episode_record", "pair_episodes", "summarize_episodes"]

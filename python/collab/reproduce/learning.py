@@ -32,13 +32,13 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from ..service.flywheel import GATE
 from .config import LearningConfig, Model, ReproduceError
 from .evals import Evaluations, env_revisions, measured_span, run_as_command, summary_cell, write_outputs
 from .stats import paired_difference
 
 PNG = "learning.png"
 SCHEMA = "collab.reproduce.learning.v1"
-GATE = 'mode = "policy"\nmin_episodes = 1\nmin_mean_gain = 0.0\nmax_task_drop = 0.5\nalpha = 1.0\n'
 
 
 def models_toml(config: LearningConfig, tasks: list[str], present: dict[str, int] | None = None) -> str:
@@ -197,7 +197,7 @@ def run(config: LearningConfig) -> dict[str, Any]:
 
     svc = root / "svc"
     svc.mkdir(parents=True, exist_ok=True)
-    (svc / "gate.toml").write_text(GATE)
+    (svc / "gate.toml").write_text(GATE)  # the flywheel demo's: paired, no average loss
     settings = {"collab": [sys.executable, "-m", "collab"], "poll_s": 0.5}
     daemon = Daemon(svc, "", settings)
     present = {}

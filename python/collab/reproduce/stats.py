@@ -28,9 +28,10 @@ def pair_by_episode(
     first: Sequence[Mapping[str, Any]], second: Sequence[Mapping[str, Any]]
 ) -> list[tuple[Mapping[str, Any], Mapping[str, Any]]]:
     """The episodes both lists hold, paired by ``(task, variant, seed)``, in ``first``'s order."""
-    key = lambda e: (e["task"], e["variant"], e["seed"])
-    other = {key(e): e for e in second}
-    return [(e, other[key(e)]) for e in first if key(e) in other]
+    from ..evaluate.report import episode_key
+
+    other = {episode_key(e): e for e in second}
+    return [(e, other[episode_key(e)]) for e in first if episode_key(e) in other]
 
 
 def mcnemar_exact_p(b: int, c: int) -> float:

@@ -64,6 +64,15 @@ pub struct Config {
     /// Models the scheduler fine-tunes (none: the service only stores and serves).
     #[serde(default)]
     pub models: Vec<ModelConfig>,
+    /// Where datasets live (default: `data_dir/datasets/` on the local file system).
+    #[serde(default)]
+    pub storage: StorageConfig,
+    /// The registry's database (default: SQLite in `data_dir/registry/`).
+    #[serde(default)]
+    pub registry: RegistryConfig,
+    /// How jobs run (default: local processes).
+    #[serde(default)]
+    pub runner: RunnerConfig,
     /// Where the file was read from (not in the file).
     #[serde(skip)]
     pub path: PathBuf,
@@ -108,6 +117,42 @@ impl Default for MaintenanceConfig {
             pack_log: true,
         }
     }
+}
+
+/// `[storage]`: where the service's datasets are.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct StorageConfig {
+    /// `s3://bucket/prefix`: each dataset NAME is `s3://bucket/prefix/NAME` (settings from
+    /// the usual AWS_* environment variables). None: `data_dir/datasets/NAME`.
+    pub datasets: Option<String>,
+}
+
+/// `[registry]`: the registry's database. Artifacts stay in `data_dir/registry/`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RegistryConfig {
+    /// `postgres://user[:password]@host[:port]/db`; None: SQLite in `data_dir/registry/`.
+    pub database: Option<String>,
+}
+
+/// `[runner]`: where training and evaluation jobs run.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunnerConfig {
+    pub kind: RunnerKind,
+    /// The Ray cluster (`HOST:PORT` of its GCS, as `ray start --head` prints) for `kind = "ray"`.
+    pub address: Option<String>,
+}
+
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum RunnerKind {
+    /// Supervised local processes.
+    #[default]
+    Local,
+    /// Each job a Ray task on the cluster at `address`.
+    Ray,
 }
 
 /// One model the scheduler keeps fine-tuning: Algorithm 1 of the paper, run continuously.

@@ -33,26 +33,30 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
 
-# Headless Chromium for the browser tests (tests/browser.py drives it through Playwright's
-# executable_path; Playwright's own browser download does not work here): Debian's package,
-# installed when missing and apt-get can run (root or passwordless sudo). Without it those
-# tests skip and say why.
-if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
+# Debian packages the tests need, installed when missing and apt-get can run (root or
+# passwordless sudo): headless Chromium for the browser tests (tests/browser.py drives it through
+# Playwright's executable_path; Playwright's own browser download does not work here), and
+# PostgreSQL 15 for the registry and scheduler suites on PostgreSQL (tests start a private server
+# with initdb + pg_ctl). Without them those tests skip and say why.
+APT_WANT=()
+command -v chromium >/dev/null 2>&1 || APT_WANT+=(chromium)
+ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || APT_WANT+=(postgresql)
+if [ ${#APT_WANT[@]} -gt 0 ] && command -v apt-get >/dev/null 2>&1; then
   SUDO=()
   if [ "$(id -u)" -ne 0 ]; then
     if command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then SUDO=(sudo -n); else SUDO=(none); fi
   fi
   if [ "${SUDO[*]}" = none ]; then
-    echo "setup: chromium is missing and apt-get needs root: the browser tests will skip (apt-get install chromium)" >&2
+    echo "setup: ${APT_WANT[*]} missing and apt-get needs root: their tests will skip (apt-get install ${APT_WANT[*]})" >&2
   else
-    echo "setup: installing chromium (apt-get)"
+    echo "setup: installing ${APT_WANT[*]} (apt-get)"
     APT_LOG=$(mktemp)
     if "${SUDO[@]}" env DEBIAN_FRONTEND=noninteractive apt-get update -qq >"$APT_LOG" 2>&1 &&
-       "${SUDO[@]}" env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >>"$APT_LOG" 2>&1; then
+       "${SUDO[@]}" env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${APT_WANT[@]}" >>"$APT_LOG" 2>&1; then
       rm -f "$APT_LOG"
     else
       tail -n 20 "$APT_LOG" >&2
-      echo "setup: apt-get install chromium failed (log: $APT_LOG): the browser tests will skip" >&2
+      echo "setup: apt-get install ${APT_WANT[*]} failed (log: $APT_LOG): their tests will skip" >&2
     fi
   fi
 fi

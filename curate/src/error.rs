@@ -89,6 +89,10 @@ pub enum CurateError {
         source: object_store::Error,
     },
 
+    /// A remote dataset's URL, settings or objects are not what they must be.
+    #[error("{url}: {reason}")]
+    Remote { url: String, reason: String },
+
     /// A commit, checkpoint or the log as a whole is not what it must be.
     #[error("{path}: {reason}")]
     Log { path: String, reason: String },
@@ -169,6 +173,7 @@ impl CurateError {
             NotFound { .. } => "not_found",
             Image { .. } => "image",
             Store { .. } => "store",
+            Remote { .. } => "remote",
             Log { .. } => "log",
             VersionConflict { .. } => "version_conflict",
             TooManyRetries { .. } => "too_many_retries",
@@ -197,6 +202,7 @@ impl CurateError {
             | NeedsRepair { path, .. }
             | LockTimeout { path, .. } => Some(path.display().to_string()),
             Store { path, .. } | Log { path, .. } => Some(path.clone()),
+            Remote { url, .. } => Some(url.clone()),
             PublishPending { source, .. } => source.file(),
             _ => None,
         }

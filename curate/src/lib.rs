@@ -23,6 +23,7 @@ pub mod options;
 mod parquet_io;
 pub mod pipeline;
 pub mod reader;
+pub mod remote;
 pub mod select;
 pub mod stage;
 pub mod stats;

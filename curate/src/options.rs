@@ -12,6 +12,19 @@ pub struct StoreOptions {
     /// How long a writer waits for another that is publishing before giving up with
     /// `lock_timeout` (a stalled writer must not hold the others forever).
     pub lock_timeout: Duration,
+    /// Set for a writer of a remote dataset's mirror (`crate::remote`): commits are won on the
+    /// remote first and published there after the mirror.
+    pub upstream: Option<crate::remote::Upstream>,
+}
+
+impl StoreOptions {
+    /// These options for the mirror alone (pulls, and readers of it).
+    pub fn without_upstream(&self) -> StoreOptions {
+        StoreOptions {
+            upstream: None,
+            ..self.clone()
+        }
+    }
 }
 
 impl Default for StoreOptions {
@@ -19,6 +32,7 @@ impl Default for StoreOptions {
         StoreOptions {
             checkpoint_interval: CHECKPOINT_INTERVAL,
             lock_timeout: Duration::from_secs(60),
+            upstream: None,
         }
     }
 }

@@ -803,6 +803,9 @@ impl Dataset {
         self.ensure_linked()?;
         let rf = repair::roll_forward(&self.log, &self.layout, Some(self.snap.clone()))?;
         self.take(rf.snapshot);
+        if let Some(up) = &self.opts.upstream {
+            up.publish(&self.log, &self.snap)?;
+        }
         Ok(())
     }
 

@@ -176,8 +176,28 @@ fn read_recording(py: Python<'_>, path: PathBuf) -> PyResult<Py<PyAny>> {
 }
 
 /// The dataset a Python caller names: a `DatasetRef` (`DIR`, `DIR@N`, `DIR@HEAD~k`, parsed
-/// as every `collab-data` command parses it), or `DIR` with `version=N`.
+/// as every `collab-data` command parses it), or `DIR` with `version=N`. An `s3://` one is
+/// its local mirror, pulled (GIL released), with the environment's `AWS_*` and
+/// `COLLAB_CACHE` settings, as `collab-data` reads them.
 fn dataset_ref(
+    py: Python<'_>,
+    dataset: &Path,
+    version: Option<u64>,
+) -> PyResult<collab_curate::DatasetRef> {
+    let r = parse_dataset_ref(py, dataset, version)?;
+    py.detach(|| {
+        collab_curate::remote::local_ref(
+            &r,
+            &collab_curate::remote::RemoteSettings::from_env(),
+            &collab_curate::StoreOptions::default(),
+            collab_curate::remote::Need::Version,
+        )
+    })
+    .map(|(local, _)| local)
+    .map_err(|e| dataset_err(py, e))
+}
+
+fn parse_dataset_ref(
     py: Python<'_>,
     dataset: &Path,
     version: Option<u64>,

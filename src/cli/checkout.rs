@@ -21,7 +21,10 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let r = versions::checkout_ref(&args.target, &args.out)?;
+    let r = versions::checkout_ref(
+        &super::remote::local_ref(&args.target, super::remote::Need::Version)?,
+        &args.out,
+    )?;
     let root = args.target.path();
     if args.json {
         print_json(&json!({

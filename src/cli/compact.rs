@@ -32,8 +32,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         episodes_file_bytes: args.episodes_file_mb.map(|m| m << 20),
         ..Default::default()
     };
-    let r =
-        collab_curate::versions::compact::compact(&args.dataset, &super::store_options(), &opts)?;
+    let (dataset, store) = super::remote::writer(&args.dataset)?;
+    let r = collab_curate::versions::compact::compact(&dataset, &store, &opts)?;
     if args.json {
         print_json(&r)?;
         return Ok(ExitCode::SUCCESS);

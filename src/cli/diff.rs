@@ -31,10 +31,11 @@ fn shares(s: &Share) -> String {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let log = versions::open_log(&args.dataset)?;
+    let local = super::remote::local_path(&args.dataset, super::remote::Need::All)?;
+    let log = versions::open_log(&local)?;
     let a = versions::resolve_version(&log, &args.a)?;
     let b = versions::resolve_version(&log, &args.b)?;
-    let d = versions::diff(&args.dataset, a, b)?;
+    let d = versions::diff(&local, a, b)?;
     if args.json {
         print_json(&d)?;
         return Ok(ExitCode::SUCCESS);

@@ -71,7 +71,10 @@ pub fn episode_json(ep: &EpisodeRecord) -> Value {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let reader = DatasetReader::open_ref(&args.ds.dataset)?;
+    let reader = DatasetReader::open_ref(&super::remote::local_ref(
+        &args.ds.dataset,
+        super::remote::Need::Version,
+    )?)?;
     let kept: Vec<&EpisodeRecord> = args.filter().apply(reader.episodes()?);
     if args.ds.json {
         print_json(&kept.iter().map(|e| episode_json(e)).collect::<Vec<_>>())?;

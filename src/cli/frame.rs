@@ -25,7 +25,10 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let reader = DatasetReader::open_ref(&args.dataset)?;
+    let reader = DatasetReader::open_ref(&super::remote::local_ref(
+        &args.dataset,
+        super::remote::Need::Version,
+    )?)?;
     let camera = match args.camera {
         Some(c) => c,
         None => {

@@ -47,6 +47,7 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    super::remote::local_only(&args.dataset, "gc")?;
     let r = collab_curate::gc_with(
         &args.dataset,
         &collab_curate::GcOptions {

@@ -14,7 +14,10 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let reader = DatasetReader::open_ref(&args.ds.dataset)?;
+    let reader = DatasetReader::open_ref(&super::remote::local_ref(
+        &args.ds.dataset,
+        super::remote::Need::Version,
+    )?)?;
     let mut summary = summary(&reader)?;
     // Named as the user named it (the live path), with the version read.
     summary["dataset"] = json!(args.ds.dataset.path());

@@ -50,16 +50,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         (false, Some(dir)) => QuarantinePolicy::Folder(dir),
         (false, None) => QuarantinePolicy::Dataset,
     };
+    let (dataset, store) = super::remote::writer(&args.dataset)?;
     let settings = Settings {
         repo_id: args.repo_id,
         quarantine,
         batch_bytes: args.batch_mib << 20,
         tool: TOOL.into(),
-        store: super::store_options(),
+        store,
         ..Settings::default()
     };
     let mut ui = Ui::new(args.quiet);
-    let report = pipeline::ingest(&args.dataset, &args.recordings, &settings, &mut ui)?;
+    let mut report = pipeline::ingest(&dataset, &args.recordings, &settings, &mut ui)?;
+    // Named as the user named it (an s3:// URL, not its mirror).
+    report.dataset = args.dataset.clone();
     ui.finish();
     if args.json {
         print_json(&report)?;

@@ -37,7 +37,10 @@ pub(crate) fn commit_json(c: &Commit) -> Value {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let root = &super::unpinned(&args.ds.dataset, "log")?;
+    super::unpinned(&args.ds.dataset, "log")?;
+    let root = &super::remote::local_ref(&args.ds.dataset, super::remote::Need::Log)?
+        .path()
+        .to_path_buf();
     let log = versions::open_log(root)?;
     let Some(head) = log.head()? else {
         anyhow::bail!(

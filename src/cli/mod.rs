@@ -2,6 +2,7 @@
 
 mod checkout;
 mod compact;
+mod copy;
 mod diff;
 mod episodes;
 mod frame;
@@ -12,6 +13,7 @@ pub(crate) mod log;
 mod output;
 mod quarantine;
 pub(crate) mod registry;
+pub(crate) mod remote;
 mod repair;
 mod report;
 mod show;
@@ -72,6 +74,9 @@ pub enum Command {
     /// Analytics over the episodes table: `report operators` (human effort and learning).
     Report(report::Args),
     Compact(compact::Args),
+    /// Copy a dataset with its whole history to another store (a local folder <->
+    /// s3://BUCKET/PREFIX), then read every object back and check it there.
+    Copy(copy::Args),
 }
 
 /// Who judged a recording, as quarantine reason files record it.
@@ -148,6 +153,7 @@ pub fn main() -> ExitCode {
         Command::Registry(a) => registry::run(a),
         Command::Report(a) => report::run(a),
         Command::Compact(a) => compact::run(a),
+        Command::Copy(a) => copy::run(a),
     };
     match result {
         Ok(code) => code,

@@ -16,6 +16,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    super::remote::local_only(&args.dataset, "repair")?;
     let r = collab_curate::repair(&args.dataset, &super::store_options())?;
     if args.json {
         print_json(&r)?;

@@ -44,7 +44,10 @@ fn frame_json(f: &EpisodeFrames, i: usize, tasks: &[String]) -> Value {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let reader = DatasetReader::open_ref(&args.ds.dataset)?;
+    let reader = DatasetReader::open_ref(&super::remote::local_ref(
+        &args.ds.dataset,
+        super::remote::Need::Version,
+    )?)?;
     let episode = reader.episode(args.episode)?;
     let frames = reader.frames(args.episode)?;
     let n = args

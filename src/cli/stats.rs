@@ -24,7 +24,10 @@ fn compact(v: &[f64]) -> String {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let reader = DatasetReader::open_ref(&args.ds.dataset)?;
+    let reader = DatasetReader::open_ref(&super::remote::local_ref(
+        &args.ds.dataset,
+        super::remote::Need::Version,
+    )?)?;
     let stats = reader
         .stats()?
         .ok_or_else(|| anyhow::anyhow!("{}: meta/stats.json is missing", args.ds.dataset))?;

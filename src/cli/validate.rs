@@ -33,9 +33,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         },
         ..Default::default()
     };
-    let violations = collab_curate::versions::with_version_root(&args.ds.dataset, |root| {
-        validate_with(root, &opts)
-    })?;
+    let local = super::remote::local_ref(&args.ds.dataset, super::remote::Need::Version)?;
+    let violations =
+        collab_curate::versions::with_version_root(&local, |root| validate_with(root, &opts))?;
     let images = if args.shallow { "headers" } else { "decoded" };
     if args.ds.json {
         let rows: Vec<_> = violations

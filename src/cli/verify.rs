@@ -12,7 +12,10 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let root = &super::unpinned(&args.ds.dataset, "verify")?;
+    super::unpinned(&args.ds.dataset, "verify")?;
+    let root = &super::remote::local_ref(&args.ds.dataset, super::remote::Need::All)?
+        .path()
+        .to_path_buf();
     let r = collab_curate::verify(root)?;
     if args.ds.json {
         print_json(&r)?;

@@ -5,7 +5,9 @@
 //!
 //! - `COLLAB_FAULT=after-commit` makes the process abort (no destructors, no cleanup: what a
 //!   SIGKILL leaves) when it reaches that point. Several points may be listed, comma
-//!   separated; `point=sleep:MS` sleeps there instead (to widen a race window).
+//!   separated; `point=sleep:MS` sleeps there instead (to widen a race window);
+//!   `point=wait:PATH` creates `PATH.reached` there and blocks until `PATH` exists (at most
+//!   two minutes), so a test orders two processes exactly (force a lost race) without sleeps.
 //! - In-process tests call [`inject`]: the point then returns
 //!   [`CurateError::InjectedFault`] on this thread, and the caller stops without cleaning up,
 //!   as if it had died there.
@@ -41,10 +43,21 @@ pub const POINTS: [&str; 8] = [
     "before-checkpoint",
 ];
 
+/// The points only an append to a remote dataset (`crate::remote`) passes, besides [`POINTS`].
+pub const REMOTE_POINTS: [&str; 2] = [
+    // staged files uploaded to the remote staging, the remote commit not tried (between
+    // `before-commit` and `after-commit`)
+    "remote-staged",
+    // published in the mirror, the first file uploaded to its place on the remote, the others
+    // not (after `before-checkpoint`)
+    "remote-mid-publish",
+];
+
 #[cfg(feature = "fault-injection")]
 enum Action {
     Abort,
     Sleep(Duration),
+    Wait(std::path::PathBuf),
 }
 
 #[cfg(feature = "fault-injection")]
@@ -58,11 +71,14 @@ fn from_env() -> &'static Vec<(String, Action)> {
             .filter(|s| !s.trim().is_empty())
             .map(|item| {
                 let item = item.trim();
-                match item.split_once("=sleep:") {
-                    Some((p, ms)) => (
+                if let Some((p, ms)) = item.split_once("=sleep:") {
+                    return (
                         p.to_string(),
                         Action::Sleep(Duration::from_millis(ms.parse().unwrap_or(0))),
-                    ),
+                    );
+                }
+                match item.split_once("=wait:") {
+                    Some((p, path)) => (p.to_string(), Action::Wait(path.into())),
                     None => (item.to_string(), Action::Abort),
                 }
             })
@@ -85,14 +101,20 @@ pub fn inject(point: Option<&str>) {
 #[cfg(not(feature = "fault-injection"))]
 #[inline(always)]
 pub(crate) fn point(name: &'static str) -> Result<()> {
-    debug_assert!(POINTS.contains(&name), "unknown fault point {name}");
+    debug_assert!(
+        POINTS.contains(&name) || REMOTE_POINTS.contains(&name),
+        "unknown fault point {name}"
+    );
     Ok(())
 }
 
 /// A kill point.
 #[cfg(feature = "fault-injection")]
 pub(crate) fn point(name: &'static str) -> Result<()> {
-    debug_assert!(POINTS.contains(&name), "unknown fault point {name}");
+    debug_assert!(
+        POINTS.contains(&name) || REMOTE_POINTS.contains(&name),
+        "unknown fault point {name}"
+    );
     if INJECTED.with(|f| f.borrow().as_deref() == Some(name)) {
         return Err(CurateError::InjectedFault { point: name });
     }
@@ -104,6 +126,14 @@ pub(crate) fn point(name: &'static str) -> Result<()> {
                     std::process::abort();
                 }
                 Action::Sleep(d) => std::thread::sleep(*d),
+                Action::Wait(release) => {
+                    let reached = release.with_extension("reached");
+                    let _ = std::fs::write(&reached, name);
+                    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+                    while !release.exists() && std::time::Instant::now() < deadline {
+                        std::thread::sleep(Duration::from_millis(10));
+                    }
+                }
             }
         }
     }

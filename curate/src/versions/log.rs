@@ -214,6 +214,9 @@ impl Log {
     /// Creates the commit's version if no other writer has (put-if-absent).
     pub(crate) fn try_commit(&self, c: &Commit) -> Result<Put> {
         let bytes = serde_json::to_vec(c).expect("a commit serializes");
+        if let Some(up) = &self.opts.upstream {
+            return up.commit(self, c, bytes);
+        }
         self.store.put_if_absent(&commit_path(c.version), bytes)
     }
 

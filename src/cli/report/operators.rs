@@ -21,7 +21,10 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let reader = DatasetReader::open_ref(&args.ds.dataset)?;
+    let reader = DatasetReader::open_ref(&crate::cli::remote::local_ref(
+        &args.ds.dataset,
+        crate::cli::remote::Need::Version,
+    )?)?;
     let report = operators_report(reader.episodes()?);
     let doc = json!({
         "dataset": args.ds.dataset.path(),

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -41,12 +42,14 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def s3_endpoint():
+def s3_endpoint(tmp_path_factory):
     port = _free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-    )
+    # Its request log goes to a file: a pipe nobody reads fills up and stalls the server.
+    log = tmp_path_factory.mktemp("moto") / "moto.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)], stdout=out, stderr=out
+        )
     deadline = time.monotonic() + 60
     while True:
         try:
@@ -55,7 +58,7 @@ def s3_endpoint():
         except OSError:
             if proc.poll() is not None or time.monotonic() > deadline:
                 proc.kill()
-                pytest.fail(f"moto's S3 server did not start: {proc.stderr.read().decode()[-2000:]}")
+                pytest.fail(f"moto's S3 server did not start: {log.read_text(errors='replace')[-2000:]}")
             time.sleep(0.05)
     yield f"http://127.0.0.1:{port}"
     proc.terminate()
@@ -213,7 +216,8 @@ def test_a_kill_at_any_point_on_s3_leaves_a_dataset_another_machine_reads_whole(
     keys = bucket.keys("ds/")
     for f in ("data/chunk-000/file-001.parquet", "meta/episodes/chunk-000/file-001.parquet"):
         assert f"ds/{f}" in keys, f"{f} is in place on the remote after the rerun"
-    committed_staging = {json.loads(keys[k]).get("staging") for k in keys if k.startswith("ds/_collab/log/0")}
+    commits = [k for k in keys if re.fullmatch(r"ds/_collab/log/\d{20}\.json", k)]
+    committed_staging = {json.loads(keys[k]).get("staging") for k in commits}
     assert not [k for k in keys if any(s and k.startswith(f"ds/{s}/") for s in committed_staging)]
 
 

@@ -362,16 +362,35 @@ impl Upstream {
             .into_iter()
             .map(|l| (l.rel, l.size))
             .collect();
-        let uploads: Vec<(PathBuf, String)> = snap
+        // The newest commit's files are in the remote staging already: copied there, server
+        // side, not sent again. Others (a crashed writer's, pulled from its staging) go up.
+        let staged: HashMap<String, String> = match local.read(snap.version)? {
+            Some(Commit {
+                staging: Some(st),
+                files_added,
+                ..
+            }) => files_added
+                .into_iter()
+                .map(|f| {
+                    let from = format!("{st}/{}", f.path);
+                    (f.path, from)
+                })
+                .collect(),
+            _ => HashMap::new(),
+        };
+        let missing: Vec<&FileEntry> = snap
             .files
             .iter()
             .filter(|f| present.get(&f.path) != Some(&f.size))
-            .map(|f| (root.join(&f.path), f.path.clone()))
             .collect();
-        if let Some((first, rest)) = uploads.split_first() {
-            remote.upload_many(std::slice::from_ref(first))?;
-            fault::point("remote-mid-publish")?;
-            remote.upload_many(rest)?;
+        for (i, f) in missing.iter().enumerate() {
+            match staged.get(&f.path) {
+                Some(from) if remote.size(from)? == Some(f.size) => remote.copy(from, &f.path)?,
+                _ => remote.upload(&root.join(&f.path), &f.path)?,
+            }
+            if i == 0 {
+                fault::point("remote-mid-publish")?;
+            }
         }
         self.clear_staging(local, snap.version)?;
         self.push_log(local)

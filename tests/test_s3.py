@@ -359,3 +359,27 @@ def test_collabd_keeps_its_datasets_on_s3(bucket, tmp_path, rng):
     # The service's copies are only a mirror under its data_dir; nothing under datasets/.
     assert (tmp_path / "svc" / "cache" / "s3" / bucket.name / "fleet" / "mt10.collab").is_dir()
     assert not list((tmp_path / "svc" / "datasets").glob("mt10*"))
+
+
+def test_collab_train_reads_a_pinned_s3_version_and_records_its_commit(bucket, tmp_path, rng):
+    pytest.importorskip("torch")
+    import hashlib
+
+    record(tmp_path / "a.mcap", rng, [6, 5], "rec-a")
+    record(tmp_path / "b.mcap", rng, [4], "rec-b")
+    bucket.ingest("writer", "ds", tmp_path / "a.mcap")
+    bucket.ingest("writer", "ds", tmp_path / "b.mcap")
+    out = tmp_path / "run"
+    tiny = ["--model-arg", "d_model=16", "encoder_widths=[8]", "encoder_pool=2", "encoder_out_dim=16", "head_hidden=16"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "collab", "train", "--dataset", bucket.url("ds") + "@1", "--model", "vla-flow",
+         "--steps", "3", "--batch", "4", "--out", str(out), "--seed", "1", "--no-progress", *tiny],
+        capture_output=True, text=True, env=bucket.env("trainer"),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lineage = json.loads((out / "checkpoint" / "lineage.json").read_text())
+    ds = lineage["dataset"]
+    assert ds["version"] == 1 and ds["ref"].startswith(bucket.url("ds"))
+    commit = bucket.client.get_object(Bucket=bucket.name, Key="ds/_collab/log/00000000000000000001.json")["Body"].read()
+    assert ds["commit"]["sha256"] == hashlib.sha256(commit).hexdigest()
+    assert (ds["dir"], ds["frames_total"]) == (bucket.url("ds"), 11)  # version 1's frames, not HEAD's 15

@@ -235,10 +235,19 @@ fn dataset_info(py: Python<'_>, dataset: PathBuf, version: Option<u64>) -> PyRes
 
 /// The bytes of version `version`'s commit as committed (from its log file, or from the log
 /// segment gc packed it into), or None where the log has no such version. Raises
-/// DatasetError for a dataset without a readable log.
+/// DatasetError for a dataset without a readable log. An `s3://` dataset's log is pulled
+/// into its mirror first.
 #[pyfunction]
 fn commit_bytes(py: Python<'_>, dataset: PathBuf, version: u64) -> PyResult<Option<Vec<u8>>> {
-    py.detach(|| collab_curate::versions::open_log(&dataset)?.commit_bytes(version))
+    py.detach(|| {
+        let (local, _) = collab_curate::remote::local_ref(
+            &collab_curate::DatasetRef::head(&dataset),
+            &collab_curate::remote::RemoteSettings::from_env(),
+            &collab_curate::StoreOptions::default(),
+            collab_curate::remote::Need::Log,
+        )?;
+        collab_curate::versions::open_log(local.path())?.commit_bytes(version)
+    })
         .map(|b| b.map(|b| b.to_vec()))
         .map_err(|e| dataset_err(py, e))
 }

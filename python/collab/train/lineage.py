@@ -44,6 +44,14 @@ def commit_record(dataset_dir: str | Path, version: int | None) -> dict[str, Any
     or None (a dataset without a log)."""
     if version is None:
         return None
+    if str(dataset_dir).lower().startswith("s3://"):
+        # The remote log, through the native core (it pulls the log into the mirror).
+        from collab import _core
+
+        data = _core.commit_bytes(str(dataset_dir), int(version))
+        if data is None:
+            return None
+        return _record(f"{str(dataset_dir).rstrip('/')}/_collab/log/{int(version):020d}.json", data)
     d = log_dir(dataset_dir)
     if d is None:
         return None
@@ -57,12 +65,16 @@ def commit_record(dataset_dir: str | Path, version: int | None) -> dict[str, Any
         from collab import _core
 
         data = _core.commit_bytes(str(dataset_dir), int(version)) or b""
+    return _record(str(entry.resolve()), data)
+
+
+def _record(log_entry: str, data: bytes) -> dict[str, Any]:
     try:
         doc = json.loads(data)
     except json.JSONDecodeError:
         doc = {}
     return {
-        "log_entry": str(entry.resolve()),
+        "log_entry": log_entry,
         "sha256": hashlib.sha256(data).hexdigest(),
         "txn": doc.get("txn"),
         "timestamp": doc.get("timestamp"),

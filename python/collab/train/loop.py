@@ -282,7 +282,7 @@ def train(cfg: TrainConfig, *, stdout: TextIO | None = None) -> TrainResult:
         n_frames = len(loader)
         positions = loader.indices()
         dataset_rec = {
-            "dir": str(Path(ds_dir).absolute()),
+            "dir": ds_dir if str(ds_dir).lower().startswith("s3://") else str(Path(ds_dir).absolute()),
             "ref": cfg.dataset,
             "version": version,
             "commit": commit_record(ds_dir, version),

@@ -15,12 +15,14 @@ by its own script or with ``bench/run --only NAME``:
     train     bench/train_throughput.py        samples/s, a VLA head fed by FrameLoader vs LeRobotDataset+DataLoader
     deploy    bench/deploy_query_vs_mlflow.py  req/s, collabd's deployment query vs MLflow's registry
     upload    bench/upload_ingest.py           frames/s, 4 clients uploading to collabd vs local collab-data ingest
+    ray       bench/ray_eval.py                episodes/s, MT10 evaluation on Ray (2 CPUs) vs 2 local workers
+    s3        bench/s3_io.py                   frames/s, ingest and random reads on S3 (moto) vs local disk
 
 Writes OUT/bench_run.json (machine, date, git commit, mode; per row: benchmark, metric, unit,
 ours, peer, peer_value, ratio, wall_s, command, status ok / failed / skipped with its reason
 or error tail) and OUT/bench_run.md (the table under a machine + date header). ``ratio`` is
 ours / peer; every metric is higher-is-better, so a ratio above 1 means ours is ahead (for
-``overhead`` and ``upload`` the peer is our own baseline: 1.0 would be no cost at all). A
+``overhead``, ``upload`` and ``ray`` the peer is our own baseline: 1.0 would be no cost at all). A
 failing benchmark is reported as failed and the rest still run; the exit status is 1 if any
 failed. The benchmarks' own JSON and logs stay under --work (git-ignored).
 
@@ -149,6 +151,29 @@ def x_upload(j: dict) -> list[Row]:
                 all_frames_landed=j["all_frames_landed"])]
 
 
+def x_ray(j: dict) -> list[Row]:
+    e = j["episodes_per_s"]
+    s = j["settings"]
+    return [row(f"evaluation episodes/s on Ray ({s['ray_cpus']} CPUs)", "episodes/s", e["ray"],
+                f"local worker processes ({s['workers']})", e["local"], episodes=j["episodes"],
+                same_outcomes=j["same_outcomes"],
+                projected_episodes_per_s={n: p["episodes_per_s"] for n, p in j["projection"].items()},
+                note="one node; N machines: arithmetic (N x the one-node figure), not measured")]
+
+
+def x_s3(j: dict) -> list[Row]:
+    i, r = j["ingest"], j["read"]
+    return [
+        row("ingest frames/s to S3 (moto, loopback)", "frames/s", i["s3"]["fps"], "collab-data ingest to local disk",
+            i["local"]["fps"], frames=j["frames"], bytes=j["bytes"]),
+        row("random-access read frames/s from S3, cold (pull included)", "frames/s", r["s3_cold"]["fps_with_open"],
+            "FrameLoader on local disk (open included)", r["local"]["fps_with_open"], batch=r["batch"],
+            batches=r["batches"], pull_s=r["s3_cold"]["open_s"]),
+        row("random-access read frames/s from S3, warm mirror", "frames/s", r["s3_warm"]["fps"],
+            "FrameLoader on local disk", r["local"]["fps"], batch=r["batch"], batches=r["batches"]),
+    ]
+
+
 BENCHES = [
     Bench("ingest", "ingest vs LeRobot's writer", "ingest_vs_lerobot.py",
           ["--episodes", "100", "--frames", "200"], ["--episodes", "10", "--frames", "100"],
@@ -179,6 +204,13 @@ BENCHES = [
     Bench("upload", "upload ingest vs local ingest", "upload_ingest.py",
           ["--frames", "120000", "--files-per-client", "4", "--no-per-file"], ["--quick", "--no-per-file"],
           x_upload, ["upload ingest frames/s (4 clients)"], needs=["collab-data", "collabd"]),
+    Bench("ray", "MT10 evaluation on Ray vs local", "ray_eval.py", [], ["--quick"],
+          x_ray, ["evaluation episodes/s on Ray (2 CPUs)"],
+          note="starts its own one-node Ray cluster on loopback (ray start --head, private temp dir)"),
+    Bench("s3", "datasets on S3 vs local disk", "s3_io.py", [], ["--quick"],
+          x_s3, ["ingest frames/s to S3 (moto, loopback)", "random-access read frames/s from S3, cold (pull included)",
+                 "random-access read frames/s from S3, warm mirror"], needs=["collab-data"],
+          note="starts moto's S3 server on 127.0.0.1 (no network: what the protocol costs, not a bucket's latency)"),
 ]
 BY_NAME = {b.name: b for b in BENCHES}
 

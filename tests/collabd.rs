@@ -4,6 +4,10 @@
 #[path = "support/recordings.rs"]
 mod recordings;
 
+/// The private PostgreSQL server of the registry's tests (one harness for both crates).
+#[path = "../registry/tests/common/postgres.rs"]
+mod pg;
+
 use serde_json::Value;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -57,7 +61,7 @@ fn serve(dir: &Path, tokens: Value, env: &[(&str, &str)]) -> Server {
         .arg(dir.join("collabd.toml"))
         .env_remove("COLLAB_FAULT")
         .stdout(Stdio::piped())
-        .stderr(Stdio::null());
+        .stderr(service_log(dir));
     for (k, v) in env {
         cmd.env(k, v);
     }
@@ -73,6 +77,16 @@ fn serve(dir: &Path, tokens: Value, env: &[(&str, &str)]) -> Server {
         tokens,
         dir: dir.to_path_buf(),
     }
+}
+
+/// `collabd.log` in the service's folder (appended across restarts): what a failed
+/// scheduler test shows.
+fn service_log(dir: &Path) -> Stdio {
+    std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join("collabd.log"))
+        .map_or_else(|_| Stdio::null(), Stdio::from)
 }
 
 fn agent() -> ureq::Agent {
@@ -793,4 +807,610 @@ fn walk_parquet(dir: &Path) -> usize {
                 .sum()
         })
         .unwrap_or(0)
+}
+
+// ---- the scheduler, on SQLite and on PostgreSQL ---------------------------------------------
+
+/// A stand-in for `collab train` / `collab evaluate` that writes at once what collabd reads:
+/// a checkpoint (weights `weights of <job>`, lineage naming the dataset version and the
+/// `--init` parent) and `collab.evaluation.v1` results (a round-K candidate solves 2K of the
+/// episodes, so each round's is better). Every start appends `CMD JOB OUT PID` to `calls`; a
+/// job with a `hold-<job>` file in `flags` waits (bounded) for `go-<job>`.
+const FAKE_COLLAB: &str = r#"#!/bin/sh
+calls='@CALLS@'
+flags='@FLAGS@'
+cmd=$1; shift
+out= init= dataset= policy= per_task=1 seed_set= mode=policy suite=MT10 tasks=
+while [ $# -gt 0 ]; do
+  case $1 in
+    --out) out=$2; shift 2 ;;
+    --init) init=$2; shift 2 ;;
+    --dataset) dataset=$2; shift 2 ;;
+    --policy) policy=${2#ckpt:}; shift 2 ;;
+    --episodes-per-task) per_task=$2; shift 2 ;;
+    --seed-set) seed_set=$2; shift 2 ;;
+    --mode) mode=$2; shift 2 ;;
+    --suite) suite=$2; shift 2 ;;
+    --tasks) tasks=$2; shift 2 ;;
+    *) shift ;;
+  esac
+done
+id=$(basename "$(dirname "$out")")
+echo "$cmd $id $out $$" >> "$calls"
+if [ -e "$flags/hold-$id" ]; then
+  echo '{"event": "progress", "fraction": 0.5}'
+  n=0
+  while [ ! -e "$flags/go-$id" ]; do
+    n=$((n + 1))
+    if [ "$n" -gt 1200 ]; then exit 3; fi
+    sleep 0.05
+  done
+fi
+sha() { sha256sum "$1" | cut -d' ' -f1; }
+case $cmd in
+train)
+  ck=$out/checkpoint
+  mkdir -p "$ck"
+  printf 'weights of %s' "$id" > "$ck/model.safetensors"
+  echo '{"policy": "fake"}' > "$ck/config.json"
+  parent=null
+  if [ -n "$init" ]; then
+    parent="{\"path\": \"$init\", \"sha256\": \"$(sha "$init/model.safetensors")\"}"
+  fi
+  printf '{"format": "collab.lineage.v1", "model": "fake", "steps": 1, "dataset": {"dir": "%s", "version": %s}, "parent": %s, "config": {}, "selection": {}}\n' \
+    "${dataset%@*}" "${dataset##*@}" "$parent" > "$ck/lineage.json"
+  ;;
+evaluate)
+  round=$(sed -n 's/.*-r\([0-9]*\)-train$/\1/p' "$policy/model.safetensors")
+  eps= i=0
+  while [ "$i" -lt "$per_task" ]; do
+    ok=false
+    if [ "$i" -lt $((2 * round)) ]; then ok=true; fi
+    eps="$eps${eps:+, }{\"task\": \"$tasks\", \"variant\": $i, \"seed\": $((1000 + i)), \"success\": $ok, \"steps\": 10, \"expert_steps\": 0}"
+    i=$((i + 1))
+  done
+  printf '{"schema": "collab.evaluation.v1", "config": {"suite": "%s", "tasks": ["%s"], "seed_set": "%s", "mode": "%s", "episodes_per_task": %s, "expert": null, "checkpoint": {"path": "%s", "model_sha256": "%s"}}, "summary": {}, "episodes": [%s]}\n' \
+    "$suite" "$tasks" "$seed_set" "$mode" "$per_task" "$policy" "$(sha "$policy/model.safetensors")" "$eps" > "$out"
+  ;;
+*) echo "fake collab: no command $cmd" >&2; exit 2 ;;
+esac
+"#;
+
+/// Writes the fake `collab` into `dir` (its calls log and flag files there too).
+fn fake_collab(dir: &Path) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let script = dir.join("fake-collab.sh");
+    let text = FAKE_COLLAB
+        .replace("@CALLS@", dir.join("calls.log").to_str().unwrap())
+        .replace("@FLAGS@", dir.to_str().unwrap());
+    std::fs::write(&script, text).unwrap();
+    script
+}
+
+/// One start of a fake job, as its calls log line says.
+#[derive(Debug, Clone)]
+struct Call {
+    cmd: String,
+    job: String,
+    out: String,
+    pid: i32,
+}
+
+fn calls(fake_dir: &Path) -> Vec<Call> {
+    std::fs::read_to_string(fake_dir.join("calls.log"))
+        .unwrap_or_default()
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split(' ').collect();
+            Call {
+                cmd: f[0].into(),
+                job: f[1].into(),
+                out: f[2].into(),
+                pid: f[3].parse().unwrap(),
+            }
+        })
+        .collect()
+}
+
+fn starts(fake_dir: &Path, job: &str) -> Vec<Call> {
+    calls(fake_dir)
+        .into_iter()
+        .filter(|c| c.job == job)
+        .collect()
+}
+
+/// Where the scheduler's config differs from `collabd init`'s: the fake `collab`, fast polls,
+/// one model on `dataset` (a name under `datasets/`, or an absolute path), gate rules every
+/// better candidate passes, and `[registry]` (`database`, shared `dir`, `lease_s`).
+struct Sched<'a> {
+    fake: &'a Path,
+    dataset: &'a str,
+    database: Option<&'a str>,
+    registry_dir: Option<&'a Path>,
+    lease_s: f64,
+}
+
+impl Sched<'_> {
+    fn edit(&self, dir: &Path, text: String) -> String {
+        std::fs::write(
+            dir.join("gate.toml"),
+            "min_episodes = 4\nalpha = 1.0\nmin_mean_gain = 0.0\n",
+        )
+        .unwrap();
+        let mut t = text
+            .replace(
+                "collab = [\"collab\"]",
+                &format!(
+                    "collab = [\"/bin/sh\", {:?}]",
+                    self.fake.display().to_string()
+                ),
+            )
+            .replace("poll_s = 2.0", "poll_s = 0.1");
+        assert!(t.contains("/bin/sh") && t.contains("poll_s = 0.1"), "{t}");
+        t.push_str(&format!(
+            r#"
+[[models]]
+name = "m"
+dataset = {:?}
+rules = "gate.toml"
+[models.buffer]
+expert_frames = 2
+expert_episodes = 2
+[models.train]
+retries = 0
+backoff_s = 0.0
+[models.evaluate]
+tasks = ["reach-v3"]
+episodes_per_task = 4
+retries = 0
+backoff_s = 0.0
+
+[registry]
+lease_s = {:?}
+"#,
+            self.dataset, self.lease_s
+        ));
+        if let Some(db) = self.database {
+            t.push_str(&format!("database = {db:?}\n"));
+        }
+        if let Some(d) = self.registry_dir {
+            t.push_str(&format!("dir = {:?}\n", d.display().to_string()));
+        }
+        t
+    }
+}
+
+/// Polls `done` until it holds (every 20 ms, at most `secs`); the service logs on failure.
+fn wait_until(what: &str, secs: u64, logs: &[&Path], mut done: impl FnMut() -> bool) {
+    let t0 = std::time::Instant::now();
+    while !done() {
+        if t0.elapsed() > std::time::Duration::from_secs(secs) {
+            let tails: Vec<String> = logs
+                .iter()
+                .map(|d| {
+                    let log = std::fs::read_to_string(d.join("collabd.log")).unwrap_or_default();
+                    let tail: Vec<&str> = log.lines().rev().take(30).collect();
+                    format!(
+                        "{}:\n{}",
+                        d.display(),
+                        tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+                    )
+                })
+                .collect();
+            panic!("timed out waiting for {what}\n{}", tails.join("\n"));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+impl Server {
+    fn scheduler_state(&self) -> Value {
+        let (code, v) = self.get("/v1/scheduler/m", Some("read"));
+        assert_eq!(code, 200, "{v}");
+        v["state"].clone()
+    }
+
+    /// Rounds completed, once the state is back to collecting (it saves `promoted` /
+    /// `rejected` first, then `collecting`).
+    fn rounds(&self) -> u64 {
+        let st = self.scheduler_state();
+        match st["phase"].as_str() {
+            Some("collecting") => st["rounds"].as_u64().unwrap_or(0),
+            _ => st["rounds"].as_u64().unwrap_or(1).saturating_sub(1),
+        }
+    }
+
+    fn jobs(&self) -> Vec<(String, String)> {
+        let (code, v) = self.get("/v1/jobs?model=m", Some("read"));
+        assert_eq!(code, 200, "{v}");
+        let mut out: Vec<(String, String)> = v
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|j| {
+                (
+                    j["id"].as_str().unwrap().into(),
+                    j["state"].as_str().unwrap().into(),
+                )
+            })
+            .collect();
+        out.sort();
+        out
+    }
+
+    /// `(kind, from, to)` of every audit entry of `m`.
+    fn moves(&self) -> Vec<(String, Option<i64>, i64)> {
+        let (code, h) = self.get("/v1/models/m/history", Some("read"));
+        assert_eq!(code, 200, "{h}");
+        h.as_array()
+            .unwrap()
+            .iter()
+            .map(|e| {
+                (
+                    e["kind"].as_str().unwrap().into(),
+                    e["from"].as_i64(),
+                    e["to"].as_i64().unwrap(),
+                )
+            })
+            .collect()
+    }
+
+    fn versions(&self) -> Vec<Value> {
+        let (code, m) = self.get("/v1/models/m", Some("read"));
+        assert_eq!(code, 200, "{m}");
+        m["versions"].as_array().unwrap().clone()
+    }
+
+    fn upload(&self, dataset: &str, bytes: &[u8]) {
+        let (code, v) = self.post(
+            &format!("/v1/datasets/{dataset}/recordings"),
+            Some("ingest"),
+            bytes,
+        );
+        assert_eq!(code, 200, "{v}");
+    }
+}
+
+fn process_gone(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Err(_) => true,
+        // A zombie waiting for whoever adopted it is dead too.
+        Ok(stat) => stat
+            .rsplit(')')
+            .next()
+            .is_some_and(|r| r.trim_start().starts_with('Z')),
+    }
+}
+
+/// Two rounds on one service: round 1 trains from scratch and promotes v1; round 2's
+/// training is killed with the service (kill -9) and resumed by the next one, then v2 is
+/// evaluated (v1's evaluation reused) and promoted. Each step happened once.
+fn scheduler_round_and_resume(pg: Option<(&pg::PgServer, String)>) {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("svc");
+    let fakes = tmp.path().join("fake");
+    let fake = fake_collab(&fakes);
+    let db = pg.as_ref().map(|(_, url)| url.clone());
+    let sched = Sched {
+        fake: &fake,
+        dataset: "mt",
+        database: db.as_deref(),
+        registry_dir: None,
+        lease_s: 30.0,
+    };
+    let mut s = start(&dir, |t| sched.edit(&dir, t));
+    let logs = [dir.as_path()];
+
+    // Round 1: two expert frames in two episodes fill the buffer.
+    s.upload("mt", &recording(tmp.path(), "round1", 2));
+    wait_until("round 1", 60, &logs, || s.rounds() >= 1);
+    let st = s.scheduler_state();
+    // Promoted, and at once collecting again (from the version it trained on).
+    assert_eq!(
+        (st["phase"].as_str(), st["since_version"].as_u64()),
+        (Some("collecting"), Some(1)),
+        "{st}"
+    );
+    assert_eq!(s.moves(), [("promote".to_string(), None, 1)]);
+    let d = s
+        .get(&format!("/v1/decisions/{}", st["decision"]), Some("read"))
+        .1;
+    assert_eq!(
+        (d["outcome"].as_str(), d["candidate"].as_i64()),
+        (Some("pass"), Some(1)),
+        "{d}"
+    );
+    assert_eq!(
+        s.jobs(),
+        [
+            ("m-r1-eval-v1".into(), "succeeded".into()),
+            ("m-r1-train".into(), "succeeded".into())
+        ]
+    );
+    let r1: Vec<String> = calls(&fakes)
+        .into_iter()
+        .map(|c| format!("{} {}", c.cmd, c.job))
+        .collect();
+    assert_eq!(
+        r1,
+        ["train m-r1-train", "evaluate m-r1-eval-v1"],
+        "each job once"
+    );
+
+    // Round 2: its training holds; the service is killed while it runs.
+    std::fs::write(fakes.join("hold-m-r2-train"), b"").unwrap();
+    s.upload("mt", &recording(tmp.path(), "round2", 2));
+    wait_until("round 2's training to start", 60, &logs, || {
+        !starts(&fakes, "m-r2-train").is_empty()
+    });
+    let first = starts(&fakes, "m-r2-train")[0].clone();
+    s.child.kill().unwrap();
+    s.child.wait().unwrap();
+    assert!(
+        !process_gone(first.pid),
+        "the job outlives a killed service"
+    );
+    let s = serve(&dir, s.tokens.clone(), &[]);
+    wait_until(
+        "the restarted service to run the training again",
+        60,
+        &logs,
+        || starts(&fakes, "m-r2-train").len() == 2,
+    );
+    assert!(
+        process_gone(first.pid),
+        "the dead service's run was stopped first"
+    );
+    std::fs::write(fakes.join("go-m-r2-train"), b"").unwrap();
+    wait_until("round 2", 60, &logs, || s.rounds() >= 2);
+
+    let st = s.scheduler_state();
+    assert_eq!(
+        (st["phase"].as_str(), st["since_version"].as_u64()),
+        (Some("collecting"), Some(2)),
+        "{st}"
+    );
+    let d = s
+        .get(&format!("/v1/decisions/{}", st["decision"]), Some("read"))
+        .1;
+    assert_eq!(
+        (
+            d["outcome"].as_str(),
+            d["candidate"].as_i64(),
+            d["incumbent"].as_i64()
+        ),
+        (Some("pass"), Some(2), Some(1)),
+        "{d}"
+    );
+    assert_eq!(
+        s.moves(),
+        [
+            ("promote".to_string(), None, 1),
+            ("promote".to_string(), Some(1), 2)
+        ]
+    );
+    let versions = s.versions();
+    assert_eq!(versions.len(), 2, "one version per round");
+    assert_eq!(
+        versions[1]["parent"]["version"], 1,
+        "v2 was fine-tuned from v1"
+    );
+    assert_eq!(versions[1]["dataset"]["version"], 2);
+    assert_ne!(versions[0]["weights_sha256"], versions[1]["weights_sha256"]);
+    assert_eq!(
+        s.jobs(),
+        [
+            ("m-r1-eval-v1".into(), "succeeded".into()),
+            ("m-r1-train".into(), "succeeded".into()),
+            ("m-r2-eval-v2".into(), "succeeded".into()),
+            ("m-r2-train".into(), "succeeded".into()),
+        ],
+        "v1's evaluation was reused: no m-r2-eval-v1"
+    );
+    assert_eq!(starts(&fakes, "m-r2-eval-v2").len(), 1);
+    for v in [1, 2] {
+        let (_, evs) = s.get(&format!("/v1/models/m@{v}/evaluations"), Some("read"));
+        assert_eq!(evs.as_array().unwrap().len(), 1, "m@{v} evaluated once");
+    }
+    let (code, prod) = s.get("/v1/models/m@production", Some("read"));
+    assert_eq!((code, prod["version"].as_i64()), (200, Some(2)), "{prod}");
+
+    // The records are where the config says: PostgreSQL's tables, or SQLite's file.
+    let sqlite_file = dir.join("registry/registry.db");
+    match &pg {
+        Some((server, url)) => {
+            assert!(
+                !sqlite_file.exists(),
+                "no SQLite registry beside PostgreSQL"
+            );
+            assert_eq!(server.psql(url, "SELECT COUNT(*) FROM versions"), "2");
+            assert_eq!(
+                server.psql(
+                    url,
+                    "SELECT string_agg(kind, ',' ORDER BY seq) FROM alias_events"
+                ),
+                "promote,promote"
+            );
+            assert_eq!(
+                server.psql(url, "SELECT revision > 5 FROM scheduler_states"),
+                "t"
+            );
+        }
+        None => assert!(sqlite_file.is_file()),
+    }
+}
+
+#[test]
+fn the_scheduler_runs_rounds_and_resumes_after_kill_9_on_sqlite() {
+    scheduler_round_and_resume(None);
+}
+
+#[test]
+fn the_scheduler_runs_rounds_and_resumes_after_kill_9_on_postgres() {
+    let Some(server) = pg::PgServer::shared() else {
+        return;
+    };
+    let url = server.database("collabd_rounds");
+    scheduler_round_and_resume(Some((&server, url)));
+}
+
+/// Two services, each with its own data folder, share one PostgreSQL registry (and its
+/// artifact folder) and schedule the same model on one dataset. Both see the buffer fill at
+/// once; exactly one runs each job, registers each checkpoint and decides each gate. Then the
+/// holder dies (kill -9) mid-training: after its lease the other takes the model over and
+/// finishes the round, still once per step.
+#[test]
+fn two_services_sharing_postgres_run_each_step_once_and_take_over_a_dead_ones_model() {
+    let Some(server) = pg::PgServer::shared() else {
+        return;
+    };
+    let url = server.database("collabd_two_services");
+    let tmp = tempfile::tempdir().unwrap();
+    let fakes = tmp.path().join("fake");
+    let fake = fake_collab(&fakes);
+    let registry = tmp.path().join("shared-registry");
+    let (a_dir, b_dir) = (tmp.path().join("a"), tmp.path().join("b"));
+    // The dataset is A's (uploads go to A); both schedule it by its absolute path.
+    let dataset = a_dir.join("datasets/mt");
+    let dataset = dataset.to_str().unwrap();
+    let sched = Sched {
+        fake: &fake,
+        dataset,
+        database: Some(&url),
+        registry_dir: Some(&registry),
+        lease_s: 2.0,
+    };
+    let a = start(&a_dir, |t| sched.edit(&a_dir, t));
+    let b = start(&b_dir, |t| sched.edit(&b_dir, t));
+    let logs = [a_dir.as_path(), b_dir.as_path()];
+
+    // Round 1: both services see the full buffer on their next pass.
+    a.upload("mt", &recording(tmp.path(), "round1", 2));
+    wait_until("round 1 (as B sees it)", 60, &logs, || b.rounds() >= 1);
+    let who_ran = |job: &str| -> Vec<PathBuf> {
+        starts(&fakes, job)
+            .iter()
+            .map(|c| {
+                let out = Path::new(&c.out);
+                let jobs = out.ancestors().find(|p| p.ends_with("jobs")).unwrap();
+                std::fs::canonicalize(jobs.parent().unwrap()).unwrap()
+            })
+            .collect()
+    };
+    let trained = who_ran("m-r1-train");
+    assert_eq!(trained.len(), 1, "one service trained: {:?}", calls(&fakes));
+    assert_eq!(
+        who_ran("m-r1-eval-v1"),
+        trained,
+        "the same service evaluated, once"
+    );
+    for s in [&a, &b] {
+        assert_eq!(s.versions().len(), 1, "one version for the weights");
+        assert_eq!(
+            s.moves(),
+            [("promote".to_string(), None, 1)],
+            "one alias event"
+        );
+    }
+    assert_eq!(server.psql(&url, "SELECT COUNT(*) FROM decisions"), "1");
+    assert_eq!(
+        server.psql(
+            &url,
+            "SELECT COUNT(DISTINCT weights_sha256) || '/' || COUNT(*) FROM versions"
+        ),
+        "1/1"
+    );
+    let owner = a.scheduler_state()["claim"]["owner"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let holder_dir = trained[0].clone();
+    assert!(
+        owner.ends_with(&format!(":{}", holder_dir.display())),
+        "{owner} vs {holder_dir:?}"
+    );
+
+    // Round 2: the holder starts training and dies; the other takes over after the lease.
+    let (a_dir, b_dir) = (
+        std::fs::canonicalize(&a_dir).unwrap(),
+        std::fs::canonicalize(&b_dir).unwrap(),
+    );
+    let (mut holder, other, other_dir) = if holder_dir == a_dir {
+        (a, b, b_dir.clone())
+    } else {
+        (b, a, a_dir.clone())
+    };
+    std::fs::write(fakes.join("hold-m-r2-train"), b"").unwrap();
+    let uploader = if other_dir == b_dir { &holder } else { &other };
+    uploader.upload("mt", &recording(tmp.path(), "round2", 2));
+    wait_until("the holder to start round 2's training", 60, &logs, || {
+        !starts(&fakes, "m-r2-train").is_empty()
+    });
+    holder.child.kill().unwrap();
+    holder.child.wait().unwrap();
+    // A dead machine takes its jobs with it: stop the orphaned run as well.
+    assert_eq!(who_ran("m-r2-train"), std::slice::from_ref(&holder_dir));
+    let orphan = starts(&fakes, "m-r2-train")[0].pid;
+    let _ = Command::new("kill")
+        .args(["-9", &orphan.to_string()])
+        .status();
+    wait_until(
+        "the other service to take the model over",
+        60,
+        &logs,
+        || starts(&fakes, "m-r2-train").len() == 2,
+    );
+    std::fs::write(fakes.join("go-m-r2-train"), b"").unwrap();
+    wait_until("round 2 on the other service", 60, &logs, || {
+        other.rounds() >= 2
+    });
+
+    let st = other.scheduler_state();
+    let new_owner = st["claim"]["owner"].as_str().unwrap();
+    assert!(
+        new_owner.ends_with(&format!(":{}", other_dir.display())),
+        "{st}"
+    );
+    assert_eq!(
+        who_ran("m-r2-train")[1],
+        other_dir,
+        "the taker ran it again"
+    );
+    assert_eq!(
+        who_ran("m-r2-eval-v2"),
+        std::slice::from_ref(&other_dir),
+        "evaluated once, by the taker"
+    );
+    assert!(who_ran("m-r2-eval-v1").is_empty(), "v1's evaluation reused");
+    assert_eq!(
+        other.moves(),
+        [
+            ("promote".to_string(), None, 1),
+            ("promote".to_string(), Some(1), 2)
+        ]
+    );
+    let versions = other.versions();
+    assert_eq!(versions.len(), 2, "one version per weights");
+    assert_eq!(versions[1]["parent"]["version"], 1);
+    assert_eq!(server.psql(&url, "SELECT COUNT(*) FROM decisions"), "2");
+    assert_eq!(
+        server.psql(
+            &url,
+            "SELECT COUNT(DISTINCT decision_id) || '/' || COUNT(*) FROM alias_events"
+        ),
+        "2/2",
+        "one alias event per decision"
+    );
+    assert_eq!(
+        server.psql(
+            &url,
+            "SELECT COUNT(DISTINCT weights_sha256) || '/' || COUNT(*) FROM versions"
+        ),
+        "2/2"
+    );
+    // The taker resolves what the dead service registered: the artifact folder is shared.
+    let (code, prod) = other.get("/v1/models/m@production", Some("read"));
+    assert_eq!((code, prod["version"].as_i64()), (200, Some(2)), "{prod}");
+    let (code, v1) = other.get("/v1/models/m@1", Some("read"));
+    assert_eq!(code, 200, "{v1}");
 }

@@ -210,6 +210,10 @@ pub(crate) fn registry_err(py: Python<'_>, e: Error) -> PyErr {
             f.path = path_str(path);
             ("sqlite", py.get_type::<RegistryError>())
         }
+        Error::Postgres { target, .. } => {
+            f.path = Some(target.clone());
+            ("postgres", py.get_type::<RegistryError>())
+        }
         Error::Json { .. } => ("json", py.get_type::<RegistryError>()),
         Error::Dataset(_) => unreachable!("mapped to DatasetError above"),
     };

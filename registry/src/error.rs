@@ -74,6 +74,14 @@ pub enum RegistryError {
         #[source]
         source: rusqlite::Error,
     },
+    /// A PostgreSQL call failed; `target` is `postgres://user@host:port/db` (never the
+    /// password). The message already holds the client's own cause, so `error` is not
+    /// chained as a source (`{:#}` would print it twice).
+    #[error("{target}: {error}")]
+    Postgres {
+        target: String,
+        error: postgres::Error,
+    },
     #[error("{context}: {source}")]
     Json {
         context: String,
@@ -106,6 +114,7 @@ impl RegistryError {
             GateRefused(_) => "gate_refused",
             Io { .. } => "io",
             Sqlite { .. } => "sqlite",
+            Postgres { .. } => "postgres",
             Json { .. } => "json",
             Dataset(_) => "dataset",
         }

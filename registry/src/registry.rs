@@ -1,4 +1,6 @@
-//! `Registry`: a registry directory (`registry.db` + `artifacts/`) and every operation on it.
+//! `Registry`: a registry directory (`registry.db` + `artifacts/`) and every operation on it;
+//! with a `postgres://` database URL, the records in PostgreSQL and the artifacts in the
+//! directory.
 
 use crate::artifacts::ArtifactStore;
 use crate::checkpoint::read_checkpoint;
@@ -6,6 +8,7 @@ use crate::error::{io_at, RegistryError, Result};
 use crate::gate::{self, Rules};
 use crate::lineage::{self, Lineage};
 use crate::model_ref::{check_alias, check_model_name, ModelRef, Selector};
+use crate::postgres::{is_postgres_url, redact, PostgresStore};
 use crate::records::{
     AliasEvent, AliasMove, Decision, DecisionDraft, Evaluation, JobRecord, Model, MoveKind,
     NewEvaluation, NewVersion, Outcome, SchedulerRow, Version,
@@ -64,6 +67,41 @@ impl Registry {
     /// Opens the registry at `dir`, creating it if needed.
     pub fn create(dir: impl AsRef<Path>) -> Result<Self> {
         Self::open_with(dir.as_ref(), true)
+    }
+
+    /// Opens an existing registry: SQLite in `dir` when `database` is None (as `open`), else
+    /// the PostgreSQL database of that `postgres://` URL with artifacts under `dir/artifacts`
+    /// (`NoRegistry` if the database holds no registry yet; nothing is created).
+    pub fn open_with_database(dir: impl AsRef<Path>, database: Option<&str>) -> Result<Self> {
+        match database {
+            None => Self::open_with(dir.as_ref(), false),
+            Some(url) => Self::open_postgres(dir.as_ref(), url, false),
+        }
+    }
+
+    /// As `open_with_database`, creating what is missing: the artifacts folder and (in
+    /// PostgreSQL) the schema; migrating an older one.
+    pub fn create_with_database(dir: impl AsRef<Path>, database: Option<&str>) -> Result<Self> {
+        match database {
+            None => Self::open_with(dir.as_ref(), true),
+            Some(url) => Self::open_postgres(dir.as_ref(), url, true),
+        }
+    }
+
+    fn open_postgres(dir: &Path, url: &str, create: bool) -> Result<Self> {
+        if !is_postgres_url(url) {
+            return Err(RegistryError::BadName {
+                what: "registry database",
+                value: redact(url),
+                reason: "expected a postgres://user[:password]@host[:port]/db URL (no database: SQLite in the registry folder)",
+            });
+        }
+        let store = PostgresStore::open(url, create)?;
+        if create {
+            std::fs::create_dir_all(dir.join(ARTIFACTS_DIR)).map_err(io_at(dir))?;
+        }
+        let dir = std::path::absolute(dir).map_err(io_at(dir))?;
+        Ok(Self::with_store(dir, Box::new(store)))
     }
 
     fn open_with(dir: &Path, create: bool) -> Result<Self> {
@@ -508,6 +546,12 @@ impl Registry {
     /// The service's persisted scheduler state of `model` (see `Store::scheduler_state`).
     pub fn scheduler_state(&self, model: &str) -> Result<Option<SchedulerRow>> {
         self.store.scheduler_state(model)
+    }
+
+    /// Refreshes a scheduler state's `updated_at` at an unchanged revision (see
+    /// `Store::renew_scheduler_state`).
+    pub fn renew_scheduler_state(&mut self, model: &str, revision: i64) -> Result<bool> {
+        self.store.renew_scheduler_state(model, revision)
     }
 
     /// Compare-and-swap save of a scheduler state (see `Store::save_scheduler_state`).

@@ -1,5 +1,6 @@
 //! `Store`: what the registry needs from its database. SQLite (`SqliteStore`) is the embedded
-//! default; a PostgreSQL store implements the same trait, and no caller changes.
+//! default; PostgreSQL (`PostgresStore`, a `postgres://` URL) implements the same trait, and
+//! no caller changes.
 
 use crate::error::Result;
 use crate::model_ref::Selector;
@@ -63,6 +64,10 @@ pub trait Store: Send {
         state: &serde_json::Value,
         expected: Option<i64>,
     ) -> Result<Option<i64>>;
+    /// Refreshes the state's `updated_at` if its revision is still `revision`, without
+    /// counting as a save (the revision stays): a service's heartbeat on the state it holds.
+    /// False when the revision moved on (or there is no row).
+    fn renew_scheduler_state(&mut self, model: &str, revision: i64) -> Result<bool>;
     /// Inserts or updates a job (by id).
     fn save_job(&mut self, job: &JobRecord) -> Result<()>;
     /// One job.

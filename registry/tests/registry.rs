@@ -1,5 +1,9 @@
 //! The registry end to end through its library API: versions, artifacts, the gate, aliases,
 //! the audit log, migrations, and the errors users meet.
+//!
+//! Every store-level test runs on both stores: `sqlite::NAME` on the embedded SQLite store,
+//! `postgres::NAME` on a fresh database of a private PostgreSQL server the tests start
+//! (`common/postgres.rs`; skipped, saying so, where PostgreSQL is not installed).
 
 mod common;
 
@@ -17,8 +21,8 @@ fn r(s: &str) -> ModelRef {
 }
 
 /// A registry with `n` versions of `m` (distinct weights), returns their weights' sha256.
-fn with_versions(dir: &Path, n: usize) -> (Registry, Vec<String>) {
-    let mut reg = Registry::create(dir.join("reg")).unwrap();
+fn with_versions(b: &Backend, dir: &Path, n: usize) -> (Registry, Vec<String>) {
+    let mut reg = b.create(dir.join("reg"));
     let mut shas = Vec::new();
     for i in 0..n {
         let w = format!("weights-{i}").repeat(100).into_bytes();
@@ -43,10 +47,9 @@ fn lenient() -> Rules {
     Rules::parse("min_episodes = 10\nalpha = 0.05\n", "rules.toml").unwrap()
 }
 
-#[test]
-fn register_resolve_and_fetch_round_trip() {
+fn register_resolve_and_fetch_round_trip(b: &Backend) {
     let tmp = tempfile::tempdir().unwrap();
-    let (reg, shas) = with_versions(tmp.path(), 2);
+    let (reg, shas) = with_versions(b, tmp.path(), 2);
     let res = reg.resolve(&r("m@2")).unwrap();
     assert_eq!(res.version.weights_sha256, shas[1]);
     assert_eq!(
@@ -72,10 +75,9 @@ fn register_resolve_and_fetch_round_trip() {
     );
 }
 
-#[test]
-fn a_fine_tuned_checkpoint_names_its_parent_version() {
+fn a_fine_tuned_checkpoint_names_its_parent_version(b: &Backend) {
     let tmp = tempfile::tempdir().unwrap();
-    let (mut reg, shas) = with_versions(tmp.path(), 1);
+    let (mut reg, shas) = with_versions(b, tmp.path(), 1);
     let ck = checkpoint(&tmp.path().join("child"), b"child weights", Some(&shas[0]));
     let v = reg.register("m", &ck, "tester").unwrap();
     assert_eq!(v.parent.as_ref().map(|k| k.version), Some(1));
@@ -88,10 +90,9 @@ fn a_fine_tuned_checkpoint_names_its_parent_version() {
     );
 }
 
-#[test]
-fn a_damaged_artifact_is_refused_and_a_restored_one_accepted() {
+fn a_damaged_artifact_is_refused_and_a_restored_one_accepted(b: &Backend) {
     let tmp = tempfile::tempdir().unwrap();
-    let (reg, _) = with_versions(tmp.path(), 1);
+    let (reg, _) = with_versions(b, tmp.path(), 1);
     let path = reg
         .resolve(&r("m@1"))
         .unwrap()
@@ -144,10 +145,9 @@ fn a_damaged_artifact_is_refused_and_a_restored_one_accepted() {
     assert!(e.contains("missing"), "{e}");
 }
 
-#[test]
-fn gate_rejects_worse_promotes_better_and_the_evidence_reproduces_it() {
+fn gate_rejects_worse_promotes_better_and_the_evidence_reproduces_it(b: &Backend) {
     let tmp = tempfile::tempdir().unwrap();
-    let (mut reg, shas) = with_versions(tmp.path(), 3);
+    let (mut reg, shas) = with_versions(b, tmp.path(), 3);
     evaluate(&mut reg, 1, &shas[0], "eval-v1", 0.5);
     evaluate(&mut reg, 2, &shas[1], "eval-v1", 0.0);
     evaluate(&mut reg, 3, &shas[2], "eval-v1", 0.9);
@@ -193,10 +193,9 @@ fn gate_rejects_worse_promotes_better_and_the_evidence_reproduces_it() {
     assert!((j.p_value.unwrap() - 0.5f64.powi(12)).abs() < 1e-15);
 }
 
-#[test]
-fn gate_refuses_what_it_cannot_pair() {
+fn gate_refuses_what_it_cannot_pair(b: &Backend) {
     let tmp = tempfile::tempdir().unwrap();
-    let (mut reg, shas) = with_versions(tmp.path(), 4);
+    let (mut reg, shas) = with_versions(b, tmp.path(), 4);
     evaluate(&mut reg, 1, &shas[0], "eval-v1", 0.2);
     reg.promote(&r("m@1"), "production", &lenient(), "tester")
         .unwrap();
@@ -254,10 +253,9 @@ fn gate_refuses_what_it_cannot_pair() {
     );
 }
 
-#[test]
-fn forced_promotions_are_audited_and_rollbacks_walk_back() {
+fn forced_promotions_are_audited_and_rollbacks_walk_back(b: &Backend) {
     let tmp = tempfile::tempdir().unwrap();
-    let (mut reg, _) = with_versions(tmp.path(), 3);
+    let (mut reg, _) = with_versions(b, tmp.path(), 3);
     for v in 1..=3 {
         reg.force(
             &ModelRef::version("m", v),
@@ -296,10 +294,9 @@ fn forced_promotions_are_audited_and_rollbacks_walk_back() {
     );
 }
 
-#[test]
-fn concurrent_promotions_make_one_move_per_decision() {
+fn concurrent_promotions_make_one_move_per_decision(b: &Backend) {
     let tmp = tempfile::tempdir().unwrap();
-    let (mut reg, shas) = with_versions(tmp.path(), 9);
+    let (mut reg, shas) = with_versions(b, tmp.path(), 9);
     // Version k succeeds on a growing share: every later one beats every earlier one.
     for (k, sha) in shas.iter().enumerate() {
         evaluate(&mut reg, k as i64 + 1, sha, "eval-v1", k as f64 / 8.0);
@@ -312,7 +309,7 @@ fn concurrent_promotions_make_one_move_per_decision() {
             let dir = dir.clone();
             let rules = rules.clone();
             s.spawn(move || {
-                let mut reg = Registry::open(&dir).unwrap();
+                let mut reg = b.open(&dir).unwrap();
                 match reg.promote(&ModelRef::version("m", k), "production", &rules, "t") {
                     Ok(_) | Err(RegistryError::GateRefused(_)) => {}
                     Err(e) => panic!("{e}"),
@@ -320,7 +317,7 @@ fn concurrent_promotions_make_one_move_per_decision() {
             });
         }
     });
-    let reg = Registry::open(&dir).unwrap();
+    let reg = b.open(&dir).unwrap();
     let log = reg.store().audit_log().unwrap();
     let seqs: Vec<i64> = log.iter().map(|e| e.seq).collect();
     assert_eq!(
@@ -355,7 +352,7 @@ fn concurrent_promotions_make_one_move_per_decision() {
 }
 
 #[test]
-fn an_old_schema_opens_and_a_newer_one_is_refused_untouched() {
+fn sqlite_an_old_schema_opens_and_a_newer_one_is_refused_untouched() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("reg");
     std::fs::create_dir_all(dir.join("artifacts")).unwrap();
@@ -404,17 +401,32 @@ fn an_old_schema_opens_and_a_newer_one_is_refused_untouched() {
     assert_eq!(std::fs::read(&db).unwrap(), before, "not changed");
 }
 
-#[test]
-fn bad_input_names_what_is_wrong() {
+fn bad_input_names_what_is_wrong(b: &Backend) {
     let tmp = tempfile::tempdir().unwrap();
-    let (mut reg, shas) = with_versions(tmp.path(), 1);
+    let (mut reg, shas) = with_versions(b, tmp.path(), 1);
     let msg = |e: RegistryError| e.to_string();
     assert!(msg(reg.version(&r("nope@1")).unwrap_err()).contains("unknown model \"nope\""));
     assert!(msg(reg.version(&r("m@7")).unwrap_err()).contains("no version 7 (it has 1)"));
     assert!(msg(reg.version(&r("m@staging")).unwrap_err()).contains("no alias \"staging\""));
     assert!("m@".parse::<ModelRef>().is_err());
-    assert!(Registry::open(tmp.path().join("none")).is_err());
-    assert!(!tmp.path().join("none").exists(), "opening does not create");
+    let none = tmp.path().join("none");
+    match &b.server {
+        None => assert!(Registry::open(&none).is_err()),
+        Some(server) => {
+            // A database without a registry: refused, and nothing is created in it.
+            let empty = server.database("empty");
+            let e = Registry::open_with_database(&none, Some(&empty))
+                .err()
+                .unwrap();
+            assert!(matches!(e, RegistryError::NoRegistry(_)), "{e}");
+            assert!(e.to_string().contains(&empty), "{e}");
+            assert_eq!(
+                server.psql(&empty, "SELECT to_regclass('registry_migrations') IS NULL"),
+                "t"
+            );
+        }
+    }
+    assert!(!none.exists(), "opening does not create");
 
     let ck = tmp.path().join("noweights");
     checkpoint(&ck, b"w", None);
@@ -473,10 +485,9 @@ fn bad_input_names_what_is_wrong() {
     assert!(e.contains("alias \"Production\""), "{e}");
 }
 
-#[test]
-fn review_fixes_hold() {
+fn review_fixes_hold(b: &Backend) {
     let tmp = tempfile::tempdir().unwrap();
-    let (mut reg, shas) = with_versions(tmp.path(), 2);
+    let (mut reg, shas) = with_versions(b, tmp.path(), 2);
     // Results that do not say which weights they evaluated are refused.
     let mut v = results_json(&TASKS, 2, "eval-v1", "policy", &shas[0], |_, _| true);
     v["config"]["checkpoint"] = serde_json::json!({});
@@ -547,10 +558,9 @@ fn review_fixes_hold() {
     assert_eq!(std::fs::read(dest.join("mine.txt")).unwrap(), b"keep");
 }
 
-#[test]
-fn a_move_judged_on_stale_history_writes_nothing() {
+fn a_move_judged_on_stale_history_writes_nothing(b: &Backend) {
     let tmp = tempfile::tempdir().unwrap();
-    let (mut reg, _) = with_versions(tmp.path(), 3);
+    let (mut reg, _) = with_versions(b, tmp.path(), 3);
     reg.force(&r("m@1"), "production", "t", "a").unwrap();
     reg.force(&r("m@2"), "production", "t", "b").unwrap();
     let seen = reg
@@ -562,8 +572,7 @@ fn a_move_judged_on_stale_history_writes_nothing() {
     // Meanwhile production goes 2 -> 3 -> 2 (A-B-A): the holder is the same, history is not.
     reg.force(&r("m@3"), "production", "t", "c").unwrap();
     reg.force(&r("m@2"), "production", "t", "d").unwrap();
-    let mut store =
-        collab_registry::SqliteStore::open(&tmp.path().join("reg/registry.db"), false).unwrap();
+    let mut store = b.store(&tmp.path().join("reg"));
     let mv = collab_registry::AliasMove {
         model: "m".into(),
         alias: "production".into(),
@@ -574,7 +583,6 @@ fn a_move_judged_on_stale_history_writes_nothing() {
         who: "t".into(),
         why: "stale".into(),
     };
-    use collab_registry::Store;
     assert!(
         store.move_alias(&mv, None).unwrap().is_none(),
         "stale history: nothing written"
@@ -584,10 +592,9 @@ fn a_move_judged_on_stale_history_writes_nothing() {
     assert_eq!(reg.rollback("m", "production", "t", "").unwrap().to, 3);
 }
 
-#[test]
-fn scheduler_states_save_by_compare_and_swap_and_jobs_upsert() {
+fn scheduler_states_save_by_compare_and_swap_and_jobs_upsert(b: &Backend) {
     let tmp = tempfile::tempdir().unwrap();
-    let (mut reg, shas) = with_versions(tmp.path(), 2);
+    let (mut reg, shas) = with_versions(b, tmp.path(), 2);
     assert!(reg.scheduler_state("m").unwrap().is_none());
     let s1 = serde_json::json!({"phase": "collecting"});
     assert_eq!(reg.save_scheduler_state("m", &s1, None).unwrap(), Some(1));
@@ -600,7 +607,27 @@ fn scheduler_states_save_by_compare_and_swap_and_jobs_upsert() {
     );
     assert_eq!(reg.save_scheduler_state("m", &s1, Some(1)).unwrap(), None);
     let row = reg.scheduler_state("m").unwrap().unwrap();
-    assert_eq!((row.state, row.revision), (s2, 2));
+    assert_eq!((row.state, row.revision), (s2.clone(), 2));
+    // A heartbeat refreshes updated_at at the same revision, and only at that revision.
+    raw_sql(
+        b,
+        tmp.path(),
+        "UPDATE scheduler_states SET updated_at = '2000-01-01T00:00:00Z'",
+    );
+    assert!(
+        !reg.renew_scheduler_state("m", 1).unwrap(),
+        "a stale revision"
+    );
+    assert!(
+        !reg.renew_scheduler_state("other", 1).unwrap(),
+        "no such row"
+    );
+    let row = reg.scheduler_state("m").unwrap().unwrap();
+    assert_eq!(row.updated_at, "2000-01-01T00:00:00Z");
+    assert!(reg.renew_scheduler_state("m", 2).unwrap());
+    let row = reg.scheduler_state("m").unwrap().unwrap();
+    assert_eq!((&row.state, row.revision), (&s2, 2), "not a save");
+    assert!(row.updated_at.as_str() > "2020", "{}", row.updated_at);
 
     let mut job = collab_registry::JobRecord {
         id: "m-r1-train".into(),
@@ -640,4 +667,297 @@ fn scheduler_states_save_by_compare_and_swap_and_jobs_upsert() {
     let found = reg.version_with_weights("m", &shas[1]).unwrap().unwrap();
     assert_eq!(found.version, 2);
     assert!(reg.version_with_weights("m", "00").unwrap().is_none());
+}
+
+/// Runs SQL on the backend's database under the store (the test's registry at `tmp/reg`).
+fn raw_sql(b: &Backend, tmp: &Path, sql: &str) {
+    match b.database() {
+        None => {
+            rusqlite::Connection::open(tmp.join("reg/registry.db"))
+                .unwrap()
+                .execute_batch(sql)
+                .unwrap();
+        }
+        Some(_) => {
+            b.psql(sql);
+        }
+    }
+}
+
+fn concurrent_registrations_number_versions_one_by_one(b: &Backend) {
+    let tmp = tempfile::tempdir().unwrap();
+    drop(with_versions(b, tmp.path(), 1));
+    let dir = tmp.path().join("reg");
+    let cks: Vec<_> = (0..8)
+        .map(|i| {
+            checkpoint(
+                &tmp.path().join(format!("c{i}")),
+                format!("concurrent {i}").as_bytes(),
+                None,
+            )
+        })
+        .collect();
+    let got: Vec<i64> = std::thread::scope(|s| {
+        let handles: Vec<_> = cks
+            .iter()
+            .enumerate()
+            .map(|(i, ck)| {
+                let dir = &dir;
+                s.spawn(move || {
+                    let mut reg = b.open(dir).unwrap();
+                    // Half of them on a model that does not exist yet.
+                    let model = if i % 2 == 0 { "m" } else { "fresh" };
+                    reg.register(model, ck, "t").unwrap().version
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let reg = b.open(&dir).unwrap();
+    let numbers = |model: &str| -> Vec<i64> {
+        reg.versions(model)
+            .unwrap()
+            .iter()
+            .map(|v| v.version)
+            .collect()
+    };
+    assert_eq!(numbers("m"), (1..=5).collect::<Vec<_>>());
+    assert_eq!(numbers("fresh"), (1..=4).collect::<Vec<_>>());
+    let mut sorted = got.clone();
+    sorted.sort();
+    assert_eq!(
+        sorted,
+        [1, 2, 2, 3, 3, 4, 4, 5],
+        "each got its own number: {got:?}"
+    );
+}
+
+fn concurrent_scheduler_saves_let_exactly_one_win(b: &Backend) {
+    let tmp = tempfile::tempdir().unwrap();
+    let (mut reg, _) = with_versions(b, tmp.path(), 1);
+    let dir = tmp.path().join("reg");
+    for expected in [None, Some(1)] {
+        let wins: usize = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..8)
+                .map(|i| {
+                    let dir = &dir;
+                    s.spawn(move || {
+                        let mut reg = b.open(dir).unwrap();
+                        let state = serde_json::json!({"writer": i});
+                        reg.save_scheduler_state("m", &state, expected)
+                            .unwrap()
+                            .is_some() as usize
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).sum()
+        });
+        assert_eq!(wins, 1, "expected {expected:?}: one writer wins");
+    }
+    let row = reg.scheduler_state("m").unwrap().unwrap();
+    assert_eq!(row.revision, 2);
+    assert!(reg.save_scheduler_state("m", &row.state, Some(2)).unwrap() == Some(3));
+}
+
+/// `sqlite::NAME` and `postgres::NAME` for each test function.
+macro_rules! on_both_stores {
+    ($($name:ident),* $(,)?) => {
+        mod sqlite {
+            $(
+                #[test]
+                fn $name() {
+                    super::$name(&super::Backend::sqlite())
+                }
+            )*
+        }
+        mod postgres {
+            $(
+                #[test]
+                fn $name() {
+                    if let Some(b) = super::Backend::postgres(stringify!($name)) {
+                        super::$name(&b)
+                    }
+                }
+            )*
+        }
+    };
+}
+
+on_both_stores!(
+    register_resolve_and_fetch_round_trip,
+    a_fine_tuned_checkpoint_names_its_parent_version,
+    a_damaged_artifact_is_refused_and_a_restored_one_accepted,
+    gate_rejects_worse_promotes_better_and_the_evidence_reproduces_it,
+    gate_refuses_what_it_cannot_pair,
+    forced_promotions_are_audited_and_rollbacks_walk_back,
+    concurrent_promotions_make_one_move_per_decision,
+    bad_input_names_what_is_wrong,
+    review_fixes_hold,
+    a_move_judged_on_stale_history_writes_nothing,
+    scheduler_states_save_by_compare_and_swap_and_jobs_upsert,
+    concurrent_registrations_number_versions_one_by_one,
+    concurrent_scheduler_saves_let_exactly_one_win,
+);
+
+#[test]
+fn postgres_an_old_schema_opens_and_a_newer_one_is_refused_untouched() {
+    let Some(b) = Backend::postgres("old_schema") else {
+        return;
+    };
+    let url = b.database().unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("reg");
+    {
+        let mut client = ::postgres::Client::connect(url, ::postgres::NoTls).unwrap();
+        assert_eq!(
+            collab_registry::postgres::migrate(&mut client, "test", 1).unwrap(),
+            1
+        );
+        client
+            .batch_execute(
+                "INSERT INTO models (name, created_at, created_by) VALUES ('old', 't', 'u');
+                 INSERT INTO artifacts VALUES ('aa', 1, '[]', 't');
+                 INSERT INTO versions (model_id, version, artifact_sha256, uri, size, weights_sha256,
+                     policy, training_config, metrics, lineage, created_at, created_by)
+                   VALUES (1, 1, 'aa', 'file:///x', 1, 'ww', 'vla-flow', '{}', '{}', '{}', 't', 'u');",
+            )
+            .unwrap();
+    }
+    let reg = b.open(&dir).unwrap();
+    assert_eq!(reg.version(&r("old@1")).unwrap().weights_sha256, "ww");
+    drop(reg);
+    assert_eq!(
+        b.psql("SELECT string_agg(version || ':' || name, ',' ORDER BY version) FROM registry_migrations"),
+        "1:m1_initial,2:m2_append_only,3:m3_alias_index,4:m4_scheduler"
+    );
+    assert_eq!(
+        collab_registry::postgres::SCHEMA_VERSION,
+        collab_registry::sqlite::SCHEMA_VERSION
+    );
+    // Schema 2's triggers keep the audit log and the decisions append-only.
+    b.psql(
+        "INSERT INTO alias_events (seq, model_id, alias, to_version_id, kind, who, why, at) \
+         VALUES (1, 1, 'p', 1, 'force', 'u', 'w', 't')",
+    );
+    let server = b.server.as_ref().unwrap();
+    for sql in [
+        "DELETE FROM alias_events",
+        "UPDATE alias_events SET who = 'x'",
+        "TRUNCATE alias_events",
+    ] {
+        let out = std::process::Command::new(common::postgres::bindir().unwrap().join("psql"))
+            .args(["-X", "-v", "ON_ERROR_STOP=1", "-d", url, "-c", sql])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{sql} was allowed");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("alias_events is append-only"), "{sql}: {err}");
+    }
+    assert_eq!(server.psql(url, "SELECT COUNT(*) FROM alias_events"), "1");
+
+    // A newer schema is refused before anything is written.
+    b.psql("INSERT INTO registry_migrations VALUES (99, 'from_the_future', 't')");
+    let snapshot = || {
+        b.psql(
+            "SELECT (SELECT string_agg(version || name, ',' ORDER BY version) FROM registry_migrations) \
+             || ' ' || (SELECT string_agg(tablename, ',' ORDER BY tablename) FROM pg_tables \
+             WHERE schemaname = 'public') || ' ' || (SELECT COUNT(*) FROM models)",
+        )
+    };
+    let before = snapshot();
+    for create in [false, true] {
+        let e = if create {
+            Registry::create_with_database(&dir, Some(url)).err()
+        } else {
+            Registry::open_with_database(&dir, Some(url)).err()
+        }
+        .expect("refused");
+        assert!(
+            matches!(e, RegistryError::SchemaTooNew { found: 99, .. }),
+            "{e}"
+        );
+        assert!(
+            e.to_string().contains("newer") && e.to_string().contains(url),
+            "{e}"
+        );
+    }
+    assert_eq!(snapshot(), before, "not changed");
+}
+
+#[test]
+fn postgres_services_starting_together_migrate_once() {
+    let Some(b) = Backend::postgres("migrate_once") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    std::thread::scope(|s| {
+        for i in 0..6 {
+            let b = &b;
+            let dir = tmp.path().join(format!("svc{i}"));
+            s.spawn(move || {
+                let mut reg = b.create(&dir);
+                let state = serde_json::json!({"i": i});
+                reg.save_scheduler_state(&format!("m{i}"), &state, None)
+                    .unwrap()
+                    .expect("first save");
+            });
+        }
+    });
+    assert_eq!(b.psql("SELECT COUNT(*) FROM registry_migrations"), "4");
+    assert_eq!(b.psql("SELECT COUNT(*) FROM scheduler_states"), "6");
+}
+
+#[test]
+fn postgres_connection_errors_name_the_server_and_never_the_password() {
+    // Nothing listens on a port just freed; no server is needed for this test.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let url = format!("postgres://collab:hunter2@127.0.0.1:{port}/regdb");
+    let tmp = tempfile::tempdir().unwrap();
+    let e = Registry::open_with_database(tmp.path(), Some(&url))
+        .err()
+        .expect("no server");
+    let msg = e.to_string();
+    assert_eq!(e.kind(), "postgres", "{msg}");
+    assert!(
+        msg.starts_with(&format!("postgres://collab@127.0.0.1:{port}/regdb: ")),
+        "{msg}"
+    );
+    assert!(msg.contains("connect"), "{msg}");
+    let chain = format!("{:?} {}", e, anyhow_like_chain(&e));
+    assert!(
+        !msg.contains("hunter2") && !chain.contains("hunter2"),
+        "{chain}"
+    );
+    assert!(!tmp.path().join("artifacts").exists(), "nothing created");
+
+    // Not a PostgreSQL URL; a malformed one: refused, the password still hidden.
+    let e = Registry::open_with_database(tmp.path(), Some("mysql://u:hunter2@h/db"))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("postgres://") && !e.contains("hunter2"), "{e}");
+    let e = Registry::open_with_database(tmp.path(), Some("postgres://u:hunter2@h:notaport/db"))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("u:***@h:notaport/db") && !e.contains("hunter2"),
+        "{e}"
+    );
+}
+
+/// Every error in the chain, joined (what `{:#}` of an anyhow error prints).
+fn anyhow_like_chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut next = e.source();
+    while let Some(s) = next {
+        out.push_str(": ");
+        out.push_str(&s.to_string());
+        next = s.source();
+    }
+    out
 }

@@ -128,12 +128,31 @@ pub struct StorageConfig {
     pub datasets: Option<String>,
 }
 
-/// `[registry]`: the registry's database. Artifacts stay in `data_dir/registry/`.
-#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+/// `[registry]`: the registry's database. Artifacts stay in the registry folder (`dir`,
+/// default `data_dir/registry/`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct RegistryConfig {
     /// `postgres://user[:password]@host[:port]/db`; None: SQLite in `data_dir/registry/`.
     pub database: Option<String>,
+    /// The registry folder (`artifacts/`, `gate.toml`), relative to this file; default
+    /// `data_dir/registry`. Services sharing one database share this folder too (a network
+    /// file system), so each resolves the versions the others registered.
+    pub dir: Option<PathBuf>,
+    /// With a shared database: seconds a service's claim on a model's scheduler lasts without
+    /// being renewed (it renews every quarter of this); another service takes the model over
+    /// only after that. Unused with SQLite (one service per registry).
+    pub lease_s: f64,
+}
+
+impl Default for RegistryConfig {
+    fn default() -> Self {
+        RegistryConfig {
+            database: None,
+            dir: None,
+            lease_s: 30.0,
+        }
+    }
 }
 
 /// `[runner]`: where training and evaluation jobs run.
@@ -309,6 +328,10 @@ impl Config {
                 );
             }
         }
+        if let Some(d) = &c.storage.datasets {
+            d.parse::<collab_curate::remote::RemoteUrl>()
+                .map_err(|e| anyhow::anyhow!("{}: [storage] datasets: {e}", path.display()))?;
+        }
         if c.collab.is_empty() {
             anyhow::bail!(
                 "{}: collab = []: name the program that runs `collab` (e.g. [\"collab\"])",
@@ -331,7 +354,34 @@ impl Config {
     }
 
     pub fn registry_dir(&self) -> PathBuf {
-        self.data_dir().join("registry")
+        match &self.registry.dir {
+            Some(d) => self.resolve(d),
+            None => self.data_dir().join("registry"),
+        }
+    }
+
+    /// `[registry] database`: the PostgreSQL URL, or None for SQLite in `registry_dir()`.
+    pub fn registry_database(&self) -> Option<&str> {
+        self.registry.database.as_deref()
+    }
+
+    /// Opens (`create`: creating it if needed) the registry this config names: its folder
+    /// and, if set, its PostgreSQL database.
+    pub fn open_registry(
+        &self,
+        create: bool,
+    ) -> collab_registry::Result<collab_registry::Registry> {
+        if create {
+            collab_registry::Registry::create_with_database(
+                self.registry_dir(),
+                self.registry_database(),
+            )
+        } else {
+            collab_registry::Registry::open_with_database(
+                self.registry_dir(),
+                self.registry_database(),
+            )
+        }
     }
 
     pub fn uploads_dir(&self) -> PathBuf {

@@ -45,6 +45,10 @@ pub fn pass(app: &AppState) {
 }
 
 fn maintain(app: &AppState, name: &str, every: u64) -> anyhow::Result<()> {
+    if app.dataset_url(name).is_some() {
+        // Compaction and gc run on local stores; a remote's are not built yet (docs/deploy.md).
+        return Ok(());
+    }
     let path = app.dataset_path(name);
     if !versions::has_log(&path) {
         return Ok(());

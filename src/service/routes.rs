@@ -128,7 +128,7 @@ async fn dataset(
 ) -> Result<Json<Value>, ApiError> {
     check_dataset_name(&name)?;
     blocking(move || {
-        let path = s.dataset_path(&name);
+        let path = s.fresh_dataset_path(&name)?;
         let reader = DatasetReader::open(&path)?;
         let mut v = crate::cli::info::summary(&reader)?;
         v["dataset"] = json!(name);
@@ -144,7 +144,7 @@ async fn dataset_versions(
 ) -> Result<Json<Value>, ApiError> {
     check_dataset_name(&name)?;
     blocking(move || {
-        let log = versions::open_log(s.dataset_path(&name))?;
+        let log = versions::open_log(s.fresh_dataset_path(&name)?)?;
         let Some(head) = log.head()? else {
             return Ok(Json(json!([])));
         };
@@ -334,12 +334,12 @@ async fn buffer(
     let Query(q) = q.map_err(bad_query)?;
     blocking(move || {
         let fill =
-            collab_trainer::expert_buffer(&s.dataset_path(&name), q.since).map_err(
-                |e| match e {
+            collab_trainer::expert_buffer(&s.fresh_dataset_path(&name)?, q.since).map_err(|e| {
+                match e {
                     collab_trainer::TrainerError::Dataset(c) => ApiError::from(c),
                     other => ApiError::internal(other),
-                },
-            )?;
+                }
+            })?;
         Ok(Json(json!(fill)))
     })
     .await

@@ -1,6 +1,6 @@
 //! The flywheel (the paper's Algorithm 1, run continuously): per configured model, one
-//! persisted state machine (`collab_trainer::SchedulerState`, saved in the registry's SQLite
-//! by compare-and-swap) driven by one scheduler thread:
+//! persisted state machine (`collab_trainer::SchedulerState`, saved in the registry's database,
+//! SQLite or PostgreSQL, by compare-and-swap) driven by one scheduler thread:
 //!
 //! `collecting` (count the expert frames committed since the last trigger) -> `training`
 //! (`collab train`, from scratch while the alias is empty, else `--init` its holder) ->
@@ -14,8 +14,10 @@
 //! started again (after stopping what a dead service left of it; training resumes from its
 //! `train_state.pt`); a checkpoint is registered once (found by its weights); an evaluation
 //! is added once (found by its plan); a promotion that already happened is seen in the alias.
+//! Services sharing one PostgreSQL registry take turns per model by a claim in the saved
+//! state (`claim.rs`): only its holder starts jobs, registers and promotes.
 
-use super::config::ModelConfig;
+use super::config::{Config, ModelConfig, RunnerKind};
 use super::state::AppState;
 use anyhow::{anyhow, Context};
 use collab_registry::{
@@ -23,13 +25,15 @@ use collab_registry::{
 };
 use collab_trainer::{
     expert_buffer, BufferFill, JobHandle, JobKind, JobRunner, JobSpec, JobState, JobStatus,
-    LocalRunner, Phase, SchedulerState, Thresholds,
+    LocalRunner, Phase, RayRunner, SchedulerState, Thresholds,
 };
 use serde_json::{json, Value};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Condvar, Mutex};
+use std::sync::{Condvar, Mutex, OnceLock};
 use std::time::Duration;
+
+mod claim;
 
 /// Who the registry's audit log names for the scheduler's writes.
 const WHO: &str = "collabd scheduler";
@@ -37,7 +41,8 @@ const WHO: &str = "collabd scheduler";
 /// The scheduler's shared parts: the job runner, the jobs this process started, the last
 /// buffer fill per model, and the wake-up signal.
 pub struct Scheduler {
-    runner: Box<dyn JobRunner>,
+    /// Chosen from `[runner]` on first use (`runner`).
+    runner: OnceLock<Result<Box<dyn JobRunner>, String>>,
     jobs: Mutex<HashMap<String, Box<dyn JobHandle>>>,
     fills: Mutex<HashMap<String, BufferFill>>,
     signal: Mutex<Signal>,
@@ -53,7 +58,7 @@ struct Signal {
 impl Default for Scheduler {
     fn default() -> Self {
         Scheduler {
-            runner: Box::new(LocalRunner::new()),
+            runner: OnceLock::new(),
             jobs: Mutex::new(HashMap::new()),
             fills: Mutex::new(HashMap::new()),
             signal: Mutex::new(Signal::default()),
@@ -62,7 +67,33 @@ impl Default for Scheduler {
     }
 }
 
+/// The job runner `[runner]` names: local processes, or Ray tasks through the
+/// `collab.ray.job` driver (its interpreter from `collab`: `RayRunner::python_for`).
+fn make_runner(config: &Config) -> Result<Box<dyn JobRunner>, String> {
+    match config.runner.kind {
+        RunnerKind::Local => Ok(Box::new(LocalRunner::new())),
+        RunnerKind::Ray => match config.runner.address.as_deref().map(str::trim) {
+            Some(a) if !a.is_empty() => Ok(Box::new(RayRunner::new(
+                a,
+                RayRunner::python_for(&config.collab),
+            ))),
+            _ => Err(format!(
+                "{}: [runner] kind = \"ray\" needs address = \"HOST:PORT\" (the cluster's GCS)",
+                config.path.display()
+            )),
+        },
+    }
+}
+
 impl Scheduler {
+    /// The job runner (`[runner]`), chosen once.
+    fn runner(&self, config: &Config) -> anyhow::Result<&dyn JobRunner> {
+        match self.runner.get_or_init(|| make_runner(config)) {
+            Ok(r) => Ok(r.as_ref()),
+            Err(e) => Err(anyhow!("{e}")),
+        }
+    }
+
     /// Runs the next pass now (an upload committed).
     pub fn wake(&self) {
         let mut s = self.signal.lock().unwrap_or_else(|p| p.into_inner());
@@ -118,7 +149,7 @@ impl Scheduler {
         for (_, h) in &jobs {
             h.cancel();
         }
-        let mut reg = Registry::open(app.config.registry_dir()).ok();
+        let mut reg = app.config.open_registry(false).ok();
         for (id, h) in jobs {
             let status = h.wait();
             tracing::info!(job = %id, "interrupted by shutdown; it runs again at the next start");
@@ -154,12 +185,20 @@ impl Scheduler {
 /// The scheduler thread: a pass over every model (and the inboxes) every `poll_s`, or
 /// sooner when woken; returns when stopped.
 pub fn run(app: &AppState) {
+    // With a shared registry database, a heartbeat renews this service's claims meanwhile.
+    std::thread::scope(|s| {
+        let _heartbeat = claim::Heartbeat::start(s, app);
+        run_passes(app)
+    })
+}
+
+fn run_passes(app: &AppState) {
     let poll = Duration::from_secs_f64(app.config.poll_s.max(0.05));
     let mut reg: Option<Registry> = None;
     loop {
         super::inbox::scan(app);
         if reg.is_none() {
-            match Registry::create(app.config.registry_dir()) {
+            match app.config.open_registry(true) {
                 Ok(r) => reg = Some(r),
                 Err(e) => tracing::error!("scheduler: opening the registry: {e}"),
             }
@@ -192,13 +231,18 @@ pub fn load(reg: &Registry, model: &str) -> anyhow::Result<(SchedulerState, Opti
 
 /// Advances one model as far as it can go without waiting.
 fn pass(app: &AppState, reg: &mut Registry, m: &ModelConfig) -> anyhow::Result<()> {
+    // A registry shared with other services: only the one holding the model's claim moves it.
+    if !claim::hold(app, reg, m)? {
+        return Ok(());
+    }
     // Bounded: a round has at most a handful of transitions that need no waiting.
     for _ in 0..16 {
         let (mut st, rev) = load(reg, &m.name)?;
         let before = st.clone();
         let moved = step(app, reg, m, &mut st)?;
         if st != before {
-            let saved = reg.save_scheduler_state(&m.name, &serde_json::to_value(&st)?, rev)?;
+            let value = claim::stamp(app, serde_json::to_value(&st)?);
+            let saved = reg.save_scheduler_state(&m.name, &value, rev)?;
             if saved.is_none() {
                 return Err(anyhow!(
                     "another service saved {}'s scheduler state first; this pass did nothing",
@@ -252,7 +296,12 @@ fn collecting(
     m: &ModelConfig,
     st: &mut SchedulerState,
 ) -> anyhow::Result<bool> {
-    let dataset = app.dataset_path(&m.dataset);
+    let dataset = match app.fresh_dataset_path(&m.dataset) {
+        Ok(p) => p,
+        // A remote prefix with no commit yet.
+        Err(e) if e.kind() == "not_found" => return Ok(false),
+        Err(e) => return Err(e.into()),
+    };
     if !dataset.join("meta").join("info.json").exists() {
         return Ok(false); // no first commit yet (a rejected first upload leaves a quarantine)
     }
@@ -357,7 +406,7 @@ fn train_spec(
     let mut args: Vec<String> = vec![
         "train".into(),
         "--dataset".into(),
-        format!("{}@{version}", app.dataset_path(&m.dataset).display()),
+        format!("{}@{version}", app.dataset_arg(&m.dataset)),
         "--out".into(),
         job_dir(app, id).join("run").display().to_string(),
         "--progress-json".into(),
@@ -488,7 +537,7 @@ fn ensure_job(
         }
     }
     let spec = make(reg)?;
-    if app.scheduler.runner.stop_stale(&spec)? {
+    if app.scheduler.runner(&app.config)?.stop_stale(&spec)? {
         tracing::warn!(
             job = id,
             "stopped what a previous service left running of this job"
@@ -505,7 +554,7 @@ fn ensure_job(
         updated_at: now(),
     };
     reg.save_job(&rec)?;
-    let handle = app.scheduler.runner.start(spec)?;
+    let handle = app.scheduler.runner(&app.config)?.start(spec)?;
     app.scheduler.lock_jobs().insert(id.into(), handle);
     Ok(None)
 }

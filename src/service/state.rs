@@ -4,6 +4,8 @@ use super::config::Config;
 use super::maintenance::Maintenance;
 use super::metrics::Metrics;
 use super::scheduler::Scheduler;
+use collab_curate::remote::{self, RemoteSettings, RemoteUrl};
+use collab_curate::StoreOptions;
 use collab_registry::Registry;
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -12,7 +14,8 @@ use std::sync::{Arc, Mutex};
 pub struct AppState {
     pub config: Config,
     pub metrics: Metrics,
-    /// The registry (SQLite handle); used from blocking threads only.
+    /// The registry (SQLite, or PostgreSQL with `[registry] database`); used from blocking
+    /// threads (a PostgreSQL call from an async task steps out with `block_in_place`).
     pub registry: Mutex<Option<Registry>>,
     /// One lock per dataset: uploads to one dataset ingest one at a time (the log orders
     /// them anyway; this keeps a burst from rebasing over and over).
@@ -37,13 +40,81 @@ impl AppState {
         }
     }
 
-    pub fn dataset_path(&self, name: &str) -> PathBuf {
-        self.config.datasets_dir().join(name)
+    /// `[storage] datasets = "s3://…"`: the dataset's remote URL (None: local datasets).
+    pub fn dataset_url(&self, name: &str) -> Option<RemoteUrl> {
+        let root: RemoteUrl = self.config.storage.datasets.as_ref()?.parse().ok()?;
+        root.join(name).ok()
     }
 
-    /// The datasets under `datasets/`, by name (their stores `NAME.collab` and dot-files left out).
+    /// Remote settings: the environment's `AWS_*`; mirrors in `data_dir/cache/`.
+    pub fn remote_settings(&self) -> RemoteSettings {
+        RemoteSettings {
+            cache_dir: self.config.data_dir().join("cache"),
+            ..RemoteSettings::from_env()
+        }
+    }
+
+    /// The dataset's folder here: `datasets/NAME`, or the mirror of its remote (as of its last
+    /// pull; [`fresh_dataset_path`](Self::fresh_dataset_path) pulls first).
+    pub fn dataset_path(&self, name: &str) -> PathBuf {
+        match self.dataset_url(name) {
+            Some(u) => self.remote_settings().mirror_path(&u),
+            None => self.config.datasets_dir().join(name),
+        }
+    }
+
+    /// The dataset as jobs name it: its s3:// URL (any machine reads it) or its local path.
+    pub fn dataset_arg(&self, name: &str) -> String {
+        match self.dataset_url(name) {
+            Some(u) => u.to_string(),
+            None => self.dataset_path(name).display().to_string(),
+        }
+    }
+
+    /// [`dataset_path`](Self::dataset_path), a remote one's mirror first pulled to the remote
+    /// HEAD (other writers' commits).
+    pub fn fresh_dataset_path(&self, name: &str) -> collab_curate::Result<PathBuf> {
+        let Some(u) = self.dataset_url(name) else {
+            return Ok(self.dataset_path(name));
+        };
+        let r = collab_curate::DatasetRef::head(u.to_string());
+        let (local, _) = remote::local_ref(
+            &r,
+            &self.remote_settings(),
+            &StoreOptions::default(),
+            remote::Need::Version,
+        )?;
+        Ok(local.path().to_path_buf())
+    }
+
+    /// The folder and options a writer of the dataset uses (a remote one's mirror, pulled,
+    /// committing to the remote first).
+    pub fn dataset_writer(&self, name: &str) -> collab_curate::Result<(PathBuf, StoreOptions)> {
+        match self.dataset_url(name) {
+            Some(u) => {
+                let (p, o, _) = remote::writer(
+                    std::path::Path::new(&u.to_string()),
+                    &self.remote_settings(),
+                    &StoreOptions::default(),
+                )?;
+                Ok((p, o))
+            }
+            None => Ok((self.dataset_path(name), StoreOptions::default())),
+        }
+    }
+
+    /// The datasets this service holds, by name (stores `NAME.collab` and dot-files left out):
+    /// the folders under `datasets/`, or the mirrors it has made of its remote prefix.
     pub fn dataset_names(&self) -> Vec<String> {
-        let mut names: Vec<String> = std::fs::read_dir(self.config.datasets_dir())
+        let dir = match self.config.storage.datasets.as_ref() {
+            Some(_) => self
+                .dataset_path("x")
+                .parent()
+                .map(PathBuf::from)
+                .unwrap_or_default(),
+            None => self.config.datasets_dir(),
+        };
+        let mut names: Vec<String> = std::fs::read_dir(dir)
             .into_iter()
             .flatten()
             .flatten()
@@ -66,7 +137,7 @@ impl AppState {
     ) -> collab_registry::Result<T> {
         let mut g = self.registry.lock().unwrap_or_else(|p| p.into_inner());
         if g.is_none() {
-            *g = Some(Registry::create(self.config.registry_dir())?);
+            *g = Some(self.config.open_registry(true)?);
         }
         f(g.as_mut().expect("opened"))
     }

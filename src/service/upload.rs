@@ -68,7 +68,6 @@ pub async fn upload(
         .await
         .map_err(ApiError::internal)?;
     let st = state.clone();
-    let dataset = state.dataset_path(&name);
     let ds_name = name.clone();
     let rp = result_path.clone();
     let outcome = tokio::task::spawn_blocking(move || {
@@ -78,7 +77,7 @@ pub async fn upload(
         if let Some(v) = replay(&rp) {
             return Ok(Err(v));
         }
-        let report = ingest_file(&dataset, &file.0)?;
+        let report = ingest_file(&st, &name, &file.0)?;
         let v = result_json(&ds_name, &sha, bytes, &report);
         // Only a judged recording has a result worth replaying (not a run that could not
         // proceed); written under the dataset's lock, before the next upload looks.
@@ -102,19 +101,23 @@ pub async fn upload(
     Ok((status_of(&v), Json(v)))
 }
 
-/// Ingests one recording into `dataset` through the pipeline (the caller holds the
-/// dataset's lock): what uploads and the inbox share.
+/// Ingests one recording into the dataset `name` through the pipeline (the caller holds the
+/// dataset's lock): what uploads and the inbox share. A remote dataset's mirror is pulled
+/// first and the commit is won on the remote.
 pub fn ingest_file(
-    dataset: &std::path::Path,
+    app: &AppState,
+    name: &str,
     file: &std::path::Path,
 ) -> Result<pipeline::Report, ApiError> {
+    let (dataset, store) = app.dataset_writer(name)?;
     let settings = Settings {
         quarantine: QuarantinePolicy::Dataset,
         tool: concat!("collabd ", env!("CARGO_PKG_VERSION")).into(),
+        store,
         ..Settings::default()
     };
     pipeline::ingest(
-        dataset,
+        &dataset,
         &[file.to_path_buf()],
         &settings,
         &mut pipeline::Silent,

@@ -257,7 +257,7 @@ fn staging_of(log: &Log) -> Result<HashMap<String, String>> {
 
 impl Remote {
     /// Several objects at once (None for those not there), in order.
-    pub(crate) fn get_many(&self, rels: &[String]) -> Result<Vec<Option<Bytes>>> {
+    pub fn get_many(&self, rels: &[String]) -> Result<Vec<Option<Bytes>>> {
         use futures::{StreamExt, TryStreamExt};
         let paths = rels
             .iter()
@@ -283,7 +283,7 @@ impl Remote {
     }
 
     /// Uploads local files (`(local path, rel)`), several at once.
-    pub(crate) fn upload_many(&self, items: &[(PathBuf, String)]) -> Result<()> {
+    pub fn upload_many(&self, items: &[(PathBuf, String)]) -> Result<()> {
         use futures::{StreamExt, TryStreamExt};
         let jobs = items
             .iter()

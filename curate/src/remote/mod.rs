@@ -184,7 +184,7 @@ impl Remote {
     }
 
     /// Writes `rel` only if no object is there (`If-None-Match: *`).
-    pub(crate) fn put_if_absent(&self, rel: &str, bytes: impl Into<Bytes>) -> Result<Put> {
+    pub fn put_if_absent(&self, rel: &str, bytes: impl Into<Bytes>) -> Result<Put> {
         let p = self.path(rel)?;
         let opts = PutOptions {
             mode: PutMode::Create,

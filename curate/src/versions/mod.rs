@@ -24,6 +24,7 @@ pub mod repair;
 pub mod segment;
 pub mod snapshot;
 pub(crate) mod store;
+pub use store::Put;
 pub mod verify;
 
 use std::path::Path;

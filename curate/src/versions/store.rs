@@ -18,7 +18,7 @@ use crate::error::{CurateError, Result};
 
 /// What a put-if-absent found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Put {
+pub enum Put {
     Created,
     AlreadyExists,
 }

@@ -11,6 +11,15 @@ task, variant and seed), per-task success with Wilson 95% intervals, the expert'
 steps and the config; everything but its ``timing`` is identical on every run of the same
 config. ``--out results.json`` also writes ``results.png`` (per-task bars with the intervals).
 
+``--ray HOST:PORT`` runs the episodes on a Ray cluster instead of local workers
+(`collab.ray.evaluate`): one Ray task per episode, each Ray worker process building its env
+and policy once and reusing them, as a local worker does; the results are those of local
+workers on the same seeds (everything but ``timing``, which records ``ray``). A worker that
+dies mid-evaluation has its episode run again (Ray's ``max_retries``); the report has every
+episode once. This machine must be a node of the cluster and the policy's files (``ckpt:DIR``)
+at the same path on every node; ``--record`` is refused with ``--ray``. Without ``ray``
+installed, or with no cluster at the address, it fails at once saying so.
+
 Importing this package imports neither MuJoCo nor metaworld; `evaluate` needs ``collab[sim]``.
 """
 

@@ -49,8 +49,8 @@ def parse_mode(mode: str) -> Schedule:
 class EvalConfig:
     """One evaluation: a policy on a seed set's episodes, alone or on a collaboration schedule.
 
-    The result is fixed by these fields alone (not by ``workers``, ``out``, ``record``,
-    ``register`` or ``registry``):
+    The result is fixed by these fields alone (not by ``workers``, ``ray``, ``out``,
+    ``record``, ``register`` or ``registry``):
     every episode's variant comes from the seed set and its policy / expert noise from the
     episode's identity (`collab.envs.episode_seed`)."""
 
@@ -69,6 +69,12 @@ class EvalConfig:
     )
     expert: str = option("scripted", "the expert of collab:N / adaptive:SHARE (collab.experts.EXPERTS)")
     workers: int = option(1, "worker processes (results do not depend on it)")
+    ray: str | None = option(
+        None,
+        "run the episodes as Ray tasks on the cluster at this address (the GCS HOST:PORT `ray start --head` "
+        "prints; this machine must be a node of it) instead of local workers; same results",
+        metavar="HOST:PORT",
+    )
     out: str | None = option(
         None, "write the results JSON here and the bar chart next to it (.png) (default: the table only)"
     )
@@ -107,6 +113,15 @@ class EvalConfig:
             if dup:
                 raise EvaluationError(f"--tasks names {dup} more than once")
         parse_mode(self.mode)
+        if self.ray is not None:
+            from ..ray import RayUnavailable, split_address
+
+            try:
+                split_address(self.ray)
+            except RayUnavailable as e:
+                raise EvaluationError(f"--ray: {e}") from None
+            if self.record is not None:
+                raise EvaluationError("--record is not supported with --ray (the episodes run on other machines)")
         if self.register is not None and not self.out:
             raise EvaluationError("--register needs --out (the results file the registry records)")
         if self.registry is not None and self.register is None:

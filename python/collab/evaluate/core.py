@@ -39,6 +39,17 @@ class _Prebuilt:
         return self.policy
 
 
+def _run_on_ray(config: EvalConfig, runner, specs, progress: bool, on_result):
+    """``--ray ADDRESS``: the episodes as Ray tasks (`collab.ray.evaluate`)."""
+    from ..ray import RayUnavailable
+    from ..ray.evaluate import run
+
+    try:
+        return run(runner, specs, config.ray, progress=progress, on_result=on_result)
+    except RayUnavailable as e:
+        raise EvaluationError(str(e)) from None
+
+
 def check_inputs(config: EvalConfig) -> None:
     """What `EvalConfig` cannot check without the task lists: the seed set, the tasks of the
     suite, the number of variants."""
@@ -78,6 +89,7 @@ def evaluate(
     check_inputs(config)
     schedule = parse_mode(config.mode)
     resolved: ResolvedPolicy = resolve_policy(config.policy, config.policy_kwargs())
+    inline = config.workers == 1 and config.ray is None  # the episodes run in this process
     try:
         policy = resolved.build()
     except EvaluationError:
@@ -96,7 +108,7 @@ def evaluate(
             env["render"] = config.images
         env_cfg = EnvConfig(suite=config.suite, **env)
         policy_name = str(getattr(policy, "name", config.policy))
-        factory = _Prebuilt(policy) if config.workers == 1 else resolved.factory
+        factory = _Prebuilt(policy) if inline else resolved.factory
         run_cfg = RunConfig(
             env=env_cfg,
             record=RecordConfig(out=config.record),
@@ -114,10 +126,13 @@ def evaluate(
         specs = runner.episodes()
         started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
         t0 = time.perf_counter()
-        run = runner.run(progress=progress, on_result=on_result, specs=specs)
+        if config.ray is not None:
+            run = _run_on_ray(config, runner, specs, progress, on_result)
+        else:
+            run = runner.run(progress=progress, on_result=on_result, specs=specs)
         wall = time.perf_counter() - t0
     finally:
-        if config.workers != 1 and hasattr(policy, "close"):
+        if not inline and hasattr(policy, "close"):
             policy.close()  # the in-process runner closed it already otherwise
     suite = suite_for(config.seed_set, config.suite)
     ss = get_seed_set(config.seed_set)
@@ -152,6 +167,7 @@ def evaluate(
         "wall_time_s": wall,
         "steps_per_s": steps / wall if wall > 0 else 0.0,
         "workers": config.workers,
+        **({"ray": config.ray} if config.ray is not None else {}),
         "episode_wall_time_s": [r.wall_time_s for r in results],
         "recordings": run.recordings,
     }

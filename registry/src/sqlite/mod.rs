@@ -877,6 +877,16 @@ impl Store for SqliteStore {
         Ok(Some(next))
     }
 
+    fn renew_scheduler_state(&mut self, model: &str, revision: i64) -> Result<bool> {
+        self.conn
+            .execute(
+                "UPDATE scheduler_states SET updated_at = ?2 WHERE model = ?1 AND revision = ?3",
+                params![model, now_rfc3339(), revision],
+            )
+            .map(|n| n == 1)
+            .map_err(self.err())
+    }
+
     fn save_job(&mut self, job: &JobRecord) -> Result<()> {
         let spec = to_json(&job.spec, "job spec")?;
         let status = match &job.status {

@@ -70,3 +70,68 @@ pub fn results_json(
 pub fn evaluation(v: &Value) -> NewEvaluation {
     parse_evaluation(&v.to_string(), "results.json", "tester").unwrap()
 }
+
+pub mod postgres;
+
+use collab_registry::{Registry, Store};
+use std::sync::Arc;
+
+/// Which store a test runs on: SQLite in the registry folder, or a fresh database on the
+/// tests' private PostgreSQL server (`postgres.rs`).
+pub struct Backend {
+    url: Option<String>,
+    pub server: Option<Arc<postgres::PgServer>>,
+}
+
+impl Backend {
+    pub fn sqlite() -> Self {
+        Backend {
+            url: None,
+            server: None,
+        }
+    }
+
+    /// A fresh database for test `name`, or None (the test skips) without PostgreSQL.
+    pub fn postgres(name: &str) -> Option<Self> {
+        let server = postgres::PgServer::shared()?;
+        Some(Backend {
+            url: Some(server.database(name)),
+            server: Some(server),
+        })
+    }
+
+    /// The database URL (None: SQLite).
+    pub fn database(&self) -> Option<&str> {
+        self.url.as_deref()
+    }
+
+    pub fn is_postgres(&self) -> bool {
+        self.url.is_some()
+    }
+
+    /// `Registry::create` on this store.
+    pub fn create(&self, dir: impl AsRef<Path>) -> Registry {
+        Registry::create_with_database(dir, self.database()).unwrap()
+    }
+
+    /// `Registry::open` on this store.
+    pub fn open(&self, dir: impl AsRef<Path>) -> collab_registry::Result<Registry> {
+        Registry::open_with_database(dir, self.database())
+    }
+
+    /// A second, independent handle on the store of the registry at `dir`.
+    pub fn store(&self, dir: &Path) -> Box<dyn Store> {
+        match self.database() {
+            None => Box::new(
+                collab_registry::SqliteStore::open(&dir.join("registry.db"), false).unwrap(),
+            ),
+            Some(url) => Box::new(collab_registry::PostgresStore::open(url, false).unwrap()),
+        }
+    }
+
+    /// `psql -c SQL` on this backend's database (PostgreSQL only).
+    pub fn psql(&self, sql: &str) -> String {
+        let server = self.server.as_ref().expect("a PostgreSQL backend");
+        server.psql(self.url.as_deref().unwrap(), sql)
+    }
+}

@@ -21,6 +21,17 @@ pub struct Args {
         default_value = "registry"
     )]
     pub registry: PathBuf,
+    /// The registry's PostgreSQL database (`postgres://user[:password]@host[:port]/db`): its
+    /// records live there and its artifacts in the registry directory. Default: SQLite in
+    /// the registry directory.
+    #[arg(
+        long,
+        global = true,
+        env = "COLLAB_REGISTRY_DATABASE",
+        hide_env_values = true,
+        value_name = "URL"
+    )]
+    pub database: Option<String>,
     /// Print JSON instead of a table.
     #[arg(long, global = true)]
     pub json: bool,
@@ -161,9 +172,10 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
     let user = args.user.clone().unwrap_or_else(current_user);
     let json = args.json;
     let dir = &args.registry;
+    let db = args.database.as_deref();
     match args.command {
         Cmd::Ls => {
-            let models = Registry::open(dir)?.models()?;
+            let models = Registry::open_with_database(dir, db)?.models()?;
             if json {
                 print_json(&models)?;
             } else {
@@ -171,7 +183,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Show { target } => {
-            let reg = Registry::open(dir)?;
+            let reg = Registry::open_with_database(dir, db)?;
             let r: ModelRef = target.parse()?;
             if target.contains('@') {
                 let v = reg.version(&r)?;
@@ -194,7 +206,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Register { name, checkpoint } => {
-            let mut reg = Registry::create(dir)?;
+            let mut reg = Registry::create_with_database(dir, db)?;
             let v = reg.register(&name, &checkpoint, &user)?;
             if json {
                 print_json(&v)?;
@@ -213,7 +225,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Resolve { target } => {
-            let res = Registry::open(dir)?.resolve(&target.0)?;
+            let res = Registry::open_with_database(dir, db)?.resolve(&target.0)?;
             if json {
                 print_json(&print::resolved_json(&res))?;
             } else {
@@ -221,7 +233,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Fetch { target, to } => {
-            let res = Registry::open(dir)?.fetch(&target.0, &to)?;
+            let res = Registry::open_with_database(dir, db)?.fetch(&target.0, &to)?;
             if json {
                 print_json(&print::resolved_json(&res))?;
             } else {
@@ -229,7 +241,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Evaluations { target } => {
-            let evals = Registry::open(dir)?.evaluations(&target.0)?;
+            let evals = Registry::open_with_database(dir, db)?.evaluations(&target.0)?;
             if json {
                 print_json(&evals)?;
             } else {
@@ -237,7 +249,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::AddEvaluation { target, results } => {
-            let mut reg = Registry::open(dir)?;
+            let mut reg = Registry::open_with_database(dir, db)?;
             let text = std::fs::read_to_string(&results)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", results.display()))?;
             let ev = parse_evaluation(&text, &results.display().to_string(), &user)?;
@@ -261,7 +273,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             against,
             rules,
         } => {
-            let mut reg = Registry::open(dir)?;
+            let mut reg = Registry::open_with_database(dir, db)?;
             if against.0.name != target.0.name {
                 anyhow::bail!(
                     "--against {}: the incumbent must be an alias of model {:?}",
@@ -286,7 +298,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             force,
             reason,
         } => {
-            let mut reg = Registry::open(dir)?;
+            let mut reg = Registry::open_with_database(dir, db)?;
             let p = if force {
                 reg.force(&target.0, &to, &user, reason.as_deref().unwrap_or(""))?
             } else {
@@ -309,7 +321,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             alias,
             reason,
         } => {
-            let mut reg = Registry::open(dir)?;
+            let mut reg = Registry::open_with_database(dir, db)?;
             let e = reg.rollback(&name, &alias, &user, reason.as_deref().unwrap_or(""))?;
             if json {
                 print_json(&e)?;
@@ -318,7 +330,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::History { name, alias } => {
-            let events = Registry::open(dir)?.history(&name, alias.as_deref())?;
+            let events = Registry::open_with_database(dir, db)?.history(&name, alias.as_deref())?;
             if json {
                 print_json(&events)?;
             } else {
@@ -326,7 +338,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Decision { id } => {
-            let d = Registry::open(dir)?.decision(id)?;
+            let d = Registry::open_with_database(dir, db)?.decision(id)?;
             let recheck =
                 gate::recheck(&d.evidence).map_err(|e| anyhow::anyhow!("decision {id}: {e}"))?;
             let agrees = recheck.as_ref().map(|j| j.outcome == d.outcome);
@@ -355,7 +367,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Lineage { target } => {
-            let l = Registry::open(dir)?.lineage(&target.0)?;
+            let l = Registry::open_with_database(dir, db)?.lineage(&target.0)?;
             if json {
                 print_json(&l)?;
             } else {

@@ -248,8 +248,8 @@ fn commit_bytes(py: Python<'_>, dataset: PathBuf, version: u64) -> PyResult<Opti
         )?;
         collab_curate::versions::open_log(local.path())?.commit_bytes(version)
     })
-        .map(|b| b.map(|b| b.to_vec()))
-        .map_err(|e| dataset_err(py, e))
+    .map(|b| b.map(|b| b.to_vec()))
+    .map_err(|e| dataset_err(py, e))
 }
 
 /// The dataset's invariant violations as `file: field: reason` strings; empty when valid.

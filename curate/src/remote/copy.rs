@@ -7,7 +7,6 @@
 //! histories. After copying, every object is read back from the destination and checked
 //! (files against their commit's size and BLAKE3, log objects byte for byte).
 
-use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 use super::mirror::{self, walk, PullReport, Want};
@@ -16,7 +15,7 @@ use crate::error::{CurateError, Result};
 use crate::layout::Layout;
 use crate::options::StoreOptions;
 use crate::versions::commit::FileEntry;
-use crate::versions::log::{Log, LOG_DIR};
+use crate::versions::log::LOG_DIR;
 use crate::versions::{open_store_log, repair};
 
 /// What a copy moved and checked.
@@ -29,32 +28,6 @@ pub struct CopyReport {
     pub bytes: u64,
     /// Objects read back from the destination and found equal.
     pub verified: usize,
-}
-
-/// Every file some version of a local dataset still names.
-fn files_to_copy(log: &Log, head: u64, store: &Path) -> Result<Vec<FileEntry>> {
-    let snap = log.snapshot(head)?;
-    let mut files = snap.files.clone();
-    let retired: HashSet<&str> = snap
-        .retired
-        .iter()
-        .filter(|r| store.join(&r.path).exists())
-        .map(|r| r.path.as_str())
-        .collect();
-    if !retired.is_empty() {
-        for v in 0..=head {
-            if let Some(c) = log.read(v)? {
-                files.extend(
-                    c.files_added
-                        .into_iter()
-                        .filter(|f| retired.contains(f.path.as_str())),
-                );
-            }
-        }
-    }
-    let mut seen = HashSet::new();
-    files.retain(|f| seen.insert(f.path.clone()));
-    Ok(files)
 }
 
 /// Copies the local dataset at `src` (its live path or store) to the empty remote `dst`.
@@ -79,7 +52,7 @@ pub fn upload(src: &Path, dst: &Remote) -> Result<CopyReport> {
     let head = log
         .head()?
         .ok_or_else(|| CurateError::log(LOG_DIR, "missing version 0"))?;
-    let files = files_to_copy(&log, head, &layout.store)?;
+    let files = mirror::files_still_named(&log, head, |rel| Ok(layout.store.join(rel).exists()))?;
     let mut objects = Vec::new();
     walk(&layout.store, LOG_DIR, &mut objects);
     objects.retain(|r| !r.rsplit('/').next().unwrap_or("").starts_with('.'));

@@ -124,20 +124,34 @@ fn pull_log(remote: &Remote, local: &Store) -> Result<usize> {
     Ok(want.len())
 }
 
-/// Every file some version still names: HEAD's, and those compactions retired that the
-/// remote still holds (gc removes them there too).
+/// Every file some version of a remote dataset still names (see [`files_still_named`]).
 fn every_file(remote: &Remote, log: &Log, head: u64) -> Result<Vec<FileEntry>> {
-    // Stats deferred: folding them reads episodes files this pull has yet to bring.
+    let mut present: Option<HashSet<String>> = None;
+    files_still_named(log, head, |rel| {
+        if present.is_none() {
+            present = Some(list_files(remote)?.into_iter().map(|l| l.rel).collect());
+        }
+        Ok(present.as_ref().is_some_and(|p| p.contains(rel)))
+    })
+}
+
+/// Every file some version up to `head` still names: HEAD's, and those compactions retired
+/// that the store still holds (`present`; gc removes them).
+pub(crate) fn files_still_named(
+    log: &Log,
+    head: u64,
+    mut present: impl FnMut(&str) -> Result<bool>,
+) -> Result<Vec<FileEntry>> {
+    // Stats deferred: folding them reads episodes files a pull may have yet to bring.
     let snap = log.resolve(head, LogWant::Full, true)?.0;
     let mut files = snap.files.clone();
-    if !snap.retired.is_empty() {
-        let present: HashSet<String> = list_files(remote)?.into_iter().map(|l| l.rel).collect();
-        let retired: HashSet<&str> = snap
-            .retired
-            .iter()
-            .filter(|r| present.contains(&r.path))
-            .map(|r| r.path.as_str())
-            .collect();
+    let mut retired: HashSet<&str> = HashSet::new();
+    for r in &snap.retired {
+        if present(&r.path)? {
+            retired.insert(r.path.as_str());
+        }
+    }
+    if !retired.is_empty() {
         for v in 0..=head {
             if let Some(c) = log.read(v)? {
                 files.extend(

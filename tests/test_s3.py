@@ -383,3 +383,10 @@ def test_collab_train_reads_a_pinned_s3_version_and_records_its_commit(bucket, t
     commit = bucket.client.get_object(Bucket=bucket.name, Key="ds/_collab/log/00000000000000000001.json")["Body"].read()
     assert ds["commit"]["sha256"] == hashlib.sha256(commit).hexdigest()
     assert (ds["dir"], ds["frames_total"]) == (bucket.url("ds"), 11)  # version 1's frames, not HEAD's 15
+    # The registry's lineage reads the pinned version back from the bucket (another machine).
+    reg = tmp_path / "registry"
+    bucket.json("registrar", "registry", "--registry", reg, "register", "m", "--checkpoint", out / "checkpoint")
+    lin = bucket.json("auditor", "registry", "--registry", reg, "lineage", "m@1")
+    assert lin["dataset"]["unavailable"] is None, lin["dataset"]
+    assert lin["dataset"]["commit_matches"] is True
+    assert [e["recording_uid"] for e in lin["dataset"]["episodes"]] == ["rec-a", "rec-a"]

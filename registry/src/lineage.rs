@@ -4,7 +4,7 @@
 
 use crate::error::Result;
 use crate::records::{DatasetPin, Version};
-use collab_curate::{DatasetReader, EpisodeFilter, EpisodeRecord};
+use collab_curate::{DatasetReader, DatasetRef, EpisodeFilter, EpisodeRecord, VersionSpec};
 use serde::Serialize;
 use serde_json::Value;
 use sha2::{Digest, Sha256};
@@ -103,20 +103,34 @@ pub fn dataset_lineage(pin: &DatasetPin, lineage: &Value) -> DatasetLineage {
         operators: BTreeMap::new(),
         unavailable: None,
     };
+    // An s3:// dataset is read from its mirror, pulled to the pinned version first.
+    let spec = pin.version.map_or(VersionSpec::Head, VersionSpec::Number);
+    let dir = match collab_curate::remote::local_ref(
+        &DatasetRef::new(&pin.dir, spec),
+        &collab_curate::remote::RemoteSettings::from_env(),
+        &collab_curate::StoreOptions::default(),
+        collab_curate::remote::Need::Version,
+    ) {
+        Ok((local, _)) => local.path().to_path_buf(),
+        Err(e) => {
+            out.unavailable = Some(e.to_string());
+            return out;
+        }
+    };
     let reader = match pin.version {
         Some(v) => {
             if let Some(want) = &pin.commit_sha256 {
                 // Through the log, not the commit file: gc may have packed the commit into a
                 // log segment (its file then empty); commit_bytes gives the bytes as committed.
-                out.commit_matches = collab_curate::versions::open_log(&pin.dir)
+                out.commit_matches = collab_curate::versions::open_log(&dir)
                     .and_then(|log| log.commit_bytes(v))
                     .ok()
                     .flatten()
                     .map(|b| &format!("{:x}", Sha256::digest(&b)) == want);
             }
-            DatasetReader::open_version(&pin.dir, v)
+            DatasetReader::open_version(&dir, v)
         }
-        None => DatasetReader::open(&pin.dir),
+        None => DatasetReader::open(&dir),
     };
     let reader = match reader {
         Ok(r) => r,

@@ -187,6 +187,11 @@ pub(crate) fn registry_err(py: Python<'_>, e: Error) -> PyErr {
             f.sha256 = Some(sha256.clone());
             ("artifact_corrupt", py.get_type::<ArtifactCorruptError>())
         }
+        Error::RemoteArtifact { object, sha256, .. } => {
+            f.path = Some(object.clone());
+            f.sha256 = Some(sha256.clone());
+            ("remote_artifact", py.get_type::<ArtifactCorruptError>())
+        }
         Error::BadEvaluation { path, .. } => {
             f.path = Some(path.clone());
             ("bad_evaluation", py.get_type::<BadEvaluationError>())

@@ -6,18 +6,83 @@
 //! it once. Every resolve checks each file's size and modification time against the seal
 //! recorded at registration and re-hashes any file whose seal differs; every fetch re-hashes
 //! everything.
+//!
+//! With a remote (`s3://bucket/prefix`, [`ArtifactStore::with_remote`]) the store is also
+//! copied to object storage, so machines that share the registry's database but not its
+//! folder resolve each other's versions: a registration uploads the artifact's files to
+//! `<prefix>/artifacts/<sha256>/<path>` and then, last, its manifest to
+//! `<prefix>/artifacts/<sha256>.manifest.json` (an artifact whose manifest is there is
+//! complete; one already there is not uploaded again: same sha256, same bytes). A resolve
+//! that finds no local folder downloads it, checking every file against the registered
+//! sha256 before the folder is moved into place.
 
 use crate::error::{io_at, RegistryError, Result};
 use crate::records::{Artifact, ArtifactFile};
+use collab_curate::remote::Remote;
+use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::fs::{self, File};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::UNIX_EPOCH;
 
 pub struct ArtifactStore {
     root: PathBuf,
+    remote: Option<Arc<Remote>>,
+}
+
+/// The manifest object of a remote artifact (`artifacts/<sha256>.manifest.json`).
+#[derive(Debug, Serialize, Deserialize)]
+struct RemoteManifest {
+    format: String,
+    sha256: String,
+    size: u64,
+    files: Vec<RemoteFile>,
+}
+
+#[derive(Debug, Serialize, Deserialize, PartialEq, Eq, PartialOrd, Ord)]
+struct RemoteFile {
+    path: String,
+    size: u64,
+    sha256: String,
+}
+
+const MANIFEST_FORMAT: &str = "collab.artifact.v1";
+
+/// The remote object (relative to the remote root) of one artifact file.
+pub fn remote_file(sha256: &str, path: &str) -> String {
+    format!("artifacts/{sha256}/{path}")
+}
+
+/// The remote object (relative to the remote root) of an artifact's manifest, uploaded last.
+pub fn remote_manifest(sha256: &str) -> String {
+    format!("artifacts/{sha256}.manifest.json")
+}
+
+fn remote_files(files: &[ArtifactFile]) -> Vec<RemoteFile> {
+    let mut out: Vec<RemoteFile> = files
+        .iter()
+        .map(|f| RemoteFile {
+            path: f.path.clone(),
+            size: f.size,
+            sha256: f.sha256.clone(),
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+/// Runs `f` where the remote's synchronous client may block: outside the caller's tokio
+/// runtime when the caller is on a multi-thread one (as the PostgreSQL store does).
+fn outside_runtime<T>(f: impl FnOnce() -> T) -> T {
+    match tokio::runtime::Handle::try_current() {
+        Ok(h) if h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread => {
+            tokio::task::block_in_place(f)
+        }
+        _ => f(),
+    }
 }
 
 /// sha256 of a file's contents (hex) and its size.
@@ -111,7 +176,157 @@ static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 impl ArtifactStore {
     pub fn new(root: impl Into<PathBuf>) -> Self {
-        ArtifactStore { root: root.into() }
+        ArtifactStore {
+            root: root.into(),
+            remote: None,
+        }
+    }
+
+    /// The same store, also copied to `remote` (see the module docs).
+    pub fn with_remote(mut self, remote: Arc<Remote>) -> Self {
+        self.remote = Some(remote);
+        self
+    }
+
+    /// The remote copy, if there is one.
+    pub fn remote(&self) -> Option<&Remote> {
+        self.remote.as_deref()
+    }
+
+    fn tmp_dir(&self) -> PathBuf {
+        self.root.join(format!(
+            ".incoming-{}-{}",
+            std::process::id(),
+            TMP_COUNTER.fetch_add(1, Ordering::Relaxed)
+        ))
+    }
+
+    /// Uploads the (sealed, local) artifact to the remote: its files, then its manifest.
+    /// Returns false when there is no remote or the artifact is there already.
+    pub fn upload(&self, artifact: &Artifact) -> Result<bool> {
+        let Some(remote) = self.remote() else {
+            return Ok(false);
+        };
+        let man = remote_manifest(&artifact.sha256);
+        outside_runtime(|| {
+            if remote.size(&man)?.is_some() {
+                return Ok(false);
+            }
+            let dir = self.path_of(&artifact.sha256);
+            let items: Vec<(PathBuf, String)> = artifact
+                .files
+                .iter()
+                .map(|f| (dir.join(&f.path), remote_file(&artifact.sha256, &f.path)))
+                .collect();
+            remote.upload_many(&items)?;
+            let manifest = RemoteManifest {
+                format: MANIFEST_FORMAT.into(),
+                sha256: artifact.sha256.clone(),
+                size: artifact.size,
+                files: remote_files(&artifact.files),
+            };
+            let bytes =
+                serde_json::to_vec_pretty(&manifest).map_err(|source| RegistryError::Json {
+                    context: format!("manifest of artifact {}", artifact.sha256),
+                    source,
+                })?;
+            remote.put(&man, bytes)?;
+            Ok(true)
+        })
+    }
+
+    /// Downloads `artifact` from the remote into the local store (it must not be there),
+    /// checking the remote manifest and every file's size and sha256 against the record
+    /// before the folder is moved into place. Returns the artifact sealed with the local
+    /// copy's mtimes.
+    pub fn download(&self, artifact: &Artifact) -> Result<Artifact> {
+        let sha = &artifact.sha256;
+        let remote = self
+            .remote()
+            .ok_or_else(|| RegistryError::ArtifactCorrupt {
+                path: self.path_of(sha),
+                sha256: sha.clone(),
+                reason: "the folder is missing and the registry has no remote artifact store"
+                    .into(),
+            })?;
+        let refuse = |rel: &str, reason: String| RegistryError::RemoteArtifact {
+            object: remote.url().object(rel),
+            sha256: sha.clone(),
+            reason,
+        };
+        let man_rel = remote_manifest(sha);
+        let bytes = outside_runtime(|| remote.get(&man_rel))?.ok_or_else(|| {
+            refuse(
+                &man_rel,
+                "no manifest: the artifact was never (completely) uploaded".into(),
+            )
+        })?;
+        let manifest: RemoteManifest = serde_json::from_slice(&bytes)
+            .map_err(|e| refuse(&man_rel, format!("not an artifact manifest: {e}")))?;
+        if manifest.sha256 != *sha || manifest.files != remote_files(&artifact.files) {
+            return Err(refuse(
+                &man_rel,
+                "the manifest describes other files than the registry recorded".into(),
+            ));
+        }
+        fs::create_dir_all(&self.root).map_err(io_at(&self.root))?;
+        let tmp = self.tmp_dir();
+        fs::create_dir_all(&tmp).map_err(io_at(&tmp))?;
+        let copied = (|| {
+            for f in &artifact.files {
+                let rel = remote_file(sha, &f.path);
+                let data = outside_runtime(|| remote.get(&rel))?
+                    .ok_or_else(|| refuse(&rel, format!("{} is missing", f.path)))?;
+                if data.len() as u64 != f.size {
+                    return Err(refuse(
+                        &rel,
+                        format!(
+                            "{} has {} bytes, {} were registered",
+                            f.path,
+                            data.len(),
+                            f.size
+                        ),
+                    ));
+                }
+                let to = tmp.join(&f.path);
+                if let Some(p) = to.parent() {
+                    fs::create_dir_all(p).map_err(io_at(p))?;
+                }
+                let mut w = File::create(&to).map_err(io_at(&to))?;
+                let (got, _) = hash_reader(&mut &data[..], Some(&mut w)).map_err(io_at(&to))?;
+                if got != f.sha256 {
+                    return Err(refuse(
+                        &rel,
+                        format!("{} has sha256 {got}, {} was registered", f.path, f.sha256),
+                    ));
+                }
+                w.sync_all().map_err(io_at(&to))?;
+                let mut perms = w.metadata().map_err(io_at(&to))?.permissions();
+                perms.set_readonly(true);
+                fs::set_permissions(&to, perms).map_err(io_at(&to))?;
+            }
+            Ok(())
+        })();
+        if let Err(e) = copied {
+            let _ = fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
+        let dest = self.path_of(sha);
+        let parent = dest.parent().expect("sha256/xx");
+        fs::create_dir_all(parent).map_err(io_at(parent))?;
+        if let Err(e) = fs::rename(&tmp, &dest) {
+            let _ = fs::remove_dir_all(&tmp);
+            if !dest.exists() {
+                return Err(io_at(&dest)(e));
+            } // else: a concurrent download of the same artifact won
+        }
+        File::open(parent).and_then(|d| d.sync_all()).ok();
+        let mut fresh = artifact.clone();
+        for f in &mut fresh.files {
+            let p = dest.join(&f.path);
+            f.mtime_ns = mtime_ns(&fs::metadata(&p).map_err(io_at(&p))?);
+        }
+        Ok(fresh)
     }
 
     /// Where the artifact `sha256` lives.
@@ -131,11 +346,7 @@ impl ArtifactStore {
     /// manifest hash and seals it; a copy that is already there is verified and kept.
     pub fn ingest(&self, checkpoint: &Path) -> Result<Artifact> {
         let names = list_files(checkpoint)?;
-        let tmp = self.root.join(format!(
-            ".incoming-{}-{}",
-            std::process::id(),
-            TMP_COUNTER.fetch_add(1, Ordering::Relaxed)
-        ));
+        let tmp = self.tmp_dir();
         fs::create_dir_all(&tmp).map_err(io_at(&tmp))?;
         let copied = self.copy_in(checkpoint, &names, &tmp);
         let mut files = match copied {

@@ -50,6 +50,14 @@ pub enum RegistryError {
         sha256: String,
         reason: String,
     },
+    /// The remote copy of an artifact (`s3://.../artifacts/<sha256>/...`) cannot be used:
+    /// missing, or not the bytes that were registered. Nothing was written locally.
+    #[error("{object}: the remote copy of artifact {sha256} is refused: {reason} (nothing was written to the registry folder; register the checkpoint again where it is, or restore the object)")]
+    RemoteArtifact {
+        object: String,
+        sha256: String,
+        reason: String,
+    },
     #[error("{path}: not an evaluation: {reason}")]
     BadEvaluation { path: String, reason: String },
     #[error("{path}:{line}: {reason}")]
@@ -108,6 +116,7 @@ impl RegistryError {
             BadName { .. } => "bad_name",
             BadCheckpoint { .. } => "bad_checkpoint",
             ArtifactCorrupt { .. } => "artifact_corrupt",
+            RemoteArtifact { .. } => "remote_artifact",
             BadEvaluation { .. } => "bad_evaluation",
             BadRules { .. } => "bad_rules",
             Rollback { .. } => "rollback",

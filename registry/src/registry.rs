@@ -1,6 +1,6 @@
 //! `Registry`: a registry directory (`registry.db` + `artifacts/`) and every operation on it;
 //! with a `postgres://` database URL, the records in PostgreSQL and the artifacts in the
-//! directory.
+//! directory; optionally the artifacts also on S3 (`with_remote_artifacts`).
 
 use crate::artifacts::ArtifactStore;
 use crate::checkpoint::read_checkpoint;
@@ -136,6 +136,16 @@ impl Registry {
         &self.artifacts
     }
 
+    /// The same registry with its artifacts also in `remote` (`s3://bucket/prefix`):
+    /// `register` uploads each new artifact there (manifest last) before recording the
+    /// version, and `resolve`/`fetch` download an artifact this folder lacks (registered on
+    /// another machine sharing the database), verified against the registered sha256s.
+    pub fn with_remote_artifacts(mut self, remote: collab_curate::remote::Remote) -> Self {
+        self.artifacts = ArtifactStore::new(self.dir.join(ARTIFACTS_DIR))
+            .with_remote(std::sync::Arc::new(remote));
+        self
+    }
+
     pub fn models(&self) -> Result<Vec<Model>> {
         self.store.models()
     }
@@ -197,6 +207,9 @@ impl Registry {
             }
             None => None,
         };
+        // Uploaded before the version is recorded: a version any machine can see is one whose
+        // artifact is complete on the remote.
+        self.artifacts.upload(&artifact)?;
         let new = NewVersion {
             uri: self.artifacts.uri_of(&artifact.sha256),
             artifact,
@@ -213,10 +226,11 @@ impl Registry {
     }
 
     /// The version `r` means, after checking the registry's copy of its checkpoint (sizes
-    /// and seals; a file whose seal changed is re-hashed): a damaged artifact is an error.
+    /// and seals; a file whose seal changed is re-hashed): a damaged artifact is an error. With
+    /// remote artifacts, a copy this folder lacks is downloaded and verified first.
     pub fn resolve(&self, r: &ModelRef) -> Result<Resolved> {
         let version = self.version(r)?;
-        let artifact = self
+        let mut artifact = self
             .store
             .artifact(&version.artifact_sha256)?
             .ok_or_else(|| RegistryError::ArtifactCorrupt {
@@ -224,6 +238,12 @@ impl Registry {
                 sha256: version.artifact_sha256.clone(),
                 reason: "the registry has no record of this artifact".into(),
             })?;
+        if self.artifacts.remote().is_some() && !self.artifacts.path_of(&artifact.sha256).exists() {
+            // Registered on another machine: download it (verified byte for byte) and seal
+            // the local copy (best effort, as below).
+            artifact = self.artifacts.download(&artifact)?;
+            let _ = self.store.reseal_artifact(&artifact);
+        }
         if let Some(fresh) = self.artifacts.verify(&artifact, false)? {
             // Intact but with new mtimes (a copy that did not keep them): seal them, so the
             // next resolve is a stat again rather than a re-hash. Best effort: a read-only

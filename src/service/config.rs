@@ -128,8 +128,8 @@ pub struct StorageConfig {
     pub datasets: Option<String>,
 }
 
-/// `[registry]`: the registry's database. Artifacts stay in the registry folder (`dir`,
-/// default `data_dir/registry/`).
+/// `[registry]`: the registry's database, its folder (`dir`, default `data_dir/registry/`)
+/// and, optionally, a copy of its artifacts on S3 (`artifacts`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct RegistryConfig {
@@ -143,6 +143,11 @@ pub struct RegistryConfig {
     /// being renewed (it renews every quarter of this); another service takes the model over
     /// only after that. Unused with SQLite (one service per registry).
     pub lease_s: f64,
+    /// `s3://bucket/prefix`: the registry's artifacts also live there (settings from the
+    /// AWS_* environment): each registration uploads its artifact, and a service whose folder
+    /// lacks one (registered by another service sharing the database) downloads and verifies
+    /// it. None: the registry folder only.
+    pub artifacts: Option<String>,
 }
 
 impl Default for RegistryConfig {
@@ -151,6 +156,7 @@ impl Default for RegistryConfig {
             database: None,
             dir: None,
             lease_s: 30.0,
+            artifacts: None,
         }
     }
 }
@@ -328,9 +334,14 @@ impl Config {
                 );
             }
         }
-        if let Some(d) = &c.storage.datasets {
-            d.parse::<collab_curate::remote::RemoteUrl>()
-                .map_err(|e| anyhow::anyhow!("{}: [storage] datasets: {e}", path.display()))?;
+        for (key, url) in [
+            ("[storage] datasets", &c.storage.datasets),
+            ("[registry] artifacts", &c.registry.artifacts),
+        ] {
+            if let Some(u) = url {
+                u.parse::<collab_curate::remote::RemoteUrl>()
+                    .map_err(|e| anyhow::anyhow!("{}: {key}: {e}", path.display()))?;
+            }
         }
         if c.collab.is_empty() {
             anyhow::bail!(
@@ -366,22 +377,30 @@ impl Config {
     }
 
     /// Opens (`create`: creating it if needed) the registry this config names: its folder
-    /// and, if set, its PostgreSQL database.
+    /// and, if set, its PostgreSQL database and its artifacts' S3 copy.
     pub fn open_registry(
         &self,
         create: bool,
     ) -> collab_registry::Result<collab_registry::Registry> {
-        if create {
+        let reg = if create {
             collab_registry::Registry::create_with_database(
                 self.registry_dir(),
                 self.registry_database(),
-            )
+            )?
         } else {
             collab_registry::Registry::open_with_database(
                 self.registry_dir(),
                 self.registry_database(),
-            )
-        }
+            )?
+        };
+        Ok(match &self.registry.artifacts {
+            None => reg,
+            Some(url) => {
+                use collab_curate::remote::{Remote, RemoteSettings, RemoteUrl};
+                let url: RemoteUrl = url.parse()?;
+                reg.with_remote_artifacts(Remote::s3(&url, &RemoteSettings::from_env())?)
+            }
+        })
     }
 
     pub fn uploads_dir(&self) -> PathBuf {

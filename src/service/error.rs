@@ -49,6 +49,7 @@ impl From<RegistryError> for ApiError {
             }
             E::GateRefused(_) | E::Rollback { .. } => (StatusCode::CONFLICT, "conflict"),
             E::ArtifactCorrupt { .. } => (StatusCode::INTERNAL_SERVER_ERROR, "artifact_corrupt"),
+            E::RemoteArtifact { .. } => (StatusCode::BAD_GATEWAY, "remote_artifact"),
             _ => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
         };
         ApiError::new(status, code, e.to_string())

@@ -32,6 +32,16 @@ pub struct Args {
         value_name = "URL"
     )]
     pub database: Option<String>,
+    /// Keep the registry's artifacts on S3 too (`s3://bucket/prefix`; settings from the
+    /// AWS_* environment): `register` uploads each new one, and `resolve`/`fetch` download
+    /// (and verify) one the registry directory lacks. Default: the registry directory only.
+    #[arg(
+        long,
+        global = true,
+        env = "COLLAB_REGISTRY_ARTIFACTS",
+        value_name = "URL"
+    )]
+    pub artifacts: Option<String>,
     /// Print JSON instead of a table.
     #[arg(long, global = true)]
     pub json: bool,
@@ -152,6 +162,33 @@ fn alias_of(r: &ModelRef, flag: &str) -> anyhow::Result<String> {
     }
 }
 
+/// Opens (`create`: creating it if needed) the registry, with its remote artifacts if given.
+fn open(
+    dir: &std::path::Path,
+    db: Option<&str>,
+    artifacts: Option<&str>,
+    create: bool,
+) -> anyhow::Result<Registry> {
+    let reg = if create {
+        Registry::create_with_database(dir, db)?
+    } else {
+        Registry::open_with_database(dir, db)?
+    };
+    Ok(match artifacts {
+        None => reg,
+        Some(url) => reg.with_remote_artifacts(remote_artifacts(url)?),
+    })
+}
+
+/// The S3 remote of `--artifacts URL` (settings from the AWS_* environment).
+fn remote_artifacts(url: &str) -> anyhow::Result<collab_curate::remote::Remote> {
+    use collab_curate::remote::{Remote, RemoteSettings, RemoteUrl};
+    let parsed: RemoteUrl = url
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--artifacts {url}: {e}"))?;
+    Ok(Remote::s3(&parsed, &RemoteSettings::from_env())?)
+}
+
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     match run_command(args) {
         // The gate could not decide (or the alias already holds it): a "no", exit 1.
@@ -173,9 +210,10 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
     let json = args.json;
     let dir = &args.registry;
     let db = args.database.as_deref();
+    let arts = args.artifacts.as_deref();
     match args.command {
         Cmd::Ls => {
-            let models = Registry::open_with_database(dir, db)?.models()?;
+            let models = open(dir, db, arts, false)?.models()?;
             if json {
                 print_json(&models)?;
             } else {
@@ -183,7 +221,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Show { target } => {
-            let reg = Registry::open_with_database(dir, db)?;
+            let reg = open(dir, db, arts, false)?;
             let r: ModelRef = target.parse()?;
             if target.contains('@') {
                 let v = reg.version(&r)?;
@@ -206,7 +244,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Register { name, checkpoint } => {
-            let mut reg = Registry::create_with_database(dir, db)?;
+            let mut reg = open(dir, db, arts, true)?;
             let v = reg.register(&name, &checkpoint, &user)?;
             if json {
                 print_json(&v)?;
@@ -225,7 +263,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Resolve { target } => {
-            let res = Registry::open_with_database(dir, db)?.resolve(&target.0)?;
+            let res = open(dir, db, arts, false)?.resolve(&target.0)?;
             if json {
                 print_json(&print::resolved_json(&res))?;
             } else {
@@ -233,7 +271,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Fetch { target, to } => {
-            let res = Registry::open_with_database(dir, db)?.fetch(&target.0, &to)?;
+            let res = open(dir, db, arts, false)?.fetch(&target.0, &to)?;
             if json {
                 print_json(&print::resolved_json(&res))?;
             } else {
@@ -241,7 +279,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Evaluations { target } => {
-            let evals = Registry::open_with_database(dir, db)?.evaluations(&target.0)?;
+            let evals = open(dir, db, arts, false)?.evaluations(&target.0)?;
             if json {
                 print_json(&evals)?;
             } else {
@@ -249,7 +287,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::AddEvaluation { target, results } => {
-            let mut reg = Registry::open_with_database(dir, db)?;
+            let mut reg = open(dir, db, arts, false)?;
             let text = std::fs::read_to_string(&results)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", results.display()))?;
             let ev = parse_evaluation(&text, &results.display().to_string(), &user)?;
@@ -273,7 +311,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             against,
             rules,
         } => {
-            let mut reg = Registry::open_with_database(dir, db)?;
+            let mut reg = open(dir, db, arts, false)?;
             if against.0.name != target.0.name {
                 anyhow::bail!(
                     "--against {}: the incumbent must be an alias of model {:?}",
@@ -298,7 +336,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             force,
             reason,
         } => {
-            let mut reg = Registry::open_with_database(dir, db)?;
+            let mut reg = open(dir, db, arts, false)?;
             let p = if force {
                 reg.force(&target.0, &to, &user, reason.as_deref().unwrap_or(""))?
             } else {
@@ -321,7 +359,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             alias,
             reason,
         } => {
-            let mut reg = Registry::open_with_database(dir, db)?;
+            let mut reg = open(dir, db, arts, false)?;
             let e = reg.rollback(&name, &alias, &user, reason.as_deref().unwrap_or(""))?;
             if json {
                 print_json(&e)?;
@@ -330,7 +368,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::History { name, alias } => {
-            let events = Registry::open_with_database(dir, db)?.history(&name, alias.as_deref())?;
+            let events = open(dir, db, arts, false)?.history(&name, alias.as_deref())?;
             if json {
                 print_json(&events)?;
             } else {
@@ -338,7 +376,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Decision { id } => {
-            let d = Registry::open_with_database(dir, db)?.decision(id)?;
+            let d = open(dir, db, arts, false)?.decision(id)?;
             let recheck =
                 gate::recheck(&d.evidence).map_err(|e| anyhow::anyhow!("decision {id}: {e}"))?;
             let agrees = recheck.as_ref().map(|j| j.outcome == d.outcome);
@@ -367,7 +405,7 @@ fn run_command(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Cmd::Lineage { target } => {
-            let l = Registry::open_with_database(dir, db)?.lineage(&target.0)?;
+            let l = open(dir, db, arts, false)?.lineage(&target.0)?;
             if json {
                 print_json(&l)?;
             } else {

@@ -312,20 +312,9 @@ impl ArtifactStore {
             return Err(e);
         }
         let dest = self.path_of(sha);
-        let parent = dest.parent().expect("sha256/xx");
-        fs::create_dir_all(parent).map_err(io_at(parent))?;
-        if let Err(e) = fs::rename(&tmp, &dest) {
-            let _ = fs::remove_dir_all(&tmp);
-            if !dest.exists() {
-                return Err(io_at(&dest)(e));
-            } // else: a concurrent download of the same artifact won
-        }
-        File::open(parent).and_then(|d| d.sync_all()).ok();
+        place(&tmp, &dest)?;
         let mut fresh = artifact.clone();
-        for f in &mut fresh.files {
-            let p = dest.join(&f.path);
-            f.mtime_ns = mtime_ns(&fs::metadata(&p).map_err(io_at(&p))?);
-        }
+        seal(&dest, &mut fresh.files)?;
         Ok(fresh)
     }
 
@@ -362,22 +351,10 @@ impl ArtifactStore {
         if existed {
             let _ = fs::remove_dir_all(&tmp);
         } else {
-            let parent = dest.parent().expect("sha256/xx");
-            fs::create_dir_all(parent).map_err(io_at(parent))?;
-            if let Err(e) = fs::rename(&tmp, &dest) {
-                let _ = fs::remove_dir_all(&tmp);
-                if !dest.exists() {
-                    return Err(io_at(&dest)(e));
-                } // else: a concurrent registration of the same content won
-            }
-            File::open(parent).and_then(|d| d.sync_all()).ok();
+            place(&tmp, &dest)?;
         }
         // Seal what is now on disk (the folder that won, whichever process wrote it).
-        for f in &mut files {
-            let p = dest.join(&f.path);
-            let meta = fs::metadata(&p).map_err(io_at(&p))?;
-            f.mtime_ns = mtime_ns(&meta);
-        }
+        seal(&dest, &mut files)?;
         let artifact = Artifact {
             size: files.iter().map(|f| f.size).sum(),
             sha256,
@@ -526,4 +503,28 @@ impl ArtifactStore {
         }
         result
     }
+}
+
+/// Moves a finished temporary folder to `dest` (one rename; a concurrent writer of the same
+/// content that got there first wins, and this copy is dropped), then syncs the parent.
+fn place(tmp: &Path, dest: &Path) -> Result<()> {
+    let parent = dest.parent().expect("sha256/xx");
+    fs::create_dir_all(parent).map_err(io_at(parent))?;
+    if let Err(e) = fs::rename(tmp, dest) {
+        let _ = fs::remove_dir_all(tmp);
+        if !dest.exists() {
+            return Err(io_at(dest)(e));
+        }
+    }
+    File::open(parent).and_then(|d| d.sync_all()).ok();
+    Ok(())
+}
+
+/// Records the modification times of the files now in `dest` (the seal `verify` compares).
+fn seal(dest: &Path, files: &mut [ArtifactFile]) -> Result<()> {
+    for f in files {
+        let p = dest.join(&f.path);
+        f.mtime_ns = mtime_ns(&fs::metadata(&p).map_err(io_at(&p))?);
+    }
+    Ok(())
 }

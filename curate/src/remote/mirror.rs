@@ -27,8 +27,6 @@ use crate::versions::{fault, Snapshot};
 
 /// The folders that hold a dataset's immutable files.
 const FILE_DIRS: [&str; 3] = ["data", "meta/episodes", "videos"];
-/// How many downloads or uploads run at once.
-const PARALLEL: usize = 16;
 
 /// What a pull brings.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -267,59 +265,6 @@ fn staging_of(log: &Log) -> Result<HashMap<String, String>> {
         }
     }
     Ok(out)
-}
-
-impl Remote {
-    /// Several objects at once (None for those not there), in order.
-    pub fn get_many(&self, rels: &[String]) -> Result<Vec<Option<Bytes>>> {
-        use futures::{StreamExt, TryStreamExt};
-        let paths = rels
-            .iter()
-            .map(|r| self.path(r).map(|p| (r.clone(), p)))
-            .collect::<Result<Vec<_>>>()?;
-        self.rt.block_on(async {
-            futures::stream::iter(paths.into_iter().map(|(rel, p)| async move {
-                use object_store::ObjectStoreExt;
-                match self.store.get(&p).await {
-                    Ok(g) => g
-                        .bytes()
-                        .await
-                        .map(Some)
-                        .map_err(|e| self.err(&rel, "read", e)),
-                    Err(object_store::Error::NotFound { .. }) => Ok(None),
-                    Err(e) => Err(self.err(&rel, "get", e)),
-                }
-            }))
-            .buffered(PARALLEL)
-            .try_collect()
-            .await
-        })
-    }
-
-    /// Uploads local files (`(local path, rel)`), several at once.
-    pub fn upload_many(&self, items: &[(PathBuf, String)]) -> Result<()> {
-        use futures::{StreamExt, TryStreamExt};
-        let jobs = items
-            .iter()
-            .map(|(local, rel)| self.path(rel).map(|p| (local.clone(), rel.clone(), p)))
-            .collect::<Result<Vec<_>>>()?;
-        self.rt.block_on(async {
-            futures::stream::iter(jobs.into_iter().map(|(local, rel, p)| async move {
-                use object_store::ObjectStoreExt;
-                let bytes =
-                    std::fs::read(&local).map_err(|e| CurateError::io(&local, "read", e))?;
-                self.store
-                    .put(&p, object_store::PutPayload::from(bytes))
-                    .await
-                    .map(|_| ())
-                    .map_err(|e| self.err(&rel, "put", e))
-            }))
-            .buffer_unordered(PARALLEL)
-            .try_collect::<Vec<()>>()
-            .await
-        })?;
-        Ok(())
-    }
 }
 
 impl Upstream {

@@ -40,6 +40,9 @@ use crate::versions::store::Put;
 pub use resolve::{local_ref, url_of as resolve_url, writer, Need};
 pub use url::RemoteUrl;
 
+/// How many downloads or uploads run at once.
+const PARALLEL: usize = 16;
+
 /// Settings for remote stores: object_store's S3 keys (`aws_endpoint_url`, `aws_region`,
 /// `aws_access_key_id`, `aws_allow_http`, ...) and where mirrors live. Callers fill it (the
 /// CLI and the service from the environment, [`RemoteSettings::from_env`]); the library reads
@@ -150,18 +153,7 @@ impl Remote {
 
     /// The object's bytes, or None when there is none.
     pub fn get(&self, rel: &str) -> Result<Option<Bytes>> {
-        let p = self.path(rel)?;
-        self.rt.block_on(async {
-            match self.store.get(&p).await {
-                Ok(g) => g
-                    .bytes()
-                    .await
-                    .map(Some)
-                    .map_err(|e| self.err(rel, "read", e)),
-                Err(object_store::Error::NotFound { .. }) => Ok(None),
-                Err(e) => Err(self.err(rel, "get", e)),
-            }
-        })
+        Ok(self.get_many(&[rel.to_string()])?.pop().flatten())
     }
 
     /// The object's size, or None when there is none.
@@ -206,8 +198,7 @@ impl Remote {
 
     /// Uploads a local file to `rel` (replacing what is there).
     pub fn upload(&self, local: &Path, rel: &str) -> Result<()> {
-        let bytes = std::fs::read(local).map_err(|e| CurateError::io(local, "read", e))?;
-        self.put(rel, bytes)
+        self.upload_many(&[(local.to_path_buf(), rel.to_string())])
     }
 
     /// Server-side copy (replacing `to`).
@@ -225,6 +216,57 @@ impl Remote {
             Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
             Err(e) => Err(self.err(rel, "delete", e)),
         }
+    }
+
+    /// Several objects at once (None for those not there), in order.
+    pub fn get_many(&self, rels: &[String]) -> Result<Vec<Option<Bytes>>> {
+        use futures::{StreamExt, TryStreamExt};
+        let paths = rels
+            .iter()
+            .map(|r| self.path(r).map(|p| (r.clone(), p)))
+            .collect::<Result<Vec<_>>>()?;
+        self.rt.block_on(async {
+            futures::stream::iter(paths.into_iter().map(|(rel, p)| async move {
+                use object_store::ObjectStoreExt;
+                match self.store.get(&p).await {
+                    Ok(g) => g
+                        .bytes()
+                        .await
+                        .map(Some)
+                        .map_err(|e| self.err(&rel, "read", e)),
+                    Err(object_store::Error::NotFound { .. }) => Ok(None),
+                    Err(e) => Err(self.err(&rel, "get", e)),
+                }
+            }))
+            .buffered(PARALLEL)
+            .try_collect()
+            .await
+        })
+    }
+
+    /// Uploads local files (`(local path, rel)`), several at once.
+    pub fn upload_many(&self, items: &[(PathBuf, String)]) -> Result<()> {
+        use futures::{StreamExt, TryStreamExt};
+        let jobs = items
+            .iter()
+            .map(|(local, rel)| self.path(rel).map(|p| (local.clone(), rel.clone(), p)))
+            .collect::<Result<Vec<_>>>()?;
+        self.rt.block_on(async {
+            futures::stream::iter(jobs.into_iter().map(|(local, rel, p)| async move {
+                use object_store::ObjectStoreExt;
+                let bytes =
+                    std::fs::read(&local).map_err(|e| CurateError::io(&local, "read", e))?;
+                self.store
+                    .put(&p, object_store::PutPayload::from(bytes))
+                    .await
+                    .map(|_| ())
+                    .map_err(|e| self.err(&rel, "put", e))
+            }))
+            .buffer_unordered(PARALLEL)
+            .try_collect::<Vec<()>>()
+            .await
+        })?;
+        Ok(())
     }
 
     /// Every object under `dir` (relative to the dataset root, recursively), sorted.

@@ -94,6 +94,30 @@ pub struct Settings {
     /// The dataset handle's settings (lock timeout, checkpoints).
     #[serde(skip)]
     pub store: StoreOptions,
+    /// How files are read: collab.v1 recordings, or foreign MCAP through a mapping.
+    #[serde(skip)]
+    pub reader: Reader,
+}
+
+/// How the pipeline reads a file.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub enum Reader {
+    /// `collab.v1` recordings (`collab_ingest::read_recording`).
+    #[default]
+    CollabV1,
+    /// Any MCAP (ROS 2, protobuf, JSON channels) through a mapping
+    /// (`collab_ingest::import_recording`, docs/mapping.md); each file's validation report
+    /// goes into its [`RecordingReport::import`] and into the commit.
+    Mapped(std::sync::Arc<collab_ingest::LoadedMapping>),
+}
+
+impl Reader {
+    pub fn read(&self, path: &Path) -> std::result::Result<Recording, IngestError> {
+        match self {
+            Reader::CollabV1 => collab_ingest::read_recording(path),
+            Reader::Mapped(m) => collab_ingest::import_recording(path, m),
+        }
+    }
 }
 
 impl Default for Settings {
@@ -105,6 +129,7 @@ impl Default for Settings {
             read_threads: 0,
             tool: concat!("collab-curate ", env!("CARGO_PKG_VERSION")).into(),
             store: StoreOptions::default(),
+            reader: Reader::CollabV1,
         }
     }
 }
@@ -318,6 +343,9 @@ pub struct RecordingReport {
     /// An accepted recording removed from the quarantine.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub released: bool,
+    /// An imported file's validation report (`collab-data import`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub import: Option<Box<collab_ingest::ImportReport>>,
 }
 
 impl RecordingReport {
@@ -339,6 +367,7 @@ impl RecordingReport {
             quarantined: None,
             quarantine_error: None,
             released: false,
+            import: None,
         }
     }
 
@@ -350,7 +379,10 @@ impl RecordingReport {
             channel: at.channel.clone(),
             episode: at.episode.clone(),
             step: at.step,
-            field: self.location.take().and_then(|l| l.field),
+            field: at
+                .field
+                .clone()
+                .or_else(|| self.location.take().and_then(|l| l.field)),
         });
     }
 }
@@ -542,7 +574,11 @@ pub fn run(
 /// What the pipeline needs of a dataset (a trait so tests can make it fail on purpose).
 trait Sink {
     fn check(&mut self, episodes: &[Episode]) -> Result<()>;
-    fn append(&mut self, episodes: &[Episode]) -> Result<AppendReport>;
+    fn append(
+        &mut self,
+        episodes: &[Episode],
+        imports: &[serde_json::Value],
+    ) -> Result<AppendReport>;
     fn totals(&self) -> (u64, u64);
 }
 
@@ -620,7 +656,11 @@ impl Sink for DatasetSink {
         Ok(())
     }
 
-    fn append(&mut self, episodes: &[Episode]) -> Result<AppendReport> {
+    fn append(
+        &mut self,
+        episodes: &[Episode],
+        imports: &[serde_json::Value],
+    ) -> Result<AppendReport> {
         if self.ds.is_none() {
             let spec = match &self.spec {
                 Some(s) => s.clone(),
@@ -633,7 +673,10 @@ impl Sink for DatasetSink {
                 &self.store,
             )?);
         }
-        self.ds.as_mut().expect("created above").append(episodes)
+        self.ds
+            .as_mut()
+            .expect("created above")
+            .append_with(episodes, imports)
     }
 
     fn totals(&self) -> (u64, u64) {
@@ -780,7 +823,7 @@ impl Run<'_> {
         let relocated = std::sync::Arc::clone(&self.relocated);
         let read = |i: usize| {
             let path = relocate(&paths[i], &relocated.lock().unwrap());
-            collab_ingest::read_recording(&path)
+            self.settings.reader.read(&path)
         };
         let threads = match self.settings.read_threads {
             0 => std::thread::available_parallelism().map_or(4, |n| n.get()),
@@ -834,6 +877,7 @@ impl Run<'_> {
         let r = &mut self.rows[row];
         r.episodes = rec.episodes.len();
         r.frames = rec.frames();
+        r.import = rec.import.clone();
         if let Some(t) = &rec.truncated {
             r.set_error(&t.to_error(&rec.path));
         }
@@ -947,8 +991,14 @@ impl Run<'_> {
                 episodes: batch.episodes.len(),
                 frames: batch.frames(),
             });
+            let imports: Vec<serde_json::Value> = batch
+                .members
+                .iter()
+                .filter_map(|&(row, _, _)| self.rows[row].import.as_ref())
+                .filter_map(|r| serde_json::to_value(r).ok())
+                .collect();
             let sink = self.sink.as_mut().expect("a run with a dataset");
-            let appended = sink.append(&batch.episodes);
+            let appended = sink.append(&batch.episodes, &imports);
             self.follow_quarantine();
             match appended {
                 Ok(rep) => return self.settle(&batch, Some(rep)),

@@ -73,6 +73,9 @@ pub struct StagedAppend {
     pub skipped: Vec<SkippedEpisode>,
     /// Position in the input of each new episode.
     pub input_positions: Vec<usize>,
+    /// Validation reports of the imported files whose episodes this append holds
+    /// (`collab-data import`), kept in the commit.
+    pub imports: Vec<serde_json::Value>,
 }
 
 impl StagedAppend {
@@ -369,6 +372,7 @@ fn stage_files(
         frames: 0,
         skipped,
         input_positions: new.clone(),
+        imports: Vec::new(),
     };
     if new.is_empty() {
         return Ok(staged);

@@ -510,6 +510,16 @@ impl Dataset {
     /// changes.
     #[tracing::instrument(level = "debug", skip_all, fields(dataset = %self.layout.live.display(), episodes = episodes.len()))]
     pub fn append(&mut self, episodes: &[Episode]) -> Result<AppendReport> {
+        self.append_with(episodes, &[])
+    }
+
+    /// [`append`](Self::append), keeping the validation reports of the imported files the
+    /// episodes come from in the commit (`Commit::imports`).
+    pub fn append_with(
+        &mut self,
+        episodes: &[Episode],
+        imports: &[serde_json::Value],
+    ) -> Result<AppendReport> {
         self.check(episodes)?;
         self.prepare_write()?;
         let mut attempts = 0u32;
@@ -519,7 +529,7 @@ impl Dataset {
             self.catch_up()?;
             // Against HEAD: a concurrent first commit may have other features.
             self.check_features(episodes)?;
-            let staged = stage::stage(
+            let mut staged = stage::stage(
                 &self.root,
                 &self.snap,
                 self.stats.as_ref(),
@@ -529,6 +539,7 @@ impl Dataset {
             if staged.is_empty() {
                 break staged;
             }
+            staged.imports = imports.to_vec();
             match self.commit(&staged) {
                 Ok(_) => break staged,
                 Err(CurateError::VersionConflict { .. }) if attempts < MAX_ATTEMPTS => {
@@ -646,6 +657,7 @@ impl Dataset {
         c.staging = Some(staged.staging.clone());
         c.files_added = staged.files.clone();
         c.episodes_added = staged.entries.clone();
+        c.imports = staged.imports.clone();
         c.idempotency_keys = staged
             .entries
             .iter()

@@ -17,6 +17,8 @@ pub struct Location {
     pub channel: Option<String>,
     pub episode: Option<String>,
     pub step: Option<u64>,
+    /// The field (an imported topic's mapped field, e.g. `position`).
+    pub field: Option<String>,
 }
 
 impl Location {
@@ -39,6 +41,13 @@ impl Location {
 
     pub fn with_step(mut self, step: u64) -> Self {
         self.step = Some(step);
+        self
+    }
+
+    /// Names the field; an empty name leaves it unset.
+    pub fn with_field(mut self, field: impl Into<String>) -> Self {
+        let f = field.into();
+        self.field = (!f.is_empty()).then_some(f);
         self
     }
 }
@@ -72,8 +81,21 @@ impl fmt::Display for Location {
         }
         if let Some(s) = &self.step {
             write!(f, "{sep}step {s}")?;
+            sep = ", ";
+        }
+        if let Some(x) = &self.field {
+            write!(f, "{sep}field {}", Clean(x))?;
         }
         Ok(())
+    }
+}
+
+/// ` key K` where a mapping error names a key.
+fn key_part(key: &str) -> String {
+    if key.is_empty() {
+        String::new()
+    } else {
+        format!(" key {key}")
     }
 }
 
@@ -242,6 +264,22 @@ ingest_errors! {
     /// Misuse of [`crate::RecordingWriter`] or an MCAP write failure.
     #[error("{at}: write failed: {reason}")]
     "write" => Write { reason: String },
+    /// The mapping file (docs/mapping.md) is malformed or inconsistent; `at` is the mapping
+    /// file, `key` the setting.
+    #[error("{at}: mapping{}: {reason}", key_part(.key))]
+    "mapping" => Mapping { key: String, reason: String },
+    /// A topic (or metadata key) the mapping needs is not in the file, or has no messages.
+    #[error("{at}: {role} needs it: {reason}")]
+    "missing_topic" => MissingTopic { role: String, reason: String },
+    /// A mapped topic's schema lacks the field, holds another type there, or is another type.
+    #[error("{at}: schema {schema}: {reason}")]
+    "field_mismatch" => FieldMismatch { schema: String, reason: String },
+    /// A message on a mapped topic does not decode, or its value does not fit the mapping.
+    #[error("{at}: message {message}: {reason}")]
+    "bad_message" => BadMessage { message: u64, reason: String },
+    /// An import whose streams never give one step within the staleness limits.
+    #[error("{at}: no steps: {reason}")]
+    "no_steps" => NoSteps { reason: String },
 }
 
 impl IngestError {

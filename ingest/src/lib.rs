@@ -9,6 +9,7 @@
 pub mod episode;
 pub mod error;
 pub mod fsio;
+pub mod import;
 pub mod quarantine;
 pub mod reader;
 pub mod schema;
@@ -16,6 +17,7 @@ pub mod writer;
 
 pub use episode::{Actor, CameraFrames, CameraSpec, Episode, EpisodeMeta, ImageFormat};
 pub use error::{IngestError, Location};
+pub use import::{import_recording, import_recording_bytes, ImportReport, LoadedMapping, Mapping};
 pub use quarantine::{Quarantine, QuarantineError, Reason};
 pub use reader::{read_recording, read_recording_bytes, Recording, Truncation};
 pub use writer::{EpisodeWritten, RecordingWriter, StepInput, WriterOptions};

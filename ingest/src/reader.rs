@@ -34,6 +34,8 @@ pub struct Recording {
     /// Set when the file ends early (recorder killed): `episodes` are the complete ones before
     /// the cut.
     pub truncated: Option<Truncation>,
+    /// For a file imported through a mapping: what the import aligned and dropped.
+    pub import: Option<Box<crate::import::ImportReport>>,
 }
 
 /// Where a truncated file was cut.
@@ -1118,6 +1120,7 @@ impl<'p> State<'p> {
             metadata,
             episodes: self.done,
             truncated,
+            import: None,
         })
     }
 }
@@ -1193,7 +1196,7 @@ pub fn check_uid(uid: &str) -> Result<(), String> {
 
 /// Camera names: `[A-Za-z0-9_-]+` (they become a topic suffix and a LeRobot feature key);
 /// their length, at most [`MAX_CAMERA_NAME_LEN`], is checked with the other lengths.
-pub(crate) fn check_camera_name(name: &str) -> Result<(), String> {
+pub fn check_camera_name(name: &str) -> Result<(), String> {
     if name.is_empty() {
         return Err("a camera has an empty name".into());
     }

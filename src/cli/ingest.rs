@@ -9,7 +9,9 @@
 
 use super::output::{outln, print_json, table};
 use super::TOOL;
-use collab_curate::pipeline::{self, Event, Observer, QuarantinePolicy, Report, Settings, Status};
+use collab_curate::pipeline::{
+    self, Event, Observer, QuarantinePolicy, Reader, Report, Settings, Status,
+};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -45,6 +47,18 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let (report, json) = ingest_with(args, Reader::CollabV1)?;
+    if json {
+        print_json(&report)?;
+    } else {
+        print_table(&report)?;
+    }
+    Ok(ExitCode::from(report.exit_code()))
+}
+
+/// Runs the pipeline over `args` with this reader (collab.v1, or a mapping for `import`);
+/// returns the report (the dataset named as the user named it) and whether `--json` was asked.
+pub(super) fn ingest_with(args: Args, reader: Reader) -> anyhow::Result<(Report, bool)> {
     let quarantine = match (args.no_quarantine, args.quarantine) {
         (true, _) => QuarantinePolicy::Off,
         (false, Some(dir)) => QuarantinePolicy::Folder(dir),
@@ -57,6 +71,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         batch_bytes: args.batch_mib << 20,
         tool: TOOL.into(),
         store,
+        reader,
         ..Settings::default()
     };
     let mut ui = Ui::new(args.quiet);
@@ -64,12 +79,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     // Named as the user named it (an s3:// URL, not its mirror).
     report.dataset = args.dataset.clone();
     ui.finish();
-    if args.json {
-        print_json(&report)?;
-    } else {
-        print_table(&report)?;
-    }
-    Ok(ExitCode::from(report.exit_code()))
+    Ok((report, args.json))
 }
 
 /// The pipeline's events on the terminal: a progress bar in bytes (so one large recording
@@ -145,7 +155,7 @@ impl Observer for Ui {
     }
 }
 
-fn print_table(r: &Report) -> anyhow::Result<()> {
+pub(super) fn print_table(r: &Report) -> anyhow::Result<()> {
     let mut t = table(["recording", "status", "episodes", "frames", "added"]);
     for rec in &r.recordings {
         t.add_row(vec![

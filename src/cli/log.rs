@@ -13,6 +13,9 @@ pub struct Args {
     /// Only the newest N versions.
     #[arg(long, value_name = "N")]
     pub limit: Option<u64>,
+    /// After the table, the validation report each `collab-data import` stored in its commit.
+    #[arg(long)]
+    pub imports: bool,
 }
 
 pub(crate) fn commit_json(c: &Commit) -> Value {
@@ -33,6 +36,7 @@ pub(crate) fn commit_json(c: &Commit) -> Value {
         "total_frames": c.meta.total_frames,
         "total_tasks": c.meta.total_tasks,
         "episodes": c.episodes_added,
+        "imports": c.imports,
     })
 }
 
@@ -84,5 +88,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         ]);
     }
     outln!("{t}")?;
+    if args.imports {
+        for c in &commits {
+            for r in &c.imports {
+                let r: collab_ingest::ImportReport = serde_json::from_value(r.clone())?;
+                outln!()?;
+                outln!("version {}:", c.version)?;
+                super::import::print_import(&r)?;
+            }
+        }
+    }
     Ok(ExitCode::SUCCESS)
 }

@@ -7,6 +7,7 @@ mod diff;
 mod episodes;
 mod frame;
 mod gc;
+mod import;
 pub(crate) mod info;
 mod ingest;
 pub(crate) mod log;
@@ -41,6 +42,9 @@ pub struct Cli {
 pub enum Command {
     /// Ingest MCAP recordings (files or folders of *.mcap) into a dataset, creating it if needed.
     Ingest(ingest::Args),
+    /// Import foreign MCAP recordings (ROS 2 bags, protobuf or JSON channels) through a mapping
+    /// file (docs/mapping.md), with a validation report per file.
+    Import(import::Args),
     /// Summary of a dataset: format, fps, totals, features, who acted.
     Info(info::Args),
     /// One row per episode, optionally filtered.
@@ -137,6 +141,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Ingest(a) => ingest::run(a),
+        Command::Import(a) => import::run(a),
         Command::Info(a) => info::run(a),
         Command::Episodes(a) => episodes::run(a),
         Command::Show(a) => show::run(a),

@@ -2,7 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// What a token may do. `admin` may do everything; `ingest` uploads; `read` reads.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, PartialOrd, Ord)]
@@ -73,6 +75,14 @@ pub struct Config {
     /// How jobs run (default: local processes).
     #[serde(default)]
     pub runner: RunnerConfig,
+    /// Mapping files for foreign MCAP uploads (docs/mapping.md), by the name
+    /// `POST /v1/datasets/{name}/recordings?mapping=NAME` gives: `[mappings] ur5 = "ur5.toml"`
+    /// (paths relative to this file). Each is loaded and checked when the config is.
+    #[serde(default)]
+    pub mappings: BTreeMap<String, PathBuf>,
+    /// The mappings, loaded (not in the file).
+    #[serde(skip)]
+    pub loaded_mappings: BTreeMap<String, Arc<collab_ingest::LoadedMapping>>,
     /// Where the file was read from (not in the file).
     #[serde(skip)]
     pub path: PathBuf,
@@ -342,6 +352,21 @@ impl Config {
                 u.parse::<collab_curate::remote::RemoteUrl>()
                     .map_err(|e| anyhow::anyhow!("{}: {key}: {e}", path.display()))?;
             }
+        }
+        for (name, file) in &c.mappings {
+            if name.is_empty()
+                || !name
+                    .bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-'))
+            {
+                anyhow::bail!(
+                    "{}: [mappings] {name:?}: expected a name of A-Z a-z 0-9 _ -",
+                    path.display()
+                );
+            }
+            let loaded = collab_ingest::LoadedMapping::load(&c.resolve(file))
+                .map_err(|e| anyhow::anyhow!("{}: [mappings] {name}: {e}", path.display()))?;
+            c.loaded_mappings.insert(name.clone(), Arc::new(loaded));
         }
         if c.collab.is_empty() {
             anyhow::bail!(

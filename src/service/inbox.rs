@@ -55,7 +55,7 @@ fn take(app: &AppState, name: &str, file: &Path) -> anyhow::Result<()> {
     let bytes = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
     let lock = app.dataset_lock(name);
     let _held = lock.lock().unwrap_or_else(|p| p.into_inner());
-    let report = ingest_file(app, name, file).map_err(|e| anyhow::anyhow!(e.message))?;
+    let report = ingest_file(app, name, file, None).map_err(|e| anyhow::anyhow!(e.message))?;
     count(app, &report, bytes);
     if let Some(f) = &report.failure {
         anyhow::bail!("not ingested, will retry: {}", serde_json::to_string(f)?);

@@ -6,14 +6,16 @@
 use super::error::ApiError;
 use super::state::{check_dataset_name, AppState, Shared};
 use axum::body::Body;
-use axum::extract::{Path, State};
+use axum::extract::{Path, Query, State};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::Json;
-use collab_curate::pipeline::{self, QuarantinePolicy, Settings, Status};
+use collab_curate::pipeline::{self, QuarantinePolicy, Reader, Settings, Status};
+use collab_ingest::LoadedMapping;
 use futures::StreamExt;
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 use tokio::io::AsyncWriteExt;
 
 static UPLOADS: AtomicU64 = AtomicU64::new(0);
@@ -36,13 +38,47 @@ fn too_large(limit: u64) -> ApiError {
     )
 }
 
+/// `?mapping=NAME`: the body is a foreign MCAP (a ROS 2 bag, ...) read through the mapping the
+/// config names so (`[mappings]`, docs/mapping.md); without it, a collab.v1 recording.
+#[derive(Debug, serde::Deserialize)]
+pub struct UploadQuery {
+    pub mapping: Option<String>,
+}
+
 pub async fn upload(
     State(state): State<Shared>,
     Path(name): Path<String>,
+    Query(query): Query<UploadQuery>,
     headers: HeaderMap,
     body: Body,
 ) -> Result<(StatusCode, Json<Value>), ApiError> {
     check_dataset_name(&name)?;
+    let mapping = match &query.mapping {
+        None => None,
+        Some(m) => Some(
+            state
+                .config
+                .loaded_mappings
+                .get(m)
+                .cloned()
+                .ok_or_else(|| {
+                    ApiError::new(
+                        StatusCode::BAD_REQUEST,
+                        "unknown_mapping",
+                        format!(
+                            "no mapping {m:?} in the service's [mappings] (it has: {})",
+                            state
+                                .config
+                                .loaded_mappings
+                                .keys()
+                                .cloned()
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ),
+                    )
+                })?,
+        ),
+    };
     let limit = state.config.max_upload_bytes;
     let declared = headers
         .get(header::CONTENT_LENGTH)
@@ -58,7 +94,11 @@ pub async fn upload(
     let n = UPLOADS.fetch_add(1, Ordering::Relaxed);
     let tmp = Cleanup(dir.join(format!(".incoming-{}-{n}", std::process::id())));
     let (sha, bytes) = stream_to(&tmp.0, body, limit).await?;
-    let result_path = dir.join("results").join(format!("{sha}.json"));
+    // The same bytes through another mapping are another import.
+    let result_path = dir.join("results").join(match &query.mapping {
+        None => format!("{sha}.json"),
+        Some(m) => format!("{sha}.{m}.json"),
+    });
     if let Some(v) = replay(&result_path) {
         return Ok((status_of(&v), Json(v)));
     }
@@ -77,7 +117,7 @@ pub async fn upload(
         if let Some(v) = replay(&rp) {
             return Ok(Err(v));
         }
-        let report = ingest_file(&st, &name, &file.0)?;
+        let report = ingest_file(&st, &name, &file.0, mapping.as_ref())?;
         let v = result_json(&ds_name, &sha, bytes, &report);
         // Only a judged recording has a result worth replaying (not a run that could not
         // proceed); written under the dataset's lock, before the next upload looks.
@@ -108,12 +148,14 @@ pub fn ingest_file(
     app: &AppState,
     name: &str,
     file: &std::path::Path,
+    mapping: Option<&Arc<LoadedMapping>>,
 ) -> Result<pipeline::Report, ApiError> {
     let (dataset, store) = app.dataset_writer(name)?;
     let settings = Settings {
         quarantine: QuarantinePolicy::Dataset,
         tool: concat!("collabd ", env!("CARGO_PKG_VERSION")).into(),
         store,
+        reader: mapping.map_or(Reader::CollabV1, |m| Reader::Mapped(Arc::clone(m))),
         ..Settings::default()
     };
     pipeline::ingest(

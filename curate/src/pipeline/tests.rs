@@ -91,7 +91,11 @@ impl Sink for Failing {
         self.inner.check(episodes)
     }
 
-    fn append(&mut self, episodes: &[Episode]) -> Result<AppendReport> {
+    fn append(
+        &mut self,
+        episodes: &[Episode],
+        _imports: &[serde_json::Value],
+    ) -> Result<AppendReport> {
         match self.mode {
             "publish" => {
                 let rep = self.inner.append(episodes)?;

@@ -46,6 +46,7 @@ pub(crate) fn header(version: u64, operation: Operation, txn: String) -> Commit 
         files_removed: Vec::new(),
         data_files_moved: Default::default(),
         files_forgotten: Vec::new(),
+        imports: Vec::new(),
         meta: MetaState {
             total_episodes: 0,
             total_frames: 0,

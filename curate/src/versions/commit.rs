@@ -173,6 +173,10 @@ pub struct Commit<S = Stats> {
     /// versions naming them can no longer be checked out); dropped from the snapshot.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub files_forgotten: Vec<String>,
+    /// Append from `collab-data import`: each imported file's validation report
+    /// (`collab_ingest::ImportReport`: topics, alignment, steps dropped and why).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub imports: Vec<serde_json::Value>,
     pub meta: MetaState<S>,
 }
 
@@ -200,6 +204,7 @@ impl LightCommit {
             files_removed: self.files_removed,
             data_files_moved: self.data_files_moved,
             files_forgotten: self.files_forgotten,
+            imports: self.imports,
             meta: MetaState {
                 total_episodes: m.total_episodes,
                 total_frames: m.total_frames,

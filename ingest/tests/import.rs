@@ -1,0 +1,325 @@
+//! The importer against files other writers make: CDR built byte by byte (both byte orders),
+//! JSON channels, and a collab.v1 recording's own protobuf channels read through a mapping.
+//! (tests/test_import_ros2.py does the same with the official ROS 2 writer, end to end.)
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::io::Cursor;
+use std::path::Path;
+
+use collab_ingest::{
+    import_recording_bytes, read_recording_bytes, Actor, IngestError, LoadedMapping, Mapping,
+    StepInput,
+};
+use re_cdr::{BigEndian, ByteOrder, CdrWriter, LittleEndian};
+
+const SEP: &str =
+    "================================================================================";
+
+fn joint_state_schema() -> String {
+    format!(
+        "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n\
+         {SEP}\nMSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
+    )
+}
+
+/// A sensor_msgs/JointState in CDR with the encapsulation header of `BO`.
+fn joint_state<BO: ByteOrder + 'static>(stamp_ns: i64, names: &[&str], pos: &[f64]) -> Vec<u8> {
+    let big = std::any::TypeId::of::<BO>() == std::any::TypeId::of::<BigEndian>();
+    let mut body = Vec::new();
+    {
+        let mut w = CdrWriter::<BO>::new(&mut body);
+        w.write_i32((stamp_ns / 1_000_000_000) as i32);
+        w.write_u32((stamp_ns % 1_000_000_000) as u32);
+        w.write_string("base");
+        w.write_sequence_length(names.len());
+        for n in names {
+            w.write_string(n);
+        }
+        w.write_sequence_length(pos.len());
+        for p in pos {
+            w.write_f64(*p);
+        }
+        w.write_sequence_length(0);
+        w.write_sequence_length(0);
+    }
+    let mut out = vec![0, if big { 0 } else { 1 }, 0, 0];
+    out.extend(body);
+    out
+}
+
+struct Mcap {
+    w: mcap::Writer<Cursor<Vec<u8>>>,
+    seq: u32,
+}
+
+impl Mcap {
+    fn new() -> Mcap {
+        Mcap {
+            w: mcap::Writer::new(Cursor::new(Vec::new())).unwrap(),
+            seq: 0,
+        }
+    }
+
+    fn channel(&mut self, topic: &str, schema: Option<(&str, &str, &[u8])>, enc: &str) -> u16 {
+        let sid = match schema {
+            Some((name, senc, data)) => self.w.add_schema(name, senc, data).unwrap(),
+            None => 0,
+        };
+        self.w
+            .add_channel(sid, topic, enc, &BTreeMap::new())
+            .unwrap()
+    }
+
+    fn write(&mut self, channel: u16, t_ns: u64, data: &[u8]) {
+        self.seq += 1;
+        let h = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: self.seq,
+            log_time: t_ns,
+            publish_time: t_ns,
+        };
+        self.w.write_to_known_channel(&h, data).unwrap();
+    }
+
+    fn finish(mut self) -> Vec<u8> {
+        self.w.finish().unwrap();
+        self.w.into_inner().into_inner()
+    }
+}
+
+fn mapping(text: &str) -> LoadedMapping {
+    LoadedMapping {
+        mapping: Mapping::parse(Path::new("map.toml"), text).unwrap(),
+        path: "map.toml".into(),
+        digest: blake3::hash(text.as_bytes()).to_hex().to_string(),
+    }
+}
+
+const MS: u64 = 1_000_000;
+const T0: u64 = 1_700_000_000 * 1_000_000_000;
+
+/// Joint states at 100 Hz (names in another order than the mapping's) and a JSON command at
+/// 50 Hz, `secs` long.
+fn cdr_and_json_file<BO: ByteOrder + 'static>(secs: u64, header_skew_ns: i64) -> Vec<u8> {
+    let mut m = Mcap::new();
+    let schema = joint_state_schema();
+    let js = m.channel(
+        "/joint_states",
+        Some(("sensor_msgs/msg/JointState", "ros2msg", schema.as_bytes())),
+        "cdr",
+    );
+    let cmd = m.channel("/cmd", None, "json");
+    let other = m.channel("/rosout", None, "json");
+    for k in 0..secs * 100 {
+        let t = T0 + k * 10 * MS;
+        let v = k as f64;
+        let stamp = t as i64 + header_skew_ns;
+        m.write(js, t, &joint_state::<BO>(stamp, &["b", "a"], &[v, v + 0.5]));
+        if k % 2 == 0 {
+            let c = serde_json::json!({"cmd": {"v": [k as f64 / 2.0, -1.0]}, "active": (k / 20) % 2 == 1});
+            m.write(cmd, t + 3 * MS, c.to_string().as_bytes());
+        }
+        if k % 50 == 0 {
+            m.write(other, t, br#"{"msg": "hello"}"#);
+        }
+    }
+    m.finish()
+}
+
+const CDR_MAP: &str = r#"
+fps = 10
+task = "reach"
+[[state]]
+topic = "/joint_states"
+schema = "sensor_msgs/JointState"
+field = "position"
+names = ["a", "b"]
+[[action]]
+topic = "/cmd"
+field = "cmd.v"
+[actor]
+topic = "/cmd"
+field = "active"
+"#;
+
+#[test]
+fn ros2_cdr_in_both_byte_orders_and_json_align_to_the_control_clock() {
+    for bytes in [
+        cdr_and_json_file::<LittleEndian>(2, 0),
+        cdr_and_json_file::<BigEndian>(2, 0),
+    ] {
+        let rec = import_recording_bytes(Path::new("a.mcap"), &bytes, &mapping(CDR_MAP)).unwrap();
+        let ep = &rec.episodes[0];
+        // The clock starts at the command's first message (3 ms after the joints'), so
+        // `previous` takes joint sample 10k (at 100k ms, 3 ms stale) and command k*5.
+        let n = ep.len();
+        assert!(n >= 19, "{n} steps");
+        for k in 0..n {
+            let j = (10 * k) as f32;
+            assert_eq!(&ep.states[2 * k..2 * k + 2], &[j + 0.5, j], "step {k}");
+            assert_eq!(&ep.actions[2 * k..2 * k + 2], &[(5 * k) as f32, -1.0]);
+            let active = ((10 * k) / 20) % 2 == 1;
+            assert_eq!(
+                ep.actors[k],
+                if active { Actor::Expert } else { Actor::Policy }
+            );
+        }
+        assert_eq!(ep.meta.state_names, vec!["a", "b"]);
+        let report = rec.import.unwrap();
+        let streams: BTreeMap<_, _> = report
+            .streams
+            .iter()
+            .map(|s| (s.role.as_str(), s))
+            .collect();
+        assert!((streams["state[0]"].staleness_max_s.unwrap() - 0.003).abs() < 1e-9);
+        assert_eq!(streams["action[0]"].staleness_max_s, Some(0.0));
+        let rosout = report.topics.iter().find(|t| t.topic == "/rosout").unwrap();
+        assert!(
+            rosout.roles.is_empty(),
+            "an unrelated topic is listed, unused"
+        );
+        assert_eq!(report.dropped, 0);
+    }
+}
+
+#[test]
+fn header_stamps_place_samples_and_a_stale_stream_drops_ticks() {
+    // Header stamps 40 ms behind log_time: with stamp = "header" the samples are placed 40 ms
+    // earlier, so each tick takes a later message than by log_time (still 3 ms stale).
+    let bytes = cdr_and_json_file::<LittleEndian>(1, -40_000_000);
+    let text = CDR_MAP.replace(
+        "names = [\"a\", \"b\"]",
+        "names = [\"a\", \"b\"]\nstamp = \"header\"\nmax_staleness_s = 0.025",
+    );
+    let rec = import_recording_bytes(Path::new("a.mcap"), &bytes, &mapping(&text)).unwrap();
+    let ep = &rec.episodes[0];
+    // The clock starts at the command (T0 + 3 ms); the newest joint stamp at or before tick
+    // T0 + 3 ms + k*100 ms is message 10k + 4 (sent at T0 + 100k + 40 ms, stamped T0 + 100k).
+    for k in 0..ep.len() {
+        assert_eq!(ep.states[2 * k + 1], (10 * k + 4) as f32, "step {k}");
+    }
+    // A limit below the 3 ms staleness drops every tick: the file is refused, not filled in.
+    let text = CDR_MAP.replace(
+        "names = [\"a\", \"b\"]",
+        "names = [\"a\", \"b\"]\nmax_staleness_s = 0.001",
+    );
+    let bytes = cdr_and_json_file::<LittleEndian>(1, 0);
+    let err = import_recording_bytes(Path::new("a.mcap"), &bytes, &mapping(&text)).unwrap_err();
+    assert_eq!(err.kind(), "no_steps", "{err}");
+    assert!(err.to_string().contains("state[0]"), "{err}");
+}
+
+#[test]
+fn a_field_the_schema_lacks_or_a_type_that_differs_is_refused_naming_topic_and_field() {
+    let bytes = cdr_and_json_file::<LittleEndian>(1, 0);
+    let cases = [
+        (
+            CDR_MAP.replace("field = \"position\"", "field = \"positionz\""),
+            "positionz",
+            "has no field \"positionz\"",
+        ),
+        (
+            CDR_MAP.replace(
+                "schema = \"sensor_msgs/JointState\"",
+                "schema = \"geometry_msgs/Twist\"",
+            ),
+            "",
+            "wants schema geometry_msgs/Twist",
+        ),
+        (
+            CDR_MAP
+                .replace("field = \"position\"", "field = \"header.frame_id\"")
+                .replace("names = [\"a\", \"b\"]\n", ""),
+            "header.frame_id",
+            "expected a number",
+        ),
+    ];
+    for (text, field, says) in cases {
+        let err = import_recording_bytes(Path::new("a.mcap"), &bytes, &mapping(&text)).unwrap_err();
+        assert!(matches!(err, IngestError::FieldMismatch { .. }), "{err}");
+        let at = err.location();
+        assert_eq!(at.channel.as_deref(), Some("/joint_states"));
+        assert_eq!(at.field.as_deref().unwrap_or(""), field);
+        assert!(err.to_string().contains(says), "{err}");
+    }
+    let text = CDR_MAP.replace("/cmd\"\nfield = \"cmd.v\"", "/missing\"\nfield = \"v\"");
+    let err = import_recording_bytes(Path::new("a.mcap"), &bytes, &mapping(&text)).unwrap_err();
+    assert_eq!(err.kind(), "missing_topic");
+    assert_eq!(err.location().channel.as_deref(), Some("/missing"));
+}
+
+#[test]
+fn mapping_errors_name_the_key() {
+    let bad = [
+        ("fps = 2.5\ntask = \"t\"\n[[state]]\ntopic=\"/a\"\nfield=\"x\"\n[[action]]\ntopic=\"/a\"\nfield=\"x\"\n", "key fps"),
+        ("fps = 10\ntask = \"t\"\n[[action]]\ntopic=\"/a\"\nfield=\"x\"\n", "state"),
+        ("fps = 10\ntask = \"t\"\nstate_topic = 1\n", "line 3"),
+        ("fps = 10\ntask = \"t\"\nactor = \"robot\"\n[[state]]\ntopic=\"/a\"\nfield=\"x\"\n[[action]]\ntopic=\"/a\"\nfield=\"x\"\n", "key actor"),
+    ];
+    for (text, says) in bad {
+        let err = Mapping::parse(Path::new("m.toml"), text).unwrap_err();
+        assert_eq!(err.kind(), "mapping");
+        let msg = err.to_string();
+        assert!(
+            msg.starts_with("m.toml: mapping") && msg.contains(says),
+            "{msg}"
+        );
+    }
+}
+
+#[test]
+fn a_collab_v1_recordings_protobuf_channels_import_through_a_mapping() {
+    let meta = common::meta(vec![common::camera(
+        "main",
+        8,
+        6,
+        collab_ingest::ImageFormat::Png,
+    )]);
+    let mut w = common::new_writer();
+    w.start_episode(&meta).unwrap();
+    let frames: Vec<Vec<u8>> = (0..12).map(|k| common::png(8, 6, k)).collect();
+    for (k, frame) in frames.iter().enumerate() {
+        w.step(&StepInput {
+            timestamp_s: k as f64 * 0.1,
+            observation_state: &common::state(k),
+            action: &common::action(k),
+            actor: common::actor(k),
+            expert_kind: "scripted",
+            expert_latency_s: 0.0,
+            reward: 0.0,
+            success: false,
+            images: &[frame.as_slice()],
+            log_time: Some(T0 + k as u64 * 100 * MS),
+        })
+        .unwrap();
+    }
+    w.end_episode(false, "timeout").unwrap();
+    let bytes = common::finish(w);
+    let text = r#"
+fps = 10
+task = "from-protobuf"
+[alignment]
+max_staleness_s = 0.0
+[[state]]
+topic = "/collab/step"
+field = "observation_state"
+[[action]]
+topic = "/collab/step"
+field = "action"
+[[camera]]
+name = "main"
+topic = "/camera/main"
+"#;
+    let rec = import_recording_bytes(Path::new("a.mcap"), &bytes, &mapping(text)).unwrap();
+    let own = read_recording_bytes(Path::new("a.mcap"), &bytes).unwrap();
+    let (a, b) = (&rec.episodes[0], &own.episodes[0]);
+    assert_eq!(a.len(), b.len());
+    assert_eq!((&a.states, &a.actions), (&b.states, &b.actions));
+    assert_eq!(
+        a.cameras["main"].frames, frames,
+        "frames passed through byte for byte"
+    );
+    assert_eq!(a.meta.task, "from-protobuf");
+}

@@ -664,6 +664,101 @@ fn the_status_page_takes_a_read_token_once_and_then_its_cookie() {
     assert_eq!(s.get("/", Some("read")).0, 200, "a bearer header works too");
 }
 
+/// A foreign MCAP as another tool writes one: JSON channels, no schema; `steps` commands at
+/// 10 Hz and joint readings at 20 Hz.
+fn json_recording(steps: u64) -> Vec<u8> {
+    let mut w = mcap::Writer::new(std::io::Cursor::new(Vec::new())).unwrap();
+    let none = std::collections::BTreeMap::new();
+    let joints = w.add_channel(0, "/joints", "json", &none).unwrap();
+    let cmd = w.add_channel(0, "/cmd", "json", &none).unwrap();
+    let mut seq = 0;
+    let mut put = |w: &mut mcap::Writer<_>, ch: u16, t: u64, v: Value| {
+        seq += 1;
+        let h = mcap::records::MessageHeader {
+            channel_id: ch,
+            sequence: seq,
+            log_time: t,
+            publish_time: t,
+        };
+        w.write_to_known_channel(&h, v.to_string().as_bytes())
+            .unwrap();
+    };
+    for k in 0..steps * 2 {
+        let t = 1_000_000_000 + k * 50_000_000;
+        put(&mut w, joints, t, serde_json::json!({"q": [k, 2 * k]}));
+        if k % 2 == 0 {
+            put(&mut w, cmd, t, serde_json::json!({"v": k / 2}));
+        }
+    }
+    w.finish().unwrap();
+    w.into_inner().into_inner()
+}
+
+#[test]
+fn an_upload_with_a_mapping_is_imported_and_keeps_its_report() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::write(
+        tmp.path().join("arm.toml"),
+        "fps = 10\ntask = \"reach\"\n[[state]]\ntopic = \"/joints\"\nfield = \"q\"\n\
+         [[action]]\ntopic = \"/cmd\"\nfield = \"v\"\n",
+    )
+    .unwrap();
+    let s = start(tmp.path(), |t| {
+        format!("{t}\n[mappings]\narm = \"arm.toml\"\n")
+    });
+    let bytes = json_recording(8);
+    let (code, v) = s.post(
+        "/v1/datasets/arm/recordings?mapping=arm",
+        Some("ingest"),
+        &bytes,
+    );
+    assert_eq!(code, 200, "{v}");
+    assert_eq!(
+        (v["status"].as_str(), v["episodes_added"].as_u64()),
+        (Some("ingested"), Some(1))
+    );
+    let report = &v["recording"]["import"];
+    assert_eq!(
+        (report["mapping"].as_str(), report["steps"].as_u64()),
+        (Some("arm"), Some(8))
+    );
+    // Again: replayed; and the report is in the commit.
+    let (_, again) = s.post(
+        "/v1/datasets/arm/recordings?mapping=arm",
+        Some("ingest"),
+        &bytes,
+    );
+    assert_eq!(again["replayed"], true);
+    let out = Command::new(COLLAB_DATA)
+        .args(["log", "--json"])
+        .arg(s.dir.join("datasets/arm"))
+        .output()
+        .unwrap();
+    let log: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(log[0]["imports"][0]["steps"], 8, "{log}");
+    // Without the mapping it is not a collab.v1 recording; an unknown mapping is a 400.
+    let (code, plain) = s.post("/v1/datasets/arm/recordings", Some("ingest"), &bytes);
+    assert_eq!(
+        (code, plain["status"].as_str()),
+        (422, Some("rejected")),
+        "{plain}"
+    );
+    let (code, unknown) = s.post(
+        "/v1/datasets/arm/recordings?mapping=nope",
+        Some("ingest"),
+        &bytes,
+    );
+    assert_eq!(
+        (code, unknown["error"]["code"].as_str()),
+        (400, Some("unknown_mapping")),
+        "{unknown}"
+    );
+    assert_eq!(
+        s.get("/v1/datasets/arm", Some("read")).1["total_episodes"],
+        1
+    );
+}
+
 #[test]
 fn the_inbox_ingests_dropped_recordings_and_quarantines_bad_ones() {
     let tmp = tempfile::tempdir().unwrap();

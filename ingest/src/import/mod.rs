@@ -564,7 +564,8 @@ fn extract(
         None => log_time,
         Some((s, n)) => {
             let num = |p: &FieldPath| msg.numbers_one(p).map_err(|r| (p.text.clone(), r));
-            (num(s)? * 1e9 + num(n)?) as Ns
+            // In integers: at Unix times float64 nanoseconds are 256 ns apart.
+            num(s)? as Ns * 1_000_000_000 + num(n)? as Ns
         }
     };
     match role.kind {
@@ -1141,8 +1142,9 @@ impl Importer<'_> {
             cameras: specs,
             state_names,
             extra: serde_json::json!({
+                // Content only (no file name): the same bytes under another name are the same
+                // recording, and its name is in the commit's import report.
                 "import": {
-                    "file": self.label.file_name().map(|f| f.to_string_lossy().into_owned()),
                     "file_blake3": file_blake3,
                     "mapping": m.name,
                     "mapping_blake3": self.lm.digest,

@@ -349,6 +349,24 @@ def test_a_mapping_the_file_does_not_fit_is_refused_naming_topic_and_field(tmp_p
     assert_quarantined(report, row, path)
 
 
+def test_a_file_refused_under_a_wrong_mapping_lands_on_retry_with_the_fixed_one(tmp_path):
+    path, scene = bag(tmp_path, "arm.mcap")
+    root = tmp_path / "ds"
+    bad = write_mapping(tmp_path / "bad.toml", state_field="positionz")
+    rc, report, _ = run_import(path, mapping=bad, dataset=root)
+    assert rc == 1 and report["recordings"][0]["status"] == "rejected"
+    assert not path.exists(), "moved into the quarantine"
+    (entry,) = collab_data_json("quarantine", "ls", root)
+    assert (entry["reason"]["kind"], entry["reason"]["field"]) == ("field_mismatch", "positionz"), entry
+    good = write_mapping(tmp_path / "good.toml")
+    proc = collab_data("quarantine", "retry", root, "--all", "--mapping", good, "--quiet", check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert collab_data_json("quarantine", "ls", root) == [], "released once committed"
+    exp = F.expected_alignment(scene, roles(), FPS, "previous", LIMIT_S)
+    info = collab_data_json("info", root)
+    assert (info["total_episodes"], info["total_frames"]) == (1, exp.steps)
+
+
 # ---------------------------------------------------------------------------------------------
 # 4. staleness
 

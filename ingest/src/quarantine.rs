@@ -50,6 +50,9 @@ pub struct Reason {
     pub channel: Option<String>,
     pub episode: Option<String>,
     pub step: Option<u64>,
+    /// The field (an imported file's mapped field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
     /// When it was first quarantined (RFC 3339 UTC).
     pub quarantined_at: String,
     /// When it was last read and rejected (first quarantine, or the last failed retry).
@@ -77,6 +80,7 @@ impl Reason {
             channel: None,
             episode: None,
             step: None,
+            field: None,
             quarantined_at: crate::writer::now_rfc3339(),
             checked_at: String::new(),
             checks: 0,
@@ -97,6 +101,7 @@ impl Reason {
         self.channel = err.channel().map(str::to_string);
         self.episode = err.episode_uid().map(str::to_string);
         self.step = err.step();
+        self.field = err.location().field.clone();
         self.checked_at = crate::writer::now_rfc3339();
         self.checks += 1;
         self.tool = tool.to_string();

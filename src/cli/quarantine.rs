@@ -86,6 +86,10 @@ pub struct RetryArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Read the entries as foreign MCAP through this mapping (files `collab-data import`
+    /// rejected; docs/mapping.md).
+    #[arg(long, value_name = "MAP.toml")]
+    pub mapping: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -232,11 +236,18 @@ fn retry(a: RetryArgs) -> anyhow::Result<ExitCode> {
         Some(dir) => QuarantinePolicy::Folder(dir.clone()),
         None => QuarantinePolicy::Dataset,
     };
+    let reader = match &a.mapping {
+        None => pipeline::Reader::CollabV1,
+        Some(m) => pipeline::Reader::Mapped(std::sync::Arc::new(
+            collab_ingest::LoadedMapping::load(m)?,
+        )),
+    };
     let settings = Settings {
         repo_id: a.repo_id,
         quarantine,
         tool: TOOL.into(),
         store: super::store_options(),
+        reader,
         ..Settings::default()
     };
     let which = if a.all {

@@ -94,11 +94,11 @@ impl Sink for Failing {
     fn append(
         &mut self,
         episodes: &[Episode],
-        _imports: &[serde_json::Value],
+        imports: &[serde_json::Value],
     ) -> Result<AppendReport> {
         match self.mode {
             "publish" => {
-                let rep = self.inner.append(episodes)?;
+                let rep = self.inner.append(episodes, imports)?;
                 Err(CurateError::PublishPending {
                     version: rep.version.unwrap(),
                     source: Box::new(CurateError::io(

@@ -296,6 +296,9 @@ struct Access {
     stamp: Option<(FieldPath, FieldPath)>,
 }
 
+/// A mapped channel: its decoder, and each role that reads it with its compiled access.
+type Mapped = (Codec, Vec<(usize, Access)>);
+
 struct TopicStats {
     schema: String,
     encoding: String,
@@ -324,9 +327,7 @@ fn read_file(label: &Path, bytes: &[u8], roles: &[Role]) -> Result<FileData, Ing
                 m
             });
     let mut schemas: HashMap<u16, (String, String, Vec<u8>)> = HashMap::new();
-    // channel id -> (topic, codec + accesses when mapped)
-    let mut channels: HashMap<u16, (String, Option<(Codec, Vec<(usize, Access)>)>)> =
-        HashMap::new();
+    let mut channels: HashMap<u16, (String, Option<Mapped>)> = HashMap::new();
     let mut samples: Vec<Samples> = roles.iter().map(|_| Samples::default()).collect();
     let mut topics: BTreeMap<String, TopicStats> = BTreeMap::new();
     let mut metadata = HashMap::new();

@@ -17,6 +17,7 @@ by its own script or with ``bench/run --only NAME``:
     upload    bench/upload_ingest.py           frames/s, 4 clients uploading to collabd vs local collab-data ingest
     ray       bench/ray_eval.py                episodes/s, MT10 evaluation on Ray (2 CPUs) vs 2 local workers
     s3        bench/s3_io.py                   frames/s, ingest and random reads on S3 (moto) vs local disk
+    ros2      bench/ros2_import.py             frames/s, collab-data import of ROS 2 MCAP vs ingest of collab.v1
 
 Writes OUT/bench_run.json (machine, date, git commit, mode; per row: benchmark, metric, unit,
 ours, peer, peer_value, ratio, wall_s, command, status ok / failed / skipped with its reason
@@ -174,6 +175,15 @@ def x_s3(j: dict) -> list[Row]:
     ]
 
 
+def x_ros2(j: dict) -> list[Row]:
+    f = j["frames_per_s"]
+    return [row("ROS 2 import frames/s (mapping, 10 Hz)", "frames/s", f["import"],
+                "collab-data ingest of the same episodes (collab.v1)", f["ingest"], frames=j["frames"],
+                ros2_messages=j["ros2_messages"], python_decode_frames_per_s=f["python_decode"],
+                python_decode_messages_per_s=j["python_decode"]["messages_per_s"], target_ratio=j["target_ratio"],
+                note="JointState 100 Hz + 64x64 rgb8 Image 30 Hz + Twist 50 Hz per episode file, written with "
+                "mcap_ros2's writer; python_decode: mcap_ros2's decoder alone on the same files")]
+
 BENCHES = [
     Bench("ingest", "ingest vs LeRobot's writer", "ingest_vs_lerobot.py",
           ["--episodes", "100", "--frames", "200"], ["--episodes", "10", "--frames", "100"],
@@ -211,6 +221,8 @@ BENCHES = [
           x_s3, ["ingest frames/s to S3 (moto, loopback)", "random-access read frames/s from S3, cold (pull included)",
                  "random-access read frames/s from S3, warm mirror"], needs=["collab-data"],
           note="starts moto's S3 server on 127.0.0.1 (no network: what the protocol costs, not a bucket's latency)"),
+    Bench("ros2", "ROS 2 import vs collab.v1 ingest", "ros2_import.py", [], ["--quick"],
+          x_ros2, ["ROS 2 import frames/s (mapping, 10 Hz)"], needs=["collab-data"]),
 ]
 BY_NAME = {b.name: b for b in BENCHES}
 

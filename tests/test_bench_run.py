@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-NAMES = ["ingest", "loader", "overhead", "render", "train", "deploy", "upload", "ray", "s3"]
+NAMES = ["ingest", "loader", "overhead", "render", "train", "deploy", "upload", "ray", "s3", "ros2"]
 
 
 def bench_run(*args: str) -> subprocess.CompletedProcess:

@@ -893,7 +893,8 @@ impl Run<'_> {
     /// Rejects a recording the dataset refused.
     fn reject_by_dataset(&mut self, row: usize, e: &CurateError) {
         let path = self.rows[row].path.clone();
-        let as_ingest = dataset_rejection(&path, e);
+        // An imported file has no collab.v1 episode channel to point at.
+        let as_ingest = dataset_rejection(&path, self.rows[row].import.is_some(), e);
         self.reject(row, Stage::Dataset, &as_ingest, Some(e));
     }
 
@@ -1231,8 +1232,11 @@ fn rejected_field(e: &CurateError) -> Option<String> {
 // TODO(ingest): a dedicated IngestError variant (e.g. kind `incompatible`) would name these
 // better than `bad_episode_start` / `invalid_field`; until then the store's kind is in
 // `RecordingReport::dataset_error_kind`.
-fn dataset_rejection(path: &Path, e: &CurateError) -> IngestError {
-    let mut at = Location::file(path).with_channel(EPISODE_CHANNEL);
+fn dataset_rejection(path: &Path, imported: bool, e: &CurateError) -> IngestError {
+    let mut at = Location::file(path);
+    if !imported {
+        at = at.with_channel(EPISODE_CHANNEL);
+    }
     if let Some(uid) = e.episode_uid() {
         at = at.with_episode(uid);
     }

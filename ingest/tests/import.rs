@@ -323,3 +323,95 @@ topic = "/camera/main"
     );
     assert_eq!(a.meta.task, "from-protobuf");
 }
+
+/// JSON joints at 20 Hz and commands at 10 Hz over `spans` (seconds from T0), with a marker
+/// message at each span's start, a task topic, and a metadata record.
+fn episodic_file(spans: &[(u64, u64)]) -> Vec<u8> {
+    let mut m = Mcap::new();
+    let joints = m.channel("/q", None, "json");
+    let cmd = m.channel("/cmd", None, "json");
+    let marker = m.channel("/episode", None, "json");
+    let task = m.channel("/task", None, "json");
+    m.w.write_metadata(&mcap::records::Metadata {
+        name: "robot".into(),
+        metadata: BTreeMap::from([("instruction".into(), "put the cube away".into())]),
+    })
+    .unwrap();
+    for (i, &(a, b)) in spans.iter().enumerate() {
+        let start = T0 + a * 1000 * MS;
+        m.write(marker, start, b"{}");
+        m.write(task, start, format!(r#"{{"data": "task-{i}"}}"#).as_bytes());
+        for k in 0..(b - a) * 20 {
+            let t = start + k * 50 * MS;
+            m.write(joints, t, format!(r#"{{"q": [{i}, {k}]}}"#).as_bytes());
+            if k % 2 == 0 {
+                m.write(
+                    cmd,
+                    t,
+                    format!(r#"{{"v": {k}, "done": {}}}"#, k + 2 >= (b - a) * 20).as_bytes(),
+                );
+            }
+        }
+    }
+    m.finish()
+}
+
+const EPISODIC_MAP: &str = r#"
+fps = 10
+task = { topic = "/task" }
+instruction = { metadata = "robot", key = "instruction" }
+actor = "policy"
+success = { topic = "/cmd", field = "done" }
+[episodes]
+split = "SPLIT"
+[[state]]
+topic = "/q"
+field = "q"
+labels = ["episode", "k"]
+[[action]]
+topic = "/cmd"
+field = "v"
+"#;
+
+#[test]
+fn episodes_split_at_markers_or_gaps_with_their_task_instruction_and_success() {
+    let bytes = episodic_file(&[(0, 2), (5, 6), (9, 12)]);
+    for split in [
+        "marker\"\nmarker_topic = \"/episode",
+        "gap\"\ngap_s = \"1.0",
+    ] {
+        let text = EPISODIC_MAP
+            .replace("SPLIT", split)
+            .replace("gap_s = \"1.0\"", "gap_s = 1.0");
+        let rec = import_recording_bytes(Path::new("e.mcap"), &bytes, &mapping(&text)).unwrap();
+        assert_eq!(rec.episodes.len(), 3, "{split}");
+        for (i, (ep, secs)) in rec.episodes.iter().zip([2u64, 1, 3]).enumerate() {
+            // 10 Hz over the span, ending at the last command (sent 100 ms before the end).
+            assert_eq!(ep.len() as u64, secs * 10, "{split}: episode {i}");
+            assert!(
+                ep.states.chunks(2).all(|s| s[0] == i as f32),
+                "no frame from another span"
+            );
+            assert_eq!(
+                ep.states[1], 0.0,
+                "each episode starts at its span's first sample"
+            );
+            assert_eq!(ep.meta.task, format!("task-{i}"));
+            assert_eq!(ep.meta.instruction, "put the cube away");
+            assert_eq!(ep.meta.state_names, vec!["episode", "k"]);
+            assert!(ep.actors.iter().all(|a| *a == Actor::Policy));
+            assert!(ep.meta.success && *ep.success.last().unwrap() && !ep.success[0]);
+            assert_eq!(ep.uid, format!("e{i:04}"));
+        }
+    }
+    let text = EPISODIC_MAP
+        .replace("SPLIT", "file")
+        .replace("key = \"instruction\"", "key = \"goal\"");
+    let err = import_recording_bytes(Path::new("e.mcap"), &bytes, &mapping(&text)).unwrap_err();
+    assert_eq!(err.kind(), "missing_topic", "{err}");
+    assert!(
+        err.to_string()
+            .contains("no metadata record \"robot\" with key \"goal\""),
+        "{err}"
+    );
+}

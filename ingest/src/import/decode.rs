@@ -15,7 +15,7 @@ use std::collections::HashMap;
 
 use prost_reflect::{DescriptorPool, DynamicMessage, Kind, MessageDescriptor, ReflectMessage};
 use re_ros_msg::deserialize::primitive_array::PrimitiveArray;
-use re_ros_msg::deserialize::{decode_message, MapResolver, Value as RosValue};
+use re_ros_msg::deserialize::{decode_message, TypeResolver, Value as RosValue};
 use re_ros_msg::message_spec::{
     message_package, ArraySize, BuiltInType, ComplexType, MessageSpecification, Type,
 };
@@ -208,7 +208,7 @@ impl RosCodec {
         if data.len() < 4 {
             return Err(format!("{} bytes: shorter than the CDR header", data.len()));
         }
-        let resolver = MapResolver::new(self.specs.iter().map(|(k, v)| (k.clone(), v)));
+        let resolver = self;
         let spec = &self.specs[&self.main];
         // The encapsulation header: 0x00 0x01 little endian, 0x00 0x00 big endian (plain CDR).
         let body = &data[4..];
@@ -216,12 +216,12 @@ impl RosCodec {
             (0, 1) => decode_message(
                 &mut re_cdr::CdrReader::<re_cdr::LittleEndian>::new(body),
                 spec,
-                &resolver,
+                resolver,
             ),
             (0, 0) => decode_message(
                 &mut re_cdr::CdrReader::<re_cdr::BigEndian>::new(body),
                 spec,
-                &resolver,
+                resolver,
             ),
             (a, b) => {
                 return Err(format!(
@@ -232,7 +232,7 @@ impl RosCodec {
         out.map_err(|e| e.to_string())
     }
 
-    fn resolve<'a>(
+    fn lookup<'a>(
         &'a self,
         scope: &MessageSpecification,
         ty: &ComplexType,
@@ -257,7 +257,7 @@ impl RosCodec {
                 }
                 (Segment::Key(k), Some(Type::Complex(c))) => {
                     scope = self
-                        .resolve(scope, c)
+                        .lookup(scope, c)
                         .ok_or_else(|| format!("type {c:?} is not defined in the schema"))?;
                     ty = Some(field_of(scope, k)?);
                 }
@@ -301,6 +301,17 @@ impl RosCodec {
             return Err(format!("is {name}, expected {}", want.describe()));
         }
         Ok(name)
+    }
+}
+
+/// The schema's own types, looked up without building a resolver per message.
+impl TypeResolver for RosCodec {
+    fn resolve(
+        &self,
+        scope: &MessageSpecification,
+        ty: &ComplexType,
+    ) -> Option<&MessageSpecification> {
+        self.lookup(scope, ty)
     }
 }
 

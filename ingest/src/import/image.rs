@@ -13,6 +13,7 @@ use crate::episode::{CameraSpec, ImageFormat};
 /// The file the dataset stores for a frame.
 pub(super) fn encode(frame: &Frame) -> Result<Vec<u8>, String> {
     match frame {
+        Frame::Pending(_) => Err("a frame not decoded yet".into()),
         Frame::Compressed { data, .. } => {
             sniff(data)?;
             Ok(data.clone())
@@ -26,7 +27,7 @@ pub(super) fn encode(frame: &Frame) -> Result<Vec<u8>, String> {
         } => {
             let rgb = to_rgb(*width, *height, encoding, *step, data)?;
             let mut out = Vec::with_capacity(rgb.len() / 2);
-            PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive)
+            PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub)
                 .write_image(&rgb, *width, *height, ExtendedColorType::Rgb8)
                 .map_err(|e| format!("PNG encoding failed: {e}"))?;
             Ok(out)
@@ -43,6 +44,7 @@ pub(super) fn frame_spec(name: &str, frame: &Frame, encoded: &[u8]) -> Result<Ca
             height: *height,
             format: ImageFormat::Png,
         }),
+        Frame::Pending(_) => Err("a frame not decoded yet".into()),
         Frame::Compressed { .. } => {
             let format = sniff(encoded)?;
             let (width, height) = image::ImageReader::with_format(
@@ -69,6 +71,7 @@ pub(super) fn source_encoding(frame: &Frame) -> String {
     match frame {
         Frame::Raw { encoding, .. } => encoding.clone(),
         Frame::Compressed { format, .. } => format.clone(),
+        Frame::Pending(_) => String::new(),
     }
 }
 
@@ -109,11 +112,11 @@ fn to_rgb(
             "step {step} is less than width {width} x {channels} bytes"
         ));
     }
-    if data.len() < step * (h - 1) + w * channels {
+    let need = step * (h - 1) + w * channels;
+    if data.len() < need {
         return Err(format!(
-            "data has {} bytes, {height} rows of step {step} need {}",
-            data.len(),
-            step * h
+            "data has {} bytes, {height} rows of step {step} need {need}",
+            data.len()
         ));
     }
     let mut out = Vec::with_capacity(w * h * 3);

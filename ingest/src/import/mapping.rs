@@ -327,7 +327,11 @@ impl Mapping {
         if !crate::reader::fps_is_valid(m.fps) {
             return Err(bad(
                 "fps",
-                format!("{} is not a whole number of Hz in 1..=1000", m.fps),
+                format!(
+                    "{} is not a whole number of Hz in 1..={}",
+                    m.fps,
+                    crate::reader::MAX_FPS
+                ),
             ));
         }
         check_staleness("alignment.max_staleness_s", m.alignment.max_staleness_s)

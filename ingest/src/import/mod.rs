@@ -25,8 +25,10 @@ mod image;
 pub mod mapping;
 pub mod report;
 
+use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::Path;
+use std::sync::Arc;
 
 use mcap::records::Record;
 
@@ -53,8 +55,24 @@ pub fn import_recording(path: &Path, mapping: &LoadedMapping) -> Result<Recordin
             },
         });
     }
-    let bytes = std::fs::read(path).map_err(|e| IngestError::io(path, e))?;
-    import_recording_bytes(path, &bytes, mapping)
+    // Each read thread keeps its buffer for the next file (a fresh one per file cost more in
+    // page faults than the read itself), unless the file was a large one.
+    thread_local! {
+        static BUF: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    const KEEP: usize = 256 << 20;
+    BUF.with(|buf| {
+        let mut buf = buf.borrow_mut();
+        buf.clear();
+        let read = std::fs::File::open(path)
+            .and_then(|mut f| std::io::Read::read_to_end(&mut f, &mut buf))
+            .map_err(|e| IngestError::io(path, e));
+        let out = read.and_then(|_| import_recording_bytes(path, &buf, mapping));
+        if buf.capacity() > KEEP {
+            *buf = Vec::new();
+        }
+        out
+    })
 }
 
 /// Reads a recording held in memory through the mapping; `label` names it in errors.
@@ -263,6 +281,9 @@ impl Role {
 /// One camera frame as sent.
 #[derive(Debug, Clone)]
 enum Frame {
+    /// The message itself, decoded only if a step picks it (a 30 Hz camera read at 10 Hz
+    /// never decodes or copies two frames in three).
+    Pending(Vec<u8>),
     Raw {
         width: u32,
         height: u32,
@@ -277,7 +298,7 @@ enum Frame {
 }
 
 /// A role's samples, in time order once read.
-#[derive(Debug, Default)]
+#[derive(Default)]
 struct Samples {
     times: Vec<Ns>,
     /// Numbers per sample (`width` each): state, action, reward, flags as 0/1.
@@ -285,6 +306,8 @@ struct Samples {
     values: Vec<f64>,
     frames: Vec<Frame>,
     texts: Vec<String>,
+    /// For a camera read lazily: its channel's decoder, and whether it is a raw image.
+    pending: Option<(Arc<Codec>, bool)>,
 }
 
 /// A mapped role's compiled field access.
@@ -297,7 +320,7 @@ struct Access {
 }
 
 /// A mapped channel: its decoder, and each role that reads it with its compiled access.
-type Mapped = (Codec, Vec<(usize, Access)>);
+type Mapped = (Arc<Codec>, Vec<(usize, Access)>);
 
 struct TopicStats {
     schema: String,
@@ -410,7 +433,7 @@ fn read_file(label: &Path, bytes: &[u8], roles: &[Role]) -> Result<FileData, Ing
                             })?;
                             accesses.push((i, access));
                         }
-                        Some((codec, accesses))
+                        Some((Arc::new(codec), accesses))
                     }
                 };
                 channels.insert(c.id, (c.topic, mapped));
@@ -446,10 +469,32 @@ fn read_file(label: &Path, bytes: &[u8], roles: &[Role]) -> Result<FileData, Ing
                     message: *n - 1,
                     reason,
                 };
-                let msg = codec.decode(&data).map_err(|r| bad("", r))?;
-                for (i, access) in accesses {
-                    extract(&roles[*i], access, &msg, log_time, &mut samples[*i])
-                        .map_err(|(field, r)| bad(&field, format!("{}: {r}", roles[*i].name)))?;
+                let lazy = |i: usize| {
+                    matches!(roles[i].kind, Kind::Camera(_)) && roles[i].stamp == Stamp::LogTime
+                };
+                if accesses.iter().any(|(i, _)| !lazy(*i)) {
+                    let msg = codec.decode(&data).map_err(|r| bad("", r))?;
+                    for (i, access) in accesses.iter().filter(|(i, _)| !lazy(*i)) {
+                        extract(&roles[*i], access, &msg, log_time, &mut samples[*i]).map_err(
+                            |(field, r)| bad(&field, format!("{}: {r}", roles[*i].name)),
+                        )?;
+                    }
+                }
+                let lazies: Vec<_> = accesses.iter().filter(|(i, _)| lazy(*i)).collect();
+                // The message's bytes move into the last lazy role (a chunk's records are
+                // owned already): no copy of a frame that may never be used.
+                let mut data = Some(data);
+                for (k, (i, access)) in lazies.iter().enumerate() {
+                    let s = &mut samples[*i];
+                    s.pending
+                        .get_or_insert_with(|| (Arc::clone(codec), access.raw_image));
+                    s.times.push(log_time);
+                    let bytes = if k + 1 == lazies.len() {
+                        data.take().expect("taken once").into_owned()
+                    } else {
+                        data.as_deref().expect("not taken yet").to_vec()
+                    };
+                    s.frames.push(Frame::Pending(bytes));
                 }
             }
             _ => {}
@@ -571,33 +616,7 @@ fn extract(
     };
     match role.kind {
         Kind::Camera(_) => {
-            let data = msg
-                .bytes(&access.paths[0])
-                .map_err(|r| ("data".to_string(), r))?
-                .into_owned();
-            let frame = if access.raw_image {
-                let num = |f: &str| {
-                    msg.numbers_one(&FieldPath::parse(f).expect("a plain name"))
-                        .map(|v| v as u32)
-                        .map_err(|r| (f.to_string(), r))
-                };
-                Frame::Raw {
-                    width: num("width")?,
-                    height: num("height")?,
-                    step: num("step")?,
-                    encoding: msg
-                        .text(&FieldPath::parse("encoding").expect("a plain name"))
-                        .map_err(|r| ("encoding".to_string(), r))?,
-                    data,
-                }
-            } else {
-                Frame::Compressed {
-                    format: msg
-                        .text(&FieldPath::parse("format").expect("a plain name"))
-                        .map_err(|r| ("format".to_string(), r))?,
-                    data,
-                }
-            };
+            let frame = frame_of(msg, access.raw_image)?;
             out.frames.push(frame);
         }
         Kind::Marker => {}
@@ -682,6 +701,35 @@ fn extract(
     Ok(())
 }
 
+/// A camera frame out of its decoded message (`raw`: a `sensor_msgs/Image`).
+fn frame_of(msg: &Decoded, raw: bool) -> Result<Frame, (String, String)> {
+    let field = |f: &str| FieldPath::parse(f).expect("a plain name");
+    let text = |f: &str| msg.text(&field(f)).map_err(|r| (f.to_string(), r));
+    let data = msg
+        .bytes(&field("data"))
+        .map_err(|r| ("data".to_string(), r))?
+        .into_owned();
+    Ok(if raw {
+        let num = |f: &str| {
+            msg.numbers_one(&field(f))
+                .map(|v| v as u32)
+                .map_err(|r| (f.to_string(), r))
+        };
+        Frame::Raw {
+            width: num("width")?,
+            height: num("height")?,
+            step: num("step")?,
+            encoding: text("encoding")?,
+            data,
+        }
+    } else {
+        Frame::Compressed {
+            format: text("format")?,
+            data,
+        }
+    })
+}
+
 /// Puts a role's samples in time order (header stamps need not arrive in order); stable, so
 /// equal times keep file order.
 fn sort_by_time(s: &mut Samples) {
@@ -764,7 +812,7 @@ impl Importer<'_> {
         let mut steps_report = Vec::new();
         let mut dropped_by: BTreeMap<String, u64> = BTreeMap::new();
         let (mut all_ticks, mut all_kept) = (0u64, 0u64);
-        let mut png_cache: HashMap<(usize, usize), Vec<u8>> = HashMap::new();
+        let mut png_cache: HashMap<(usize, usize), (Vec<u8>, CameraSpec)> = HashMap::new();
         for (seg_index, (lo, hi)) in segments.iter().enumerate() {
             let uid = format!("e{seg_index:04}");
             // Each aligned role's samples within the episode.
@@ -957,7 +1005,7 @@ impl Importer<'_> {
         picks: &HashMap<usize, Vec<usize>>,
         span: (Ns, Ns),
         cams: &mut [CameraTally],
-        png_cache: &mut HashMap<(usize, usize), Vec<u8>>,
+        png_cache: &mut HashMap<(usize, usize), (Vec<u8>, CameraSpec)>,
     ) -> Result<Episode, IngestError> {
         let m = self.m();
         let n = kept.len();
@@ -1068,26 +1116,33 @@ impl Importer<'_> {
                             .with_field("data"),
                     )
                 };
-                let (bytes, fspec) = match png_cache.get(&(i, j)) {
-                    Some(b) => (b.clone(), image::frame_spec(&name, &s.frames[j], b)),
-                    None => {
-                        let encoded = image::encode(&s.frames[j]).map_err(|reason| {
-                            IngestError::BadMessage {
-                                at: at(),
-                                message: j as u64,
-                                reason: format!("{}: {reason}", role.name),
-                            }
-                        })?;
-                        png_cache.insert((i, j), encoded.clone());
-                        let sp = image::frame_spec(&name, &s.frames[j], &encoded);
-                        (encoded, sp)
-                    }
-                };
-                let fspec = fspec.map_err(|reason| IngestError::BadMessage {
+                let bad = |reason: String| IngestError::BadMessage {
                     at: at(),
                     message: j as u64,
                     reason: format!("{}: {reason}", role.name),
-                })?;
+                };
+                let (bytes, fspec) = match png_cache.get(&(i, j)) {
+                    Some(hit) => hit.clone(),
+                    None => {
+                        let frame = match (&s.frames[j], &s.pending) {
+                            (Frame::Pending(data), Some((codec, raw))) => {
+                                let msg = codec.decode(data).map_err(bad)?;
+                                Cow::Owned(
+                                    frame_of(&msg, *raw)
+                                        .map_err(|(f, r)| bad(format!("{f}: {r}")))?,
+                                )
+                            }
+                            (f, _) => Cow::Borrowed(f),
+                        };
+                        let encoded = image::encode(&frame).map_err(bad)?;
+                        let sp = image::frame_spec(&name, &frame, &encoded).map_err(bad)?;
+                        if tally.encoding.is_empty() {
+                            tally.encoding = image::source_encoding(&frame);
+                        }
+                        png_cache.insert((i, j), (encoded.clone(), sp.clone()));
+                        (encoded, sp)
+                    }
+                };
                 match &spec {
                     None => {
                         tally.width = fspec.width;
@@ -1096,7 +1151,6 @@ impl Importer<'_> {
                             crate::ImageFormat::Png => "png".into(),
                             crate::ImageFormat::Jpeg => "jpeg".into(),
                         };
-                        tally.encoding = image::source_encoding(&s.frames[j]);
                         spec = Some(fspec);
                     }
                     Some(first) if *first != fspec => {
@@ -1169,7 +1223,7 @@ impl Importer<'_> {
             success,
             cameras,
         };
-        ep.content_hash = content_hash(&self.lm.digest, file_blake3, seg_index, &ep);
+        ep.content_hash = content_hash(file_blake3, seg_index, &ep);
         Ok(ep)
     }
 
@@ -1358,18 +1412,19 @@ fn topic_report(
     }
 }
 
-/// BLAKE3 over the mapping, the file, the episode's place in it and every value it holds.
-fn content_hash(mapping: &str, file: &str, index: usize, ep: &Episode) -> [u8; 32] {
+/// BLAKE3 over the file, the episode's place in it and every value it holds. Not the mapping
+/// itself, nor `meta.extra` (provenance: the mapping's name and digest): a mapping edited
+/// without changing what it makes of the file (a comment, a rename) imports the same content.
+fn content_hash(file: &str, index: usize, ep: &Episode) -> [u8; 32] {
     let mut h = blake3::Hasher::new();
     h.update(b"collab.import.v1\0");
-    h.update(mapping.as_bytes());
     h.update(file.as_bytes());
     h.update(&(index as u64).to_le_bytes());
-    h.update(
-        serde_json::to_string(&ep.meta)
-            .unwrap_or_default()
-            .as_bytes(),
-    );
+    let meta = EpisodeMeta {
+        extra: serde_json::Value::Null,
+        ..ep.meta.clone()
+    };
+    h.update(serde_json::to_string(&meta).unwrap_or_default().as_bytes());
     for t in &ep.timestamps {
         h.update(&t.to_le_bytes());
     }

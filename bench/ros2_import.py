@@ -47,6 +47,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _service import RELEASE, ROOT, install_sigterm_exit, machine_info
 
+sys.path.insert(0, str(ROOT / "tests"))
+from ros2_fixtures import SCHEMAS
+
 OUT_DEFAULT = ROOT / "bench" / "out" / "ros2_import"
 FPS = 10
 JOINT_HZ, TWIST_HZ, IMAGE_HZ = 100, 50, 30
@@ -57,126 +60,12 @@ TOPICS = {"joint": "/joint_states", "twist": "/cmd_vel", "image": f"/camera/{CAM
 TASK = "ros2-bench-reach"
 INSTRUCTION = "reach the target with the arm"
 BASE_NS = 1_760_000_000_000_000_000  # a wall-clock epoch in ns, as a recorder's log_time
-DATA_VERSION = 1  # bump when the generated episodes change (the files are cached under --out)
+DATA_VERSION = 2  # bump when the generated episodes change (the files are cached under --out)
 
-# -- ROS 2 message definitions, as rosbag2 stores them (the type, then each dependency after a
-# line of 80 '=' and `MSG: pkg/Type`); texts of ROS 2 Humble's common_interfaces / rcl_interfaces.
-_SEP = "=" * 80 + "\n"
-
-HEADER_MSG = """\
-# Standard metadata for higher-level stamped data types.
-# This is generally used to communicate timestamped data
-# in a particular coordinate frame.
-
-# Two-integer timestamp that is expressed as seconds and nanoseconds.
-builtin_interfaces/Time stamp
-
-# Transform frame with which this data is associated.
-string frame_id
-"""
-
-TIME_MSG = """\
-# This message communicates ROS Time defined here:
-# https://design.ros2.org/articles/clock_and_time.html
-
-# The seconds component, valid over all int32 values.
-int32 sec
-
-# The nanoseconds component, valid in the range [0, 10e9).
-uint32 nanosec
-"""
-
-JOINT_STATE_MSG = """\
-# This is a message that holds data to describe the state of a set of torque controlled joints.
-#
-# The state of each joint (revolute or prismatic) is defined by:
-#  * the position of the joint (rad or m),
-#  * the velocity of the joint (rad/s or m/s) and
-#  * the effort that is applied in the joint (Nm or N).
-#
-# Each joint is uniquely identified by its name
-# The header specifies the time at which the joint states were recorded. All the joint states
-# in one message have to be recorded at the same time.
-#
-# This message consists of a multiple arrays, one for each part of the joint state.
-# The goal is to make each of the fields optional. When e.g. your joints have no
-# effort associated with them, you can leave the effort array empty.
-#
-# All arrays in this message should have the same size, or be empty.
-# This is the only way to uniquely associate the joint name with the correct
-# states.
-
-std_msgs/Header header
-
-string[] name
-float64[] position
-float64[] velocity
-float64[] effort
-"""
-
-IMAGE_MSG = """\
-# This message contains an uncompressed image
-# (0, 0) is at top-left corner of image
-
-std_msgs/Header header # Header timestamp should be acquisition time of image
-                             # Header frame_id should be optical frame of camera
-                             # origin of frame should be optical center of cameara
-                             # +x should point to the right in the image
-                             # +y should point down in the image
-                             # +z should point into to plane of the image
-                             # If the frame_id here and the frame_id of the CameraInfo
-                             # message associated with the image conflict
-                             # the behavior is undefined
-
-uint32 height                # image height, that is, number of rows
-uint32 width                 # image width, that is, number of columns
-
-# The legal values for encoding are in file src/image_encodings.cpp
-# If you want to standardize a new string format, join
-# ros-users@lists.ros.org and send an email proposing a new encoding.
-
-string encoding       # Encoding of pixels -- channel meaning, ordering, size
-                      # taken from the list of strings in include/sensor_msgs/image_encodings.hpp
-
-uint8 is_bigendian    # is this data bigendian?
-uint32 step           # Full row length in bytes
-uint8[] data          # actual matrix data, size is (step * rows)
-"""
-
-TWIST_MSG = """\
-# This expresses velocity in free space broken into its linear and angular parts.
-
-Vector3  linear
-Vector3  angular
-"""
-
-VECTOR3_MSG = """\
-# This represents a vector in free space.
-
-# This is semantically different than a point.
-# A vector is always anchored at the origin.
-# When a transform is applied to a vector, it is applied to the origin
-# and the head of the vector.
-
-float64 x
-float64 y
-float64 z
-"""
-
-
-def msgdef(main: str, deps: list[tuple[str, str]]) -> str:
-    """A rosbag2 schema text: the main definition, then each dependency as `MSG: pkg/Type`."""
-    return main + "".join(f"{_SEP}MSG: {name}\n{text}" for name, text in deps)
-
-
+# ROS 2 message definitions as rosbag2 stores them: the tests' (tests/ros2_fixtures.py).
 DEFINITIONS = {
-    "sensor_msgs/msg/JointState": msgdef(
-        JOINT_STATE_MSG, [("std_msgs/Header", HEADER_MSG), ("builtin_interfaces/Time", TIME_MSG)]
-    ),
-    "sensor_msgs/msg/Image": msgdef(
-        IMAGE_MSG, [("std_msgs/Header", HEADER_MSG), ("builtin_interfaces/Time", TIME_MSG)]
-    ),
-    "geometry_msgs/msg/Twist": msgdef(TWIST_MSG, [("geometry_msgs/Vector3", VECTOR3_MSG)]),
+    name: SCHEMAS[name]
+    for name in ("sensor_msgs/msg/JointState", "sensor_msgs/msg/Image", "geometry_msgs/msg/Twist")
 }
 
 MAPPING = f"""\

@@ -538,24 +538,10 @@ impl Decoded {
             Node::Ros(RosValue::PrimitiveArray(PrimitiveArray::String(s)))
             | Node::Ros(RosValue::PrimitiveSeq(PrimitiveArray::String(s))) => Ok(s.clone()),
             Node::Protobuf(v) => match v.as_ref() {
-                prost_reflect::Value::List(l) => l
-                    .iter()
-                    .map(|v| {
-                        v.as_str()
-                            .map(str::to_owned)
-                            .ok_or("not a string".to_string())
-                    })
-                    .collect(),
+                prost_reflect::Value::List(l) => all_strings(l.iter().map(|v| v.as_str())),
                 _ => Err("not a string array".into()),
             },
-            Node::Json(serde_json::Value::Array(a)) => a
-                .iter()
-                .map(|v| {
-                    v.as_str()
-                        .map(str::to_owned)
-                        .ok_or("not a string".to_string())
-                })
-                .collect(),
+            Node::Json(serde_json::Value::Array(a)) => all_strings(a.iter().map(|v| v.as_str())),
             _ => Err("not a string array".into()),
         }
     }
@@ -580,6 +566,17 @@ impl Decoded {
             _ => Err("not a byte array".into()),
         }
     }
+}
+
+/// Every element a string, or which one is not.
+fn all_strings<'a>(items: impl Iterator<Item = Option<&'a str>>) -> Result<Vec<String>, String> {
+    items
+        .enumerate()
+        .map(|(i, v)| {
+            v.map(str::to_owned)
+                .ok_or(format!("element {i} is not a string"))
+        })
+        .collect()
 }
 
 fn ros_element(a: &PrimitiveArray, i: usize) -> Result<f64, String> {

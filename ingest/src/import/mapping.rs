@@ -156,13 +156,14 @@ fn default_names_field() -> String {
     "name".into()
 }
 
-/// One number from one topic.
+/// One number (or bool) from one topic.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Scalar {
     pub topic: String,
     #[serde(default)]
     pub schema: Option<String>,
+    #[serde(default = "default_data_field")]
     pub field: String,
     #[serde(default)]
     pub stamp: Stamp,
@@ -246,17 +247,7 @@ fn default_true() -> bool {
 pub enum SuccessSource {
     Constant(bool),
     /// A boolean (or numeric, non-zero = true) field aligned like the other streams.
-    Topic {
-        topic: String,
-        #[serde(default = "default_data_field")]
-        field: String,
-        #[serde(default)]
-        schema: Option<String>,
-        #[serde(default)]
-        stamp: Stamp,
-        #[serde(default)]
-        max_staleness_s: Option<f64>,
-    },
+    Topic(Scalar),
 }
 
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]

@@ -223,30 +223,23 @@ impl Role {
                 )
             });
         }
-        if let Some(r) = &m.reward {
-            out.push(Role {
-                schema: r.schema.clone(),
-                stamp: r.stamp,
-                staleness: limit(r.max_staleness_s),
-                paths: vec![r.field.clone()],
-                ..Role::new("reward".into(), Kind::Reward, &r.topic)
-            });
-        }
-        if let Some(SuccessSource::Topic {
-            topic,
-            field,
-            schema,
-            stamp,
-            max_staleness_s,
-        }) = &m.success
-        {
-            out.push(Role {
-                schema: schema.clone(),
-                stamp: *stamp,
-                staleness: limit(*max_staleness_s),
-                paths: vec![field.clone()],
-                ..Role::new("success".into(), Kind::Success, topic)
-            });
+        let success = match &m.success {
+            Some(SuccessSource::Topic(s)) => Some(s),
+            _ => None,
+        };
+        for (name, kind, scalar) in [
+            ("reward", Kind::Reward, m.reward.as_ref()),
+            ("success", Kind::Success, success),
+        ] {
+            if let Some(r) = scalar {
+                out.push(Role {
+                    schema: r.schema.clone(),
+                    stamp: r.stamp,
+                    staleness: limit(r.max_staleness_s),
+                    paths: vec![r.field.clone()],
+                    ..Role::new(name.into(), kind, &r.topic)
+                });
+            }
         }
         if let (Split::Marker, Some(t)) = (m.episodes.split, &m.episodes.marker_topic) {
             out.push(Role::new("episodes.marker_topic".into(), Kind::Marker, t));
@@ -1081,7 +1074,7 @@ impl Importer<'_> {
             .iter()
             .map(|&k| match &m.success {
                 Some(SuccessSource::Constant(b)) => *b,
-                Some(SuccessSource::Topic { .. }) => flag_at(Kind::Success, k).unwrap_or(false),
+                Some(SuccessSource::Topic(_)) => flag_at(Kind::Success, k).unwrap_or(false),
                 None => false,
             })
             .collect();

@@ -238,9 +238,9 @@ fn retry(a: RetryArgs) -> anyhow::Result<ExitCode> {
     };
     let reader = match &a.mapping {
         None => pipeline::Reader::CollabV1,
-        Some(m) => pipeline::Reader::Mapped(std::sync::Arc::new(
-            collab_ingest::LoadedMapping::load(m)?,
-        )),
+        Some(m) => {
+            pipeline::Reader::Mapped(std::sync::Arc::new(collab_ingest::LoadedMapping::load(m)?))
+        }
     };
     let settings = Settings {
         repo_id: a.repo_id,

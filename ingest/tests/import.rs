@@ -415,3 +415,23 @@ fn episodes_split_at_markers_or_gaps_with_their_task_instruction_and_success() {
         "{err}"
     );
 }
+
+#[test]
+fn a_file_cut_short_imports_nothing_and_a_flipped_byte_is_corrupt() {
+    let bytes = cdr_and_json_file::<LittleEndian>(2, 0);
+    let cut = &bytes[..bytes.len() / 2];
+    let rec = import_recording_bytes(Path::new("a.mcap"), cut, &mapping(CDR_MAP)).unwrap();
+    assert!(rec.episodes.is_empty() && rec.import.is_none());
+    let t = rec.truncated.expect("reported as cut");
+    assert_eq!(t.file_len, cut.len() as u64);
+    assert!(t
+        .to_error(Path::new("a.mcap"))
+        .to_string()
+        .contains("truncated"));
+    // A byte flipped inside a chunk fails its CRC: the whole file is refused.
+    let mut bad = bytes.clone();
+    let at = bad.len() / 3;
+    bad[at] ^= 0x40;
+    let err = import_recording_bytes(Path::new("a.mcap"), &bad, &mapping(CDR_MAP)).unwrap_err();
+    assert!(matches!(err.kind(), "corrupt" | "bad_message"), "{err}");
+}

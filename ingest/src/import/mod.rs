@@ -92,7 +92,30 @@ pub fn import_recording_bytes(
         });
     }
     let roles = Role::all(&mapping.mapping);
-    let mut file = read_file(label, bytes, &roles)?;
+    let mut file = match read_file(label, bytes, &roles) {
+        Ok(f) => f,
+        // A file cut short may still be being written (a recorder running, an upload not
+        // finished): nothing of it is imported and it stays where it is, reported as truncated.
+        // Its complete part is not imported either: the file's uid is its content's hash, so
+        // the finished file is another recording, which would hold the same steps again.
+        Err(IngestError::Truncated { reason, .. }) => {
+            return Ok(Recording {
+                path: label.to_path_buf(),
+                recording_uid: String::new(),
+                metadata: BTreeMap::new(),
+                episodes: Vec::new(),
+                truncated: Some(crate::reader::Truncation {
+                    episode_uid: None,
+                    steps_read: 0,
+                    file_len: bytes.len() as u64,
+                    data_complete: false,
+                    reason: format!("{reason}; nothing of a cut file is imported"),
+                }),
+                import: None,
+            })
+        }
+        Err(e) => return Err(e),
+    };
     let file_blake3 = blake3::hash(bytes).to_hex().to_string();
     let recording_uid = format!("ros2-{}", &file_blake3[..32]);
     let imported = Importer {
@@ -359,7 +382,7 @@ fn read_file(label: &Path, bytes: &[u8], roles: &[Role]) -> Result<FileData, Ing
             mcap::McapError::UnexpectedEof | mcap::McapError::UnexpectedEoc => {
                 IngestError::Truncated {
                     at: Box::new(Location::file(label)),
-                    reason: format!("file ends at byte {} ({e})", bytes.len()),
+                    reason: e.to_string(),
                 }
             }
             e => corrupt(e.to_string()),

@@ -435,3 +435,60 @@ fn a_file_cut_short_imports_nothing_and_a_flipped_byte_is_corrupt() {
     let err = import_recording_bytes(Path::new("a.mcap"), &bad, &mapping(CDR_MAP)).unwrap_err();
     assert!(matches!(err.kind(), "corrupt" | "bad_message"), "{err}");
 }
+
+#[test]
+fn split_at_drops_makes_each_run_of_kept_steps_its_own_episode() {
+    // Joints at 20 Hz for 3 s; commands at 10 Hz, silent from 1.1 s to 1.5 s.
+    let mut m = Mcap::new();
+    let joints = m.channel("/q", None, "json");
+    let cmd = m.channel("/cmd", None, "json");
+    for k in 0..60u64 {
+        m.write(
+            joints,
+            T0 + k * 50 * MS,
+            format!(r#"{{"q": [0, {k}]}}"#).as_bytes(),
+        );
+        if k % 2 == 0 && !(22..=30).contains(&k) {
+            m.write(
+                cmd,
+                T0 + k * 50 * MS,
+                format!(r#"{{"v": {k}, "done": false}}"#).as_bytes(),
+            );
+        }
+    }
+    let bytes = m.finish();
+    let base = EPISODIC_MAP
+        .replace("task = { topic = \"/task\" }", "task = \"t\"")
+        .replace(
+            "instruction = { metadata = \"robot\", key = \"instruction\" }\n",
+            "",
+        )
+        .replace("SPLIT", "file");
+    // Ticks 12..=15 find the command at 1.0 s staler than 0.1 s: dropped either way.
+    let one = import_recording_bytes(Path::new("s.mcap"), &bytes, &mapping(&base)).unwrap();
+    assert_eq!(one.episodes.len(), 1);
+    assert_eq!(one.episodes[0].len(), 26);
+    let ts = &one.episodes[0].timestamps;
+    assert!(
+        (ts[12] - ts[11] - 0.5).abs() < 1e-9,
+        "the drop shows in the recorded time"
+    );
+    let text = base.replace(
+        "split = \"file\"",
+        "split = \"file\"\nsplit_at_drops = true",
+    );
+    let two = import_recording_bytes(Path::new("s.mcap"), &bytes, &mapping(&text)).unwrap();
+    let lens: Vec<usize> = two.episodes.iter().map(|e| e.len()).collect();
+    assert_eq!(lens, vec![12, 14]);
+    assert_eq!(two.episodes[1].uid, "e0000-1");
+    assert_eq!(
+        two.episodes[1].timestamps[0], 0.0,
+        "each episode's time starts at its first step"
+    );
+    assert_eq!(
+        two.episodes[1].states[1], 32.0,
+        "tick 16 takes joint message 32"
+    );
+    let r = two.import.unwrap();
+    assert_eq!((r.dropped, r.episodes[0].episodes), (4, 2));
+}

@@ -152,7 +152,14 @@ pub(super) fn print_import(r: &ImportReport) -> anyhow::Result<()> {
         outln!("{t}")?;
     }
     if r.episodes.len() > 1 || r.episodes.iter().any(|e| e.dropped > 0) {
-        let mut t = table(["episode", "start s", "ticks", "steps", "dropped"]);
+        let mut t = table([
+            "episode",
+            "start s",
+            "ticks",
+            "steps",
+            "dropped",
+            "stored as",
+        ]);
         for e in &r.episodes {
             t.add_row(vec![
                 e.uid.clone(),
@@ -160,6 +167,11 @@ pub(super) fn print_import(r: &ImportReport) -> anyhow::Result<()> {
                 e.ticks.to_string(),
                 e.steps.to_string(),
                 e.dropped.to_string(),
+                match e.episodes {
+                    0 => "-".into(),
+                    1 => "1 episode".into(),
+                    n => format!("{n} episodes (split at drops)"),
+                },
             ]);
         }
         outln!("{t}")?;

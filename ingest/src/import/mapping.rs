@@ -96,6 +96,10 @@ pub struct Episodes {
     pub marker_topic: Option<String>,
     /// `split = "gap"`: a gap longer than this in the first state stream ends an episode.
     pub gap_s: Option<f64>,
+    /// Dropped ticks end an episode and the next kept tick starts another (`<uid>-0`,
+    /// `<uid>-1`, ...), so no frame's history or action chunk spans a drop. Default: the
+    /// kept steps stay one episode, numbered on.
+    pub split_at_drops: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]

@@ -846,6 +846,7 @@ impl Importer<'_> {
                     ticks: 0,
                     steps: 0,
                     dropped: 0,
+                    episodes: 0,
                 });
                 continue;
             }
@@ -918,23 +919,39 @@ impl Importer<'_> {
                 ticks: ticks.len() as u64,
                 steps: kept.len() as u64,
                 dropped: (ticks.len() - kept.len()) as u64,
+                episodes: 0,
             });
-            if kept.is_empty() {
-                continue;
+            // Runs of consecutive kept ticks: with `split_at_drops`, each its own episode, so
+            // no frame's neighbours (history, action chunks) reach across a drop.
+            let runs: Vec<&[usize]> = if m.episodes.split_at_drops {
+                kept.chunk_by(|a, b| b - a == 1).collect()
+            } else if kept.is_empty() {
+                Vec::new()
+            } else {
+                vec![&kept[..]]
+            };
+            for (part, run) in runs.iter().enumerate() {
+                let uid = match runs.len() {
+                    1 => uid.clone(),
+                    _ => format!("{uid}-{part}"),
+                };
+                let span = if part == 0 { (*lo, *hi) } else { (0, 0) };
+                let ep = self.build(
+                    recording_uid,
+                    file_blake3,
+                    &uid,
+                    &ticks,
+                    run,
+                    &picks,
+                    span,
+                    &mut cams,
+                    &mut png_cache,
+                )?;
+                episodes.push(ep);
             }
-            let ep = self.build(
-                recording_uid,
-                file_blake3,
-                seg_index,
-                &uid,
-                &ticks,
-                &kept,
-                &picks,
-                (*lo, *hi),
-                &mut cams,
-                &mut png_cache,
-            )?;
-            episodes.push(ep);
+            if let Some(last) = steps_report.last_mut() {
+                last.episodes = runs.len() as u64;
+            }
         }
         if episodes.is_empty() {
             return Err(IngestError::NoSteps {
@@ -1014,7 +1031,6 @@ impl Importer<'_> {
         &self,
         recording_uid: &str,
         file_blake3: &str,
-        seg_index: usize,
         uid: &str,
         ticks: &[Ns],
         kept: &[usize],
@@ -1025,7 +1041,8 @@ impl Importer<'_> {
     ) -> Result<Episode, IngestError> {
         let m = self.m();
         let n = kept.len();
-        let t0 = ticks[0];
+        // Times count from the episode's first step.
+        let t0 = ticks[kept[0]];
         let mut states = Vec::new();
         let mut actions = Vec::new();
         let mut state_names = Vec::new();
@@ -1239,7 +1256,7 @@ impl Importer<'_> {
             success,
             cameras,
         };
-        ep.content_hash = content_hash(file_blake3, seg_index, &ep);
+        ep.content_hash = content_hash(file_blake3, uid, &ep);
         Ok(ep)
     }
 
@@ -1428,14 +1445,14 @@ fn topic_report(
     }
 }
 
-/// BLAKE3 over the file, the episode's place in it and every value it holds. Not the mapping
+/// BLAKE3 over the file, the episode's uid in it and every value it holds. Not the mapping
 /// itself, nor `meta.extra` (provenance: the mapping's name and digest): a mapping edited
 /// without changing what it makes of the file (a comment, a rename) imports the same content.
-fn content_hash(file: &str, index: usize, ep: &Episode) -> [u8; 32] {
+fn content_hash(file: &str, uid: &str, ep: &Episode) -> [u8; 32] {
     let mut h = blake3::Hasher::new();
     h.update(b"collab.import.v1\0");
     h.update(file.as_bytes());
-    h.update(&(index as u64).to_le_bytes());
+    h.update(uid.as_bytes());
     let meta = EpisodeMeta {
         extra: serde_json::Value::Null,
         ..ep.meta.clone()

@@ -95,4 +95,8 @@ pub struct EpisodeSteps {
     pub ticks: u64,
     pub steps: u64,
     pub dropped: u64,
+    /// Episodes stored from this span: 0 (no step kept), 1, or the runs between drops with
+    /// `split_at_drops` (uids `<uid>-0`, `<uid>-1`, ...).
+    #[serde(default)]
+    pub episodes: u64,
 }

@@ -7,7 +7,7 @@ use std::io::Cursor;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ExtendedColorType, ImageEncoder};
 
-use super::Frame;
+use super::read::Frame;
 use crate::episode::{CameraSpec, ImageFormat};
 
 /// The file the dataset stores for a frame.

@@ -5,6 +5,9 @@
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
+use super::align::Ns;
+use super::read::TopicStats;
+
 /// One file's import.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ImportReport {
@@ -99,4 +102,38 @@ pub struct EpisodeSteps {
     /// `split_at_drops` (uids `<uid>-0`, `<uid>-1`, ...).
     #[serde(default)]
     pub episodes: u64,
+}
+
+/// A topic's counts, rate and gaps from its message times.
+pub(super) fn topic_report(
+    topic: &str,
+    st: &TopicStats,
+    roles: Option<&Vec<String>>,
+    origin: Ns,
+) -> TopicReport {
+    let mut t = st.times.clone();
+    t.sort_unstable();
+    let secs = |x: Ns| (x - origin) as f64 / 1e9;
+    let mut intervals: Vec<Ns> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    intervals.sort_unstable();
+    let median = intervals.get(intervals.len() / 2).copied();
+    let gaps = median.map_or(0, |m| {
+        intervals.iter().filter(|&&i| i > 2 * m).count() as u64
+    });
+    let span = match (t.first(), t.last()) {
+        (Some(a), Some(b)) if b > a => Some((b - a) as f64 / 1e9),
+        _ => None,
+    };
+    TopicReport {
+        topic: topic.into(),
+        schema: st.schema.clone(),
+        message_encoding: st.encoding.clone(),
+        roles: roles.cloned().unwrap_or_default(),
+        messages: t.len() as u64,
+        first_s: t.first().map(|&x| secs(x)),
+        last_s: t.last().map(|&x| secs(x)),
+        rate_hz: span.map(|s| (t.len() - 1) as f64 / s),
+        gaps,
+        max_interval_s: intervals.last().map(|&i| i as f64 / 1e9),
+    }
 }

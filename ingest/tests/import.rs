@@ -492,3 +492,42 @@ fn split_at_drops_makes_each_run_of_kept_steps_its_own_episode() {
     let r = two.import.unwrap();
     assert_eq!((r.dropped, r.episodes[0].episodes), (4, 2));
 }
+
+#[test]
+fn the_documented_example_mapping_parses_as_documented() {
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/mapping.md"))
+        .unwrap();
+    let start = doc
+        .find("```toml\n")
+        .expect("docs/mapping.md has a toml example")
+        + 8;
+    let text = &doc[start..start + doc[start..].find("```").unwrap()];
+    let m = Mapping::parse(Path::new("docs/mapping.md"), text).unwrap();
+    assert_eq!(
+        (
+            m.name.as_str(),
+            m.fps,
+            m.state.len(),
+            m.action.len(),
+            m.cameras.len()
+        ),
+        ("ur5-teleop", 10.0, 2, 1, 2)
+    );
+    assert!(
+        matches!(&m.actor, collab_ingest::import::mapping::ActorSource::Topic(a) if a.topic == "/teleop/active" && a.max_staleness_s == Some(f64::INFINITY))
+    );
+    assert_eq!(
+        m.success,
+        Some(collab_ingest::import::mapping::SuccessSource::Constant(
+            false
+        ))
+    );
+    assert_eq!(m.meta.operator_id, "op-7");
+    // A typo inside an inline table is an error, not a silently ignored key.
+    let typo = text.replace("expert_when = true", "expert_whn = true");
+    let err = Mapping::parse(Path::new("m.toml"), &typo).unwrap_err();
+    assert!(
+        err.to_string().contains("actor") || err.to_string().contains("topic"),
+        "{err}"
+    );
+}

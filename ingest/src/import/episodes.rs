@@ -7,7 +7,9 @@ use std::path::Path;
 
 use super::align::{self, Ns};
 use super::image;
-use super::mapping::{ActorSource, LoadedMapping, Mapping, Rule, Split, SuccessSource, Text};
+use super::mapping::{
+    ActorSource, LoadedMapping, Mapping, Rule, Split, SuccessSource, Text, TextMetadata,
+};
 use super::read::{frame_of, FileData, Frame};
 use super::report::{topic_report, CameraAlignment, EpisodeSteps, ImportReport, StreamReport};
 use super::roles::{Kind, Role};
@@ -539,7 +541,7 @@ impl Importer<'_> {
     fn text(&self, t: &Text, kind: Kind, key: &str, t0: Ns) -> Result<String, IngestError> {
         match t {
             Text::Constant(s) => Ok(s.clone()),
-            Text::Topic { .. } => {
+            Text::Topic(_) => {
                 let i = self
                     .roles
                     .iter()
@@ -549,7 +551,7 @@ impl Importer<'_> {
                 let at = s.times.partition_point(|x| *x <= t0);
                 Ok(s.texts[at.saturating_sub(1)].clone())
             }
-            Text::Metadata { metadata, key: k } => self
+            Text::Metadata(TextMetadata { metadata, key: k }) => self
                 .file
                 .metadata
                 .get(metadata)

@@ -191,21 +191,34 @@ pub struct Camera {
 
 /// A string per episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
+#[serde(
+    untagged,
+    expecting = "expected a string, { topic = \"/t\", field = \"data\" } or { metadata = \"name\", key = \"k\" }"
+)]
 pub enum Text {
     Constant(String),
     /// A string field of a topic (`std_msgs/String`'s `data`): its latest message at or before
     /// the episode's first step, else its first message.
-    Topic {
-        topic: String,
-        #[serde(default = "default_data_field")]
-        field: String,
-    },
+    Topic(TextTopic),
     /// A key of an MCAP metadata record.
-    Metadata {
-        metadata: String,
-        key: String,
-    },
+    Metadata(TextMetadata),
+}
+
+// The tables of untagged enums are structs of their own: only a struct can refuse unknown
+// keys, and a table with a typo must not quietly match another variant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TextTopic {
+    pub topic: String,
+    #[serde(default = "default_data_field")]
+    pub field: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TextMetadata {
+    pub metadata: String,
+    pub key: String,
 }
 
 fn default_data_field() -> String {
@@ -214,25 +227,33 @@ fn default_data_field() -> String {
 
 /// Who commanded each step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
+#[serde(
+    untagged,
+    expecting = "expected \"policy\", \"expert\", or a table with topic (field, expert_when, schema, stamp, max_staleness_s)"
+)]
 pub enum ActorSource {
     /// `"policy"` or `"expert"` for every step.
     Constant(String),
-    /// A boolean (or numeric, non-zero = true) field, aligned like the other streams: the
-    /// expert commanded the steps where it equals `expert_when`.
-    Topic {
-        topic: String,
-        #[serde(default = "default_data_field")]
-        field: String,
-        #[serde(default = "default_true")]
-        expert_when: bool,
-        #[serde(default)]
-        schema: Option<String>,
-        #[serde(default)]
-        stamp: Stamp,
-        #[serde(default)]
-        max_staleness_s: Option<f64>,
-    },
+    /// A boolean (or numeric, non-zero = true) field, aligned like the other streams.
+    Topic(ActorTopic),
+}
+
+/// The actor from a topic: the expert commanded the steps where the field equals
+/// `expert_when`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActorTopic {
+    pub topic: String,
+    #[serde(default = "default_data_field")]
+    pub field: String,
+    #[serde(default = "default_true")]
+    pub expert_when: bool,
+    #[serde(default)]
+    pub schema: Option<String>,
+    #[serde(default)]
+    pub stamp: Stamp,
+    #[serde(default)]
+    pub max_staleness_s: Option<f64>,
 }
 
 impl Default for ActorSource {
@@ -247,7 +268,10 @@ fn default_true() -> bool {
 
 /// Per-step success.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
+#[serde(
+    untagged,
+    expecting = "expected true, false, or a table with topic (field, schema, stamp, max_staleness_s)"
+)]
 pub enum SuccessSource {
     Constant(bool),
     /// A boolean (or numeric, non-zero = true) field aligned like the other streams.

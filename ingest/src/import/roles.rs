@@ -83,26 +83,18 @@ impl Role {
                 ..Role::new(format!("camera.{}", c.name), Kind::Camera(i), &c.topic)
             });
         }
-        if let ActorSource::Topic {
-            topic,
-            field,
-            expert_when,
-            schema,
-            stamp,
-            max_staleness_s,
-        } = &m.actor
-        {
+        if let ActorSource::Topic(a) = &m.actor {
             out.push(Role {
-                schema: schema.clone(),
-                stamp: *stamp,
-                staleness: limit(*max_staleness_s),
-                paths: vec![field.clone()],
+                schema: a.schema.clone(),
+                stamp: a.stamp,
+                staleness: limit(a.max_staleness_s),
+                paths: vec![a.field.clone()],
                 ..Role::new(
                     "actor".into(),
                     Kind::Actor {
-                        expert_when: *expert_when,
+                        expert_when: a.expert_when,
                     },
-                    topic,
+                    &a.topic,
                 )
             });
         }
@@ -131,10 +123,10 @@ impl Role {
             ("task", Kind::Task, Some(&m.task)),
             ("instruction", Kind::Instruction, m.instruction.as_ref()),
         ] {
-            if let Some(Text::Topic { topic, field }) = text {
+            if let Some(Text::Topic(t)) = text {
                 out.push(Role {
-                    paths: vec![field.clone()],
-                    ..Role::new(name.into(), kind, topic)
+                    paths: vec![t.field.clone()],
+                    ..Role::new(name.into(), kind, &t.topic)
                 });
             }
         }

@@ -760,6 +760,118 @@ fn an_upload_with_a_mapping_is_imported_and_keeps_its_report() {
 }
 
 #[test]
+fn an_inbox_folder_named_for_a_mapping_imports_through_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let state = "[[state]]\ntopic = \"/joints\"\nfield = \"q\"\n";
+    let action = "[[action]]\ntopic = \"/cmd\"\nfield = \"v\"\n";
+    std::fs::write(
+        tmp.path().join("arm.toml"),
+        format!("fps = 10\ntask = \"reach\"\n{state}{action}"),
+    )
+    .unwrap();
+    // The same file through a mapping that wants a topic it lacks.
+    let wrist = "[[state]]\ntopic = \"/wrist\"\nfield = \"q\"\n";
+    std::fs::write(
+        tmp.path().join("wrist.toml"),
+        format!("fps = 10\ntask = \"reach\"\n{state}{wrist}{action}"),
+    )
+    .unwrap();
+    let s = start(tmp.path(), |t| {
+        format!(
+            "{}\n[mappings]\narm = \"arm.toml\"\nwrist = \"wrist.toml\"\n",
+            t.replace("poll_s = 2.0", "poll_s = 0.1")
+        )
+    });
+    let inbox = s.dir.join("inbox/arm");
+    let bytes = json_recording(8);
+    for folder in ["arm", "wrist", "unmapped"] {
+        std::fs::create_dir_all(inbox.join(folder)).unwrap();
+        std::fs::write(tmp.path().join("x.tmp"), &bytes).unwrap();
+        std::fs::rename(tmp.path().join("x.tmp"), inbox.join(folder).join("r.mcap")).unwrap();
+    }
+    let t0 = std::time::Instant::now();
+    let done =
+        || inbox.join("arm/processed/r.mcap").exists() && !inbox.join("wrist/r.mcap").exists();
+    while !done() {
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(60),
+            "the mapped inbox folders were not processed"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let dataset = s.dir.join("datasets/arm");
+    let out = Command::new(COLLAB_DATA)
+        .args(["log", "--json"])
+        .arg(&dataset)
+        .output()
+        .unwrap();
+    let log: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        (
+            log[0]["imports"][0]["mapping"].as_str(),
+            log[0]["imports"][0]["steps"].as_u64()
+        ),
+        (Some("arm"), Some(8)),
+        "{log}"
+    );
+    let (episodes, verified) = episodes_and_verify(&dataset);
+    assert_eq!((episodes, verified), (1, true));
+    let q = Command::new(COLLAB_DATA)
+        .args(["quarantine", "ls", "--json"])
+        .arg(&dataset)
+        .output()
+        .unwrap();
+    let listed = String::from_utf8_lossy(&q.stdout);
+    assert!(
+        listed.contains("missing_topic") && listed.contains("/wrist"),
+        "the file the wrist mapping does not fit is quarantined, naming the topic: {listed}"
+    );
+    assert!(
+        inbox.join("unmapped/r.mcap").exists(),
+        "a folder no mapping names is left alone"
+    );
+}
+
+#[test]
+fn a_mapping_name_the_inbox_cannot_use_is_refused_at_start() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::write(
+        tmp.path().join("arm.toml"),
+        "fps = 10\ntask = \"reach\"\n[[state]]\ntopic = \"/joints\"\nfield = \"q\"\n\
+         [[action]]\ntopic = \"/cmd\"\nfield = \"v\"\n",
+    )
+    .unwrap();
+    let init = Command::new(COLLABD)
+        .args(["init", "--json", "--dir"])
+        .arg(tmp.path())
+        .output()
+        .unwrap();
+    assert!(init.status.success());
+    let cfg = tmp.path().join("collabd.toml");
+    let base = std::fs::read_to_string(&cfg).unwrap();
+    for (name, says) in [
+        ("processed", "the name is taken"),
+        ("a/b", "expected a name"),
+    ] {
+        std::fs::write(
+            &cfg,
+            format!("{base}\n[mappings]\n\"{name}\" = \"arm.toml\"\n"),
+        )
+        .unwrap();
+        let out = Command::new(COLLABD)
+            .args(["serve", "--listen", "127.0.0.1:0", "--config"])
+            .arg(&cfg)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("[mappings]") && err.contains(says),
+            "{name}: {err}"
+        );
+    }
+}
+
+#[test]
 fn the_inbox_ingests_dropped_recordings_and_quarantines_bad_ones() {
     let tmp = tempfile::tempdir().unwrap();
     let s = start(tmp.path(), |t| t.replace("poll_s = 2.0", "poll_s = 0.1"));

@@ -76,7 +76,8 @@ pub struct Config {
     #[serde(default)]
     pub runner: RunnerConfig,
     /// Mapping files for foreign MCAP uploads (docs/mapping.md), by the name
-    /// `POST /v1/datasets/{name}/recordings?mapping=NAME` gives: `[mappings] ur5 = "ur5.toml"`
+    /// `POST /v1/datasets/{name}/recordings?mapping=NAME` (or the inbox folder
+    /// `inbox/<dataset>/NAME/`) gives: `[mappings] ur5 = "ur5.toml"`
     /// (paths relative to this file). Each is loaded and checked when the config is.
     #[serde(default)]
     pub mappings: BTreeMap<String, PathBuf>,
@@ -361,6 +362,13 @@ impl Config {
             {
                 anyhow::bail!(
                     "{}: [mappings] {name:?}: expected a name of A-Z a-z 0-9 _ -",
+                    path.display()
+                );
+            }
+            if name == "processed" {
+                // inbox/<dataset>/<mapping>/ would be the collab.v1 inbox's done folder
+                anyhow::bail!(
+                    "{}: [mappings] \"processed\": the name is taken (inbox/<dataset>/processed/ holds ingested files); choose another",
                     path.display()
                 );
             }

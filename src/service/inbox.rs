@@ -6,11 +6,17 @@
 //!
 //! Writers must make a file appear whole: write it elsewhere on the same file system (or as
 //! a dot-file, or with a `.part` suffix, which are ignored) and rename it in.
+//!
+//! `inbox/<dataset>/<mapping>/`, for each name in the config's `[mappings]`: foreign MCAP
+//! files (ROS 2 bags, ...) imported through that mapping, as `?mapping=NAME` uploads are; they
+//! move to that folder's own `processed/`.
 
 use super::state::AppState;
 use super::upload::{count, ingest_file};
 use collab_curate::pipeline::Status;
+use collab_ingest::LoadedMapping;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// One pass over every dataset's inbox.
 pub fn scan(app: &AppState) {
@@ -26,9 +32,15 @@ pub fn scan(app: &AppState) {
         .collect();
     names.sort();
     for name in names {
-        for file in pending(&root.join(&name)) {
-            if let Err(e) = take(app, &name, &file) {
-                tracing::warn!(file = %file.display(), "inbox: {e:#}");
+        let dir = root.join(&name);
+        let mapped = app.config.loaded_mappings.iter();
+        let folders = std::iter::once((dir.clone(), None))
+            .chain(mapped.map(|(m, loaded)| (dir.join(m), Some(loaded))));
+        for (folder, mapping) in folders {
+            for file in pending(&folder) {
+                if let Err(e) = take(app, &name, &file, mapping) {
+                    tracing::warn!(file = %file.display(), "inbox: {e:#}");
+                }
             }
         }
     }
@@ -51,11 +63,16 @@ fn pending(dir: &Path) -> Vec<PathBuf> {
     files
 }
 
-fn take(app: &AppState, name: &str, file: &Path) -> anyhow::Result<()> {
+fn take(
+    app: &AppState,
+    name: &str,
+    file: &Path,
+    mapping: Option<&Arc<LoadedMapping>>,
+) -> anyhow::Result<()> {
     let bytes = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
     let lock = app.dataset_lock(name);
     let _held = lock.lock().unwrap_or_else(|p| p.into_inner());
-    let report = ingest_file(app, name, file, None).map_err(|e| anyhow::anyhow!(e.message))?;
+    let report = ingest_file(app, name, file, mapping).map_err(|e| anyhow::anyhow!(e.message))?;
     count(app, &report, bytes);
     if let Some(f) = &report.failure {
         anyhow::bail!("not ingested, will retry: {}", serde_json::to_string(f)?);

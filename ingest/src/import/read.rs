@@ -405,6 +405,13 @@ fn extract(
                 }
             }
             let width = out.values.len() - start;
+            let first_path = || {
+                access
+                    .paths
+                    .first()
+                    .map(|p| p.text.clone())
+                    .unwrap_or_default()
+            };
             if matches!(role.kind, Kind::Actor { .. } | Kind::Reward | Kind::Success) && width != 1
             {
                 return Err((
@@ -416,21 +423,13 @@ fn extract(
                 out.width = width;
             } else if width != out.width {
                 return Err((
-                    access
-                        .paths
-                        .first()
-                        .map(|p| p.text.clone())
-                        .unwrap_or_default(),
+                    first_path(),
                     format!("{width} values, earlier messages had {}", out.width),
                 ));
             }
             if let Some(i) = out.values[start..].iter().position(|v| !v.is_finite()) {
                 return Err((
-                    access
-                        .paths
-                        .first()
-                        .map(|p| p.text.clone())
-                        .unwrap_or_default(),
+                    first_path(),
                     format!("value {i} is {}", out.values[start + i]),
                 ));
             }

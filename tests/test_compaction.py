@@ -122,7 +122,8 @@ def test_2000_commits_with_compactions_every_version_checks_out_and_loads_with_l
     the log) holding as many episodes as it held as HEAD and ending with its newest one, and
     LeRobot loads a sample: the first and the last version, both sides of every compaction
     and 20 more at random (uids, counts, every row, a dozen frames value by value; the last
-    one frame by frame). LeRobot on all 2,008 versions (about 3 s a load here) would take
+    one frame by frame). Every version checks out before `gc --pack-log`, every 50th after it.
+    LeRobot on all 2,008 versions (about 3 s a load here) would take
     well over an hour on two cores."""
     import json
     import random
@@ -153,23 +154,33 @@ def test_2000_commits_with_compactions_every_version_checks_out_and_loads_with_l
     assert collab_data_json("verify", root)["problems"] == []
     # The live root holds few files, not one per commit.
     assert len(data_files(root)) < 10
-    # What collabd's maintenance does: pack the log (the replaced files stay, younger than
-    # the grace period). Every check below then reads the packed commits from the segment.
-    gc = collab_data_json("gc", root, "--pack-log")
-    packed = gc["log_packed"]
-    assert packed["segment"] and packed["commits_packed"] >= version - 10, gc
-    assert packed["segment_bytes"] < packed["commit_bytes"] / 3, packed
-    assert collab_data_json("verify", root)["problems"] == []
-
     uids = [u for u, _, _ in episodes]
     out = tmp_path / "at"
-    for v in range(1, version + 1):
+
+    def check_out(v):
         shutil.rmtree(out, ignore_errors=True)
         report = collab_data_json("checkout", f"{root}@{v}", "--out", out)
         assert (report["version"], report["episodes"]) == (v, count[v]), report
         newest = max((out / "meta" / "episodes").glob("*/*.parquet"))
         last = pq.read_table(newest, columns=["collab/episode_uid"]).column(0).to_pylist()[-1]
         assert last == uids[count[v] - 1], f"version {v}"
+
+    # Every version, while its checkpoints are there (each replays at most 9 commits).
+    for v in range(1, version + 1):
+        check_out(v)
+    # What collabd's maintenance does: pack the log (the replaced files stay, younger than
+    # the grace period). Every check below then reads the packed commits from the segment.
+    gc = collab_data_json("gc", root, "--pack-log")
+    packed = gc["log_packed"]
+    assert packed["segment"] and packed["commits_packed"] >= version - 10, gc
+    assert packed["segment_bytes"] < packed["commit_bytes"] / 3, packed
+    # verify replays every version again, now from the segment; gc kept only the newest two
+    # checkpoints, so checking out version v replays v commits: every 50th one here (all
+    # 2,000 would replay two million commits, most of this test's time).
+    assert collab_data_json("verify", root)["problems"] == []
+    for v in range(1, version + 1, 50):
+        check_out(v)
+
     sample = {1, version} | {v for b in boundaries for v in b}
     sample |= set(random.Random(7).sample(range(1, version + 1), 20))
     for v in sorted(sample):

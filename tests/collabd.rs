@@ -694,15 +694,19 @@ fn json_recording(steps: u64) -> Vec<u8> {
     w.into_inner().into_inner()
 }
 
+/// A mapping of `json_recording`'s topics (state `/joints`, action `/cmd`), with `extra`
+/// tables after its state.
+fn arm_mapping(extra: &str) -> String {
+    format!(
+        "fps = 10\ntask = \"reach\"\n[[state]]\ntopic = \"/joints\"\nfield = \"q\"\n{extra}\
+         [[action]]\ntopic = \"/cmd\"\nfield = \"v\"\n"
+    )
+}
+
 #[test]
 fn an_upload_with_a_mapping_is_imported_and_keeps_its_report() {
     let tmp = tempfile::tempdir().unwrap();
-    std::fs::write(
-        tmp.path().join("arm.toml"),
-        "fps = 10\ntask = \"reach\"\n[[state]]\ntopic = \"/joints\"\nfield = \"q\"\n\
-         [[action]]\ntopic = \"/cmd\"\nfield = \"v\"\n",
-    )
-    .unwrap();
+    std::fs::write(tmp.path().join("arm.toml"), arm_mapping("")).unwrap();
     let s = start(tmp.path(), |t| {
         format!("{t}\n[mappings]\narm = \"arm.toml\"\n")
     });
@@ -762,20 +766,10 @@ fn an_upload_with_a_mapping_is_imported_and_keeps_its_report() {
 #[test]
 fn an_inbox_folder_named_for_a_mapping_imports_through_it() {
     let tmp = tempfile::tempdir().unwrap();
-    let state = "[[state]]\ntopic = \"/joints\"\nfield = \"q\"\n";
-    let action = "[[action]]\ntopic = \"/cmd\"\nfield = \"v\"\n";
-    std::fs::write(
-        tmp.path().join("arm.toml"),
-        format!("fps = 10\ntask = \"reach\"\n{state}{action}"),
-    )
-    .unwrap();
+    std::fs::write(tmp.path().join("arm.toml"), arm_mapping("")).unwrap();
     // The same file through a mapping that wants a topic it lacks.
-    let wrist = "[[state]]\ntopic = \"/wrist\"\nfield = \"q\"\n";
-    std::fs::write(
-        tmp.path().join("wrist.toml"),
-        format!("fps = 10\ntask = \"reach\"\n{state}{wrist}{action}"),
-    )
-    .unwrap();
+    let wrist = arm_mapping("[[state]]\ntopic = \"/wrist\"\nfield = \"q\"\n");
+    std::fs::write(tmp.path().join("wrist.toml"), wrist).unwrap();
     let s = start(tmp.path(), |t| {
         format!(
             "{}\n[mappings]\narm = \"arm.toml\"\nwrist = \"wrist.toml\"\n",
@@ -835,12 +829,7 @@ fn an_inbox_folder_named_for_a_mapping_imports_through_it() {
 #[test]
 fn a_mapping_name_the_inbox_cannot_use_is_refused_at_start() {
     let tmp = tempfile::tempdir().unwrap();
-    std::fs::write(
-        tmp.path().join("arm.toml"),
-        "fps = 10\ntask = \"reach\"\n[[state]]\ntopic = \"/joints\"\nfield = \"q\"\n\
-         [[action]]\ntopic = \"/cmd\"\nfield = \"v\"\n",
-    )
-    .unwrap();
+    std::fs::write(tmp.path().join("arm.toml"), arm_mapping("")).unwrap();
     let init = Command::new(COLLABD)
         .args(["init", "--json", "--dir"])
         .arg(tmp.path())

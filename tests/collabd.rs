@@ -230,12 +230,7 @@ fn an_upload_lands_once_and_a_resend_is_answered_with_the_first_result() {
         "version 0 (create) and 1"
     );
     // What the CLI sees is what the service wrote.
-    let out = Command::new(COLLAB_DATA)
-        .args(["info", "--json"])
-        .arg(s.dir.join("datasets/demo"))
-        .output()
-        .unwrap();
-    let cli: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let cli = collab_data_json(&["info", "--json"], &s.dir.join("datasets/demo"));
     assert_eq!(cli["total_frames"], info["total_frames"]);
     let metrics = s.get("/metrics", Some("read")).1;
     assert!(
@@ -454,12 +449,7 @@ fn sigterm_mid_upload_finishes_the_upload_then_exits_cleanly() {
     assert_eq!(v["episodes_added"], 3);
     let status = s.child.wait().unwrap();
     assert!(status.success(), "exit 0 after SIGTERM, got {status}");
-    let out = Command::new(COLLAB_DATA)
-        .args(["info", "--json"])
-        .arg(s.dir.join("datasets/demo"))
-        .output()
-        .unwrap();
-    let info: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let info = collab_data_json(&["info", "--json"], &s.dir.join("datasets/demo"));
     assert_eq!(info["total_episodes"], 3);
 }
 
@@ -482,6 +472,27 @@ fn wait_receiving(uploads: &Path) {
             "the upload never started"
         );
         std::thread::yield_now();
+    }
+}
+
+/// `collab-data ARGS... DATASET`'s JSON output.
+fn collab_data_json(args: &[&str], dataset: &Path) -> Value {
+    let out = Command::new(COLLAB_DATA)
+        .args(args)
+        .arg(dataset)
+        .env_remove("COLLAB_FAULT")
+        .output()
+        .unwrap();
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{args:?}: {e}: {}", String::from_utf8_lossy(&out.stderr)))
+}
+
+/// Polls `done` (what the service does in the background) for up to a minute.
+fn wait_for(what: &str, done: impl Fn() -> bool) {
+    let t0 = std::time::Instant::now();
+    while !done() {
+        assert!(t0.elapsed() < std::time::Duration::from_secs(60), "{what}");
+        std::thread::sleep(std::time::Duration::from_millis(20));
     }
 }
 
@@ -733,12 +744,7 @@ fn an_upload_with_a_mapping_is_imported_and_keeps_its_report() {
         &bytes,
     );
     assert_eq!(again["replayed"], true);
-    let out = Command::new(COLLAB_DATA)
-        .args(["log", "--json"])
-        .arg(s.dir.join("datasets/arm"))
-        .output()
-        .unwrap();
-    let log: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let log = collab_data_json(&["log", "--json"], &s.dir.join("datasets/arm"));
     assert_eq!(log[0]["imports"][0]["steps"], 8, "{log}");
     // Without the mapping it is not a collab.v1 recording; an unknown mapping is a 400.
     let (code, plain) = s.post("/v1/datasets/arm/recordings", Some("ingest"), &bytes);
@@ -783,23 +789,11 @@ fn an_inbox_folder_named_for_a_mapping_imports_through_it() {
         std::fs::write(tmp.path().join("x.tmp"), &bytes).unwrap();
         std::fs::rename(tmp.path().join("x.tmp"), inbox.join(folder).join("r.mcap")).unwrap();
     }
-    let t0 = std::time::Instant::now();
-    let done =
-        || inbox.join("arm/processed/r.mcap").exists() && !inbox.join("wrist/r.mcap").exists();
-    while !done() {
-        assert!(
-            t0.elapsed() < std::time::Duration::from_secs(60),
-            "the mapped inbox folders were not processed"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_for("the mapped inbox folders were not processed", || {
+        inbox.join("arm/processed/r.mcap").exists() && !inbox.join("wrist/r.mcap").exists()
+    });
     let dataset = s.dir.join("datasets/arm");
-    let out = Command::new(COLLAB_DATA)
-        .args(["log", "--json"])
-        .arg(&dataset)
-        .output()
-        .unwrap();
-    let log: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let log = collab_data_json(&["log", "--json"], &dataset);
     assert_eq!(
         (
             log[0]["imports"][0]["mapping"].as_str(),
@@ -810,12 +804,7 @@ fn an_inbox_folder_named_for_a_mapping_imports_through_it() {
     );
     let (episodes, verified) = episodes_and_verify(&dataset);
     assert_eq!((episodes, verified), (1, true));
-    let q = Command::new(COLLAB_DATA)
-        .args(["quarantine", "ls", "--json"])
-        .arg(&dataset)
-        .output()
-        .unwrap();
-    let listed = String::from_utf8_lossy(&q.stdout);
+    let listed = collab_data_json(&["quarantine", "ls", "--json"], &dataset).to_string();
     assert!(
         listed.contains("missing_topic") && listed.contains("/wrist"),
         "the file the wrist mapping does not fit is quarantined, naming the topic: {listed}"
@@ -873,28 +862,20 @@ fn the_inbox_ingests_dropped_recordings_and_quarantines_bad_ones() {
     std::fs::write(inbox.join("b.mcap.part"), &good[..good.len() / 2]).unwrap();
     std::fs::rename(tmp.path().join("a.tmp"), inbox.join("a.mcap")).unwrap();
     std::fs::write(inbox.join("c.mcap"), b"not an mcap file").unwrap();
-    let t0 = std::time::Instant::now();
-    let done =
-        || s.dir.join("inbox/demo/processed/a.mcap").exists() && !inbox.join("c.mcap").exists();
-    while !done() {
-        assert!(
-            t0.elapsed() < std::time::Duration::from_secs(60),
-            "the inbox was not processed"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_for("the inbox was not processed", || {
+        s.dir.join("inbox/demo/processed/a.mcap").exists() && !inbox.join("c.mcap").exists()
+    });
     assert!(
         inbox.join("b.mcap.part").exists(),
         "partial files are ignored"
     );
     let (episodes, verified) = episodes_and_verify(&s.dir.join("datasets/demo"));
     assert_eq!((episodes, verified), (2, true));
-    let q = Command::new(COLLAB_DATA)
-        .args(["quarantine", "ls", "--json"])
-        .arg(s.dir.join("datasets/demo"))
-        .output()
-        .unwrap();
-    let listed = String::from_utf8_lossy(&q.stdout);
+    let listed = collab_data_json(
+        &["quarantine", "ls", "--json"],
+        &s.dir.join("datasets/demo"),
+    )
+    .to_string();
     assert!(
         listed.contains("c.mcap"),
         "the bad file is in the quarantine: {listed}"
@@ -933,13 +914,6 @@ fn the_maintenance_pass_compacts_and_packs_what_uploads_leave_and_every_episode_
                 .ends_with(".segment.jsonl.zst")
         })
     };
-    let wait_for = |what: &str, done: &dyn Fn() -> bool| {
-        let t0 = std::time::Instant::now();
-        while !done() {
-            assert!(t0.elapsed() < std::time::Duration::from_secs(60), "{what}");
-            std::thread::sleep(std::time::Duration::from_millis(20));
-        }
-    };
     // Four commits since the last compaction make the next pass compact: after each four
     // uploads, wait for it (versions 1-4 appends, 5 compact, 6-9, 10 compact = a checkpoint,
     // which the gc after it packs the log up to, 11-14, 15 compact).
@@ -948,10 +922,10 @@ fn the_maintenance_pass_compacts_and_packs_what_uploads_leave_and_every_episode_
         assert_eq!(code, 200, "{v}");
         if i % 4 == 3 {
             let want = (i as u64 + 1) / 4;
-            wait_for(&format!("compaction {want}"), &|| compactions() >= want);
+            wait_for(&format!("compaction {want}"), || compactions() >= want);
         }
     }
-    wait_for("a packed log", &segment);
+    wait_for("a packed log", segment);
     // A re-send after the compactions is still answered with its first result.
     let (code, again) = s.post("/v1/datasets/demo/recordings", Some("ingest"), &uploads[0]);
     assert_eq!(
@@ -965,12 +939,7 @@ fn the_maintenance_pass_compacts_and_packs_what_uploads_leave_and_every_episode_
     // segment (`collab-data log` names every version, compactions among them).
     let data_files = walk_parquet(&dataset.join("data"));
     assert!(data_files < 8, "{data_files} data files after compaction");
-    let out = Command::new(COLLAB_DATA)
-        .args(["log", "--json"])
-        .arg(&dataset)
-        .output()
-        .unwrap();
-    let log: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let log = collab_data_json(&["log", "--json"], &dataset);
     let ops: Vec<&str> = log
         .as_array()
         .unwrap()
